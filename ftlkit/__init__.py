@@ -1,0 +1,1 @@
+"""ftlkit: Fractional Transfer Learning for Dreamer, reproducible."""
