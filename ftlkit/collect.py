@@ -1,0 +1,344 @@
+"""Stepping tasks in lockstep, one worker process per env.
+
+The main process runs the policy batched over all envs; each env steps in its
+own worker process (multiprocessing 'spawn' context, pipes), built there from a
+picklable ``TaskSpec``. With ``parallel=False`` the same envs run in-process and
+give exactly the same episodes.
+
+An ``Episode`` holds T agent decisions:
+    obs[0] is the reset observation, obs[t] the observation after decision t;
+    action[t] is the (padded) action that led to obs[t], action[0] = 0;
+    reward[t] is the reward received arriving at obs[t], reward[0] = 0 (float32).
+
+An error in an env (in a worker or in-process) is raised in the parent as a
+``WorkerError`` naming the task and carrying the traceback text.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+import time
+import traceback
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ftlkit.tasks import Task, make_task
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Picklable recipe for ``make_task``."""
+
+    task: str
+    obs: str = "pixels"
+    image_size: int = 64
+    action_repeat: int = 2
+    time_limit: int = 1000
+    pad_action_to: int | None = None
+    pad_state_to: int | None = None
+
+    def make(self) -> Task:
+        return make_task(**asdict(self))
+
+
+class WorkerError(RuntimeError):
+    """An env raised (or its worker died); the message carries the task name and traceback."""
+
+
+# ---------------------------------------------------------------- one env, in-process or in a worker
+
+
+def _handle(task: Task, cmd: str, data: Any) -> Any:
+    """Run one command on a task: the same code in-process and in a worker."""
+    if cmd == "reset":
+        return task.reset(data)
+    if cmd == "step":
+        return task.step(data)
+    if cmd == "close":
+        return task.close()
+    raise ValueError(f"cmd: unknown command {cmd!r}; allowed: reset, step, close")
+
+
+def _worker(conn, spec: TaskSpec) -> None:
+    """Worker process: build the task, then answer (cmd, data) messages with (ok, result)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    try:
+        task = spec.make()
+        conn.send((True, (task.action_size, task.obs_shape)))
+    except Exception:
+        conn.send((False, traceback.format_exc()))
+        return
+    while True:
+        try:
+            cmd, data = conn.recv()
+        except (EOFError, OSError):  # the parent is gone
+            break
+        try:
+            conn.send((True, _handle(task, cmd, data)))
+        except Exception:
+            conn.send((False, traceback.format_exc()))
+        if cmd == "close":
+            break
+    conn.close()
+
+
+class _LocalEnv:
+    """An env in this process, with the worker's send/receive interface."""
+
+    def __init__(self, spec: TaskSpec):
+        self.spec = spec
+        self._result: Any = None
+        self._error: Exception | None = None
+        try:
+            self.task = spec.make()
+        except Exception as exc:
+            raise WorkerError(_error_text(spec, traceback.format_exc())) from exc
+        self.action_size, self.obs_shape = self.task.action_size, self.task.obs_shape
+
+    def send(self, cmd: str, data: Any = None) -> None:
+        try:
+            self._result, self._error = _handle(self.task, cmd, data), None
+        except Exception as exc:
+            self._result, self._error = None, exc
+
+    def receive(self) -> Any:
+        if self._error is not None:
+            detail = "".join(traceback.format_exception(self._error))
+            raise WorkerError(_error_text(self.spec, detail)) from self._error
+        return self._result
+
+    def close(self) -> None:
+        self.task.close()
+
+
+class _RemoteEnv:
+    """An env in its own daemon worker process, reached through a pipe."""
+
+    def __init__(self, spec: TaskSpec, ctx):
+        self.spec = spec
+        self._conn, child = ctx.Pipe()
+        self._process = ctx.Process(target=_worker, args=(child, spec), daemon=True,
+                                    name=f"ftlkit-env-{spec.task}")
+        self._process.start()
+        child.close()
+
+    def ready(self) -> None:
+        """Wait until the worker has built its task."""
+        self.action_size, self.obs_shape = self.receive()
+
+    def send(self, cmd: str, data: Any = None) -> None:
+        try:
+            self._conn.send((cmd, data))
+        except OSError:  # includes BrokenPipeError
+            self._died()
+
+    def receive(self) -> Any:
+        try:
+            ok, result = self._conn.recv()
+        except (EOFError, OSError):
+            self._died()
+        if not ok:
+            raise WorkerError(_error_text(self.spec, result))
+        return result
+
+    def _died(self) -> None:
+        self._process.join(timeout=1.0)
+        raise WorkerError(_error_text(self.spec, f"the worker died (exit code {self._process.exitcode})"))
+
+    def close(self) -> None:
+        if self._process.is_alive():
+            try:
+                self._conn.send(("close", None))
+                self._conn.recv()
+            except (EOFError, OSError):
+                pass
+        self._process.join(timeout=5.0)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join()
+        self._conn.close()
+
+
+def _error_text(spec: TaskSpec, detail: str) -> str:
+    return f"env for task '{spec.task}' failed:\n{detail}"
+
+
+# ---------------------------------------------------------------- the pool
+
+
+class EnvPool:
+    """One env per spec; a worker process per env when ``parallel``."""
+
+    def __init__(self, specs: list[TaskSpec], parallel: bool = True):
+        if len(specs) == 0:
+            raise ValueError("specs: empty list; give one TaskSpec per env")
+        self.specs = list(specs)
+        self.parallel = parallel
+        self._envs: list[_LocalEnv | _RemoteEnv] = []
+        try:
+            if parallel:
+                ctx = mp.get_context("spawn")
+                self._envs = [_RemoteEnv(spec, ctx) for spec in self.specs]
+                for env in self._envs:  # the workers build their tasks at the same time
+                    env.ready()
+            else:
+                for spec in self.specs:
+                    self._envs.append(_LocalEnv(spec))
+        except BaseException:
+            self.close()
+            raise
+        self.tasks = [spec.task for spec in self.specs]
+        self.action_sizes = [env.action_size for env in self._envs]
+        self.obs_shapes = [tuple(env.obs_shape) for env in self._envs]
+
+    def __len__(self) -> int:
+        return len(self._envs)
+
+    def reset(self, envs: list[int], seeds: list[int]) -> list[np.ndarray]:
+        """Reset the chosen envs (in parallel) and return their observations."""
+        for i, seed in zip(envs, seeds, strict=True):
+            self._envs[i].send("reset", int(seed))
+        return [self._envs[i].receive() for i in envs]
+
+    def step(self, envs: list[int], actions: list[np.ndarray]) -> list[tuple[np.ndarray, float, bool, dict]]:
+        """Step the chosen envs: send all actions first, then receive, so workers step in parallel."""
+        for i, action in zip(envs, actions, strict=True):
+            self._envs[i].send("step", action)
+        return [self._envs[i].receive() for i in envs]
+
+    def close(self) -> None:
+        for env in self._envs:
+            env.close()
+        self._envs = []
+
+    def __enter__(self) -> EnvPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ---------------------------------------------------------------- policies and episodes
+
+
+class Policy(Protocol):
+    def reset(self, n: int) -> None:
+        """Start n new episodes."""
+
+    def act(self, obs: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """obs [n, *obs_shape], active bool [n] -> actions float32 [n, action_size]; inactive rows are ignored."""
+
+
+class RandomPolicy:
+    """Uniform actions in [-1, 1] from a seeded generator."""
+
+    def __init__(self, action_size: int, seed: int):
+        self.action_size = action_size
+        self._rng = np.random.default_rng(seed)
+
+    def reset(self, n: int) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, active: np.ndarray) -> np.ndarray:
+        return self._rng.uniform(-1.0, 1.0, (len(obs), self.action_size)).astype(np.float32)
+
+
+@dataclass
+class Episode:
+    """One episode of T agent decisions (layout in the module docstring)."""
+
+    task: str
+    obs: np.ndarray  # [T+1, *obs_shape]
+    action: np.ndarray  # float32 [T+1, action_size], action[0] = 0
+    reward: np.ndarray  # float32 [T+1], reward[0] = 0
+    env_steps: int  # environment steps = sum of info['env_steps']
+
+    @property
+    def ret(self) -> float:
+        return float(self.reward.sum(dtype=np.float64))
+
+    @property
+    def length(self) -> int:
+        return len(self.reward) - 1
+
+
+class _EpisodeBuilder:
+    def __init__(self, task: str, obs: np.ndarray, action_size: int):
+        self.task = task
+        self.obs = [obs]
+        self.action = [np.zeros(action_size, np.float32)]
+        self.reward = [0.0]
+        self.env_steps = 0
+
+    def add(self, obs: np.ndarray, action: np.ndarray, reward: float, env_steps: int) -> None:
+        self.obs.append(obs)
+        self.action.append(action)
+        self.reward.append(reward)
+        self.env_steps += env_steps
+
+    def build(self) -> Episode:
+        return Episode(self.task, np.stack(self.obs), np.stack(self.action).astype(np.float32),
+                       np.asarray(self.reward, dtype=np.float32), self.env_steps)
+
+
+def _check_envs(pool: EnvPool, envs: list[int]) -> tuple[int, tuple]:
+    """The chosen envs must exist, be distinct and share action size and obs shape."""
+    if len(envs) == 0 or len(set(envs)) != len(envs) or not all(0 <= i < len(pool) for i in envs):
+        raise ValueError(f"envs: need distinct indices in 0..{len(pool) - 1}, got {envs}")
+    sizes = {pool.action_sizes[i] for i in envs}
+    shapes = {pool.obs_shapes[i] for i in envs}
+    if len(sizes) > 1 or len(shapes) > 1:
+        raise ValueError(f"envs: action sizes {sorted(sizes)} and obs shapes {sorted(shapes)} must agree; "
+                         "pad actions (pad_action_to) and states (pad_state_to) to common sizes")
+    return sizes.pop(), shapes.pop()
+
+
+def run_episodes(pool: EnvPool, policy: Policy, seeds: list[int],
+                 envs: list[int] | None = None) -> list[Episode]:
+    """One full episode in each chosen env (default: all), in lockstep; returned in env order."""
+    envs = list(range(len(pool))) if envs is None else list(envs)
+    if len(seeds) != len(envs):
+        raise ValueError(f"seeds: need one seed per env ({len(envs)}), got {len(seeds)}")
+    action_size, _ = _check_envs(pool, envs)
+    obs = pool.reset(envs, seeds)
+    policy.reset(len(envs))
+    episodes = [_EpisodeBuilder(pool.tasks[i], o, action_size) for i, o in zip(envs, obs)]
+    active = np.ones(len(envs), dtype=bool)
+    while active.any():
+        actions = np.asarray(policy.act(np.stack(obs), active.copy()), dtype=np.float32)
+        if actions.shape != (len(envs), action_size):
+            raise ValueError(f"policy.act: must return shape {(len(envs), action_size)}, got {actions.shape}")
+        rows = np.flatnonzero(active)
+        results = pool.step([envs[k] for k in rows], [actions[k] for k in rows])
+        for k, (o, reward, done, info) in zip(rows, results):
+            episodes[k].add(o, actions[k].copy(), reward, info["env_steps"])
+            obs[k] = o
+            active[k] = not done
+    return [e.build() for e in episodes]
+
+
+def throughput(specs: list[TaskSpec], steps: int, parallel: bool) -> float:
+    """Agent decisions per second (all envs together), rendering, random actions.
+
+    Steps every env in lockstep until ``steps`` decisions in total are taken,
+    resetting envs whose episode ends; pool start-up is not timed.
+    """
+    with EnvPool(specs, parallel=parallel) as pool:
+        everyone = list(range(len(pool)))
+        pool.reset(everyone, everyone)
+        rng = np.random.default_rng(0)
+        decisions, episodes = 0, len(pool)
+        start = time.perf_counter()
+        while decisions < steps:
+            actions = [rng.uniform(-1, 1, size).astype(np.float32) for size in pool.action_sizes]
+            results = pool.step(everyone, actions)
+            decisions += len(pool)
+            ended = [i for i, (_, _, done, _) in zip(everyone, results) if done]
+            if ended:
+                pool.reset(ended, list(range(episodes, episodes + len(ended))))
+                episodes += len(ended)
+        return decisions / (time.perf_counter() - start)
+

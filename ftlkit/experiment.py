@@ -1,0 +1,56 @@
+"""The two kinds of run as single calls, shared by the command line and the notebooks.
+
+Both check every input (config keys and values, the source run, the transfer plan's fit)
+before any environment is built or anything is written into a run folder.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from ftlkit.config import make_config
+from ftlkit.runs import RunDir, read_params
+from ftlkit.train import build_agent, train
+from ftlkit import transfer
+
+
+def train_run(out: str | Path, profile: str | Path = "smoke", tasks: list[str] | str | None = None,
+              seed: int | None = None, overrides: dict[str, Any] | None = None, progress: bool = True) -> RunDir:
+    """A source (several tasks) or from-scratch baseline (one task) run into folder `out`."""
+    values = dict(overrides or {})
+    if tasks is not None:
+        values["tasks"] = tasks
+    if seed is not None:
+        values["seed"] = seed
+    cfg = make_config(profile, values)
+    if cfg.source is not None:
+        raise ValueError("source: use transfer_run (python -m ftlkit transfer) for a transfer run")
+    return train(cfg, str(out), progress=progress)
+
+
+def transfer_run(out: str | Path, source: str | Path, target: str, omega: float | None = 0.2,
+                 plan: str = "paper", profile: str | Path | None = None, seed: int | None = None,
+                 overrides: dict[str, Any] | None = None, progress: bool = True) -> RunDir:
+    """A target run on `target`, initialised from the finished source run by the transfer plan.
+
+    profile None takes the source run's own params as the base (its model sizes, schedule).
+    """
+    source = Path(source)
+    if not (source / "params.yaml").exists():
+        raise ValueError(f"source: {source} is not a run folder (no params.yaml)")
+    values = {"tasks": [target], "source": str(source.resolve()), "plan": plan,
+              "omega": omega if plan in ("paper", "dynamics") else None, **(overrides or {})}
+    if seed is not None:
+        values["seed"] = seed
+    if profile is None:
+        base = {k: v for k, v in read_params(source).items() if k not in ("kind", "source_tasks")}
+        base.update(source=None, plan=None, omega=None, omega_dynamics=None)
+        cfg = make_config(base.get("profile", "paper"), values, base=base)
+    else:
+        cfg = make_config(profile, values)
+    source_params = transfer.check_source(source, cfg)
+    source_sd = transfer.source_state(source)
+    if not RunDir(out).has_checkpoint:  # the plan must fit before anything is written
+        transfer.transfer_into(build_agent(cfg), cfg, source_sd)
+    return train(cfg, str(out), init=transfer.transfer_init(cfg, source_sd),
+                 source_tasks=source_params["tasks"], progress=progress)

@@ -1,0 +1,79 @@
+"""Dreamer v1's losses as small pure functions (Hafner et al. 2020, section 3-4 and appendix).
+
+Masks mark real time steps: windows cut from episodes shorter than the training window are
+padded, and padded steps weigh zero.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+_LOG_2PI = math.log(2 * math.pi)
+
+
+def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
+    """Mean of x over the steps where mask is 1."""
+    return (x * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+def unit_normal_log_prob(x: Tensor, mean: Tensor, event_dims: int) -> Tensor:
+    """log N(x; mean, 1), summed over the last `event_dims` dims."""
+    lp = -0.5 * (x.float() - mean.float()) ** 2 - 0.5 * _LOG_2PI
+    return lp.sum(dim=tuple(range(-event_dims, 0))) if event_dims else lp
+
+
+def image_log_likelihood(pred: Tensor, target: Tensor, mask: Tensor, event_dims: int = 3) -> Tensor:
+    """Reconstruction term E[ln p(o_t | s_t)], image likelihood Normal(mean, 1)."""
+    return masked_mean(unit_normal_log_prob(target, pred, event_dims), mask)
+
+
+def reward_log_likelihood(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """Reward term E[ln p(r_t | s_t)], Normal(mean, 1)."""
+    return masked_mean(unit_normal_log_prob(target, pred, 0), mask)
+
+
+def kl_free_nats(kl: Tensor, mask: Tensor, free_nats: float) -> tuple[Tensor, Tensor]:
+    """KL term max(E[KL(q(s_t | s_{t-1}, a_{t-1}, o_t) || p(s_t | s_{t-1}, a_{t-1}))], free nats).
+
+    Returns (the clamped loss term, the unclamped mean KL). As in Dreamer v1 the clamp applies
+    to the batch mean, so below free_nats the KL gives no gradient.
+    """
+    mean_kl = masked_mean(kl, mask)
+    return torch.clamp(mean_kl, min=free_nats), mean_kl
+
+
+def world_model_loss(image_ll: Tensor, reward_ll: Tensor, kl_term: Tensor, kl_scale: float) -> Tensor:
+    """Negative ELBO: kl_scale * KL - ln p(o | s) - ln p(r | s)."""
+    return kl_scale * kl_term - image_ll - reward_ll
+
+
+def lambda_return(reward: Tensor, value: Tensor, bootstrap: Tensor, discount: float, lambda_: float) -> Tensor:
+    """V_lambda (Dreamer eq. 6), recursively: V_t = r_t + gamma ((1 - lambda) v_{t+1} + lambda V_{t+1}), V_H = v_H.
+
+    reward, value: [H, N] for imagined steps t = 0..H-1; bootstrap: [N] = v(s_H). Returns [H, N].
+    """
+    next_value = torch.cat([value[1:], bootstrap[None]], 0)              # [H, N]
+    inputs = reward + discount * (1 - lambda_) * next_value
+    returns, last = [], bootstrap
+    for t in reversed(range(reward.shape[0])):
+        last = inputs[t] + discount * lambda_ * last
+        returns.append(last)
+    return torch.stack(returns[::-1], 0)                                  # [H, N]
+
+
+def discount_weights(horizon: int, n: int, discount: float, device=None) -> Tensor:
+    """Cumulative discount gamma^t of each imagined step, t = 0..H-1 -> [H, N] (no gradient)."""
+    powers = discount ** torch.arange(horizon, dtype=torch.float32, device=device)
+    return powers[:, None].expand(horizon, n)
+
+
+def actor_loss(returns: Tensor, weights: Tensor) -> Tensor:
+    """Action model loss (Dreamer eq. 7): -E[sum_t gamma^t V_lambda(s_t)], through the dynamics."""
+    return -(weights * returns).mean()
+
+
+def value_loss(value_pred: Tensor, target: Tensor, weights: Tensor) -> Tensor:
+    """Value model loss (Dreamer eq. 8): -E[ln N(V_lambda; v(s_t), 1)], regressing v to V_lambda."""
+    return -(weights * unit_normal_log_prob(target.detach(), value_pred, 0)).mean()

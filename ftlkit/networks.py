@@ -1,0 +1,112 @@
+"""Dreamer v1 networks: conv encoder and decoder, MLP heads, the tanh-Normal actor.
+
+Every head is an `MLP` with a `hidden` stack and an `out` layer, so that state_dict names
+read `reward.hidden.0.weight`, `reward.out.bias`, ... and the transfer plan can address
+"the output layer" by name.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch.distributions import Independent, Normal, TanhTransform, TransformedDistribution
+
+
+class ConvEncoder(nn.Module):
+    """4 conv layers, kernel 4, stride 2, depth d-2d-4d-8d, ReLU: 64x64x3 image -> 32d embedding."""
+
+    def __init__(self, depth: int = 32):
+        super().__init__()
+        d = depth
+        self.convs = nn.Sequential(
+            nn.Conv2d(3, d, 4, 2), nn.ReLU(),           # [N, d, 31, 31]
+            nn.Conv2d(d, 2 * d, 4, 2), nn.ReLU(),       # [N, 2d, 14, 14]
+            nn.Conv2d(2 * d, 4 * d, 4, 2), nn.ReLU(),   # [N, 4d, 6, 6]
+            nn.Conv2d(4 * d, 8 * d, 4, 2), nn.ReLU(),   # [N, 8d, 2, 2]
+        )
+        self.embed_size = 32 * d
+
+    def forward(self, obs: Tensor) -> Tensor:
+        """obs: uint8 [..., 64, 64, 3] -> embedding [..., 32d]."""
+        batch = obs.shape[:-3]
+        x = obs.reshape(-1, *obs.shape[-3:]).permute(0, 3, 1, 2)   # [N, 3, 64, 64]
+        x = x.float().div_(255.0).sub_(0.5).contiguous(memory_format=torch.channels_last)
+        x = self.convs(x)                                            # [N, 8d, 2, 2]
+        return x.reshape(*batch, -1)                                 # [..., 32d]
+
+
+class ConvDecoder(nn.Module):
+    """Dense to 1x1x32d, 4 transposed convs (kernels 5, 5, 6, 6; stride 2), ReLU but last."""
+
+    def __init__(self, feat_size: int, depth: int = 32):
+        super().__init__()
+        d = depth
+        self.dense = nn.Linear(feat_size, 32 * d)
+        self.deconvs = nn.Sequential(
+            nn.ConvTranspose2d(32 * d, 4 * d, 5, 2), nn.ReLU(),  # [N, 4d, 5, 5]
+            nn.ConvTranspose2d(4 * d, 2 * d, 5, 2), nn.ReLU(),   # [N, 2d, 13, 13]
+            nn.ConvTranspose2d(2 * d, d, 6, 2), nn.ReLU(),       # [N, d, 30, 30]
+            nn.ConvTranspose2d(d, 3, 6, 2),                      # [N, 3, 64, 64]
+        )
+
+    def forward(self, feat: Tensor) -> Tensor:
+        """feat [..., F] -> image mean [..., 3, 64, 64], in the encoder's [-0.5, 0.5] scale."""
+        batch = feat.shape[:-1]
+        x = self.dense(feat).reshape(-1, self.dense.out_features, 1, 1)  # [N, 32d, 1, 1]
+        x = x.contiguous(memory_format=torch.channels_last)
+        x = self.deconvs(x)                                               # [N, 3, 64, 64]
+        return x.reshape(*batch, 3, 64, 64)
+
+
+class MLP(nn.Module):
+    """`layers` hidden Linear+ELU layers of `units`, then the output layer `out`."""
+
+    def __init__(self, in_size: int, out_size: int, layers: int, units: int):
+        super().__init__()
+        hidden: list[nn.Module] = []
+        for i in range(layers):
+            hidden += [nn.Linear(in_size if i == 0 else units, units), nn.ELU()]
+        self.hidden = nn.Sequential(*hidden)
+        self.out = nn.Linear(units if layers else in_size, out_size)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.out(self.hidden(x))
+
+
+class StateEncoder(MLP):
+    """obs: state: the proprioceptive vector -> embedding, an MLP in place of the conv encoder."""
+
+    def __init__(self, state_size: int, units: int, embed_size: int = 256):
+        super().__init__(state_size, embed_size, layers=2, units=units)
+        self.embed_size = embed_size
+
+
+class StateDecoder(MLP):
+    """obs: state: feature -> mean of the proprioceptive vector."""
+
+    def __init__(self, feat_size: int, state_size: int, units: int):
+        super().__init__(feat_size, state_size, layers=2, units=units)
+
+
+class Actor(MLP):
+    """Tanh-transformed Normal policy (Dreamer v1): 4 hidden layers, mean_scale, init_std, min_std."""
+
+    def __init__(self, feat_size: int, action_size: int, layers: int, units: int,
+                 init_std: float = 5.0, min_std: float = 1e-4, mean_scale: float = 5.0):
+        super().__init__(feat_size, 2 * action_size, layers, units)
+        self.raw_init_std = math.log(math.exp(init_std) - 1.0)
+        self.min_std = min_std
+        self.mean_scale = mean_scale
+
+    def dist(self, feat: Tensor) -> TransformedDistribution:
+        mean, std = self(feat).float().chunk(2, dim=-1)             # [..., A] each
+        mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
+        std = F.softplus(std + self.raw_init_std) + self.min_std
+        return Independent(TransformedDistribution(Normal(mean, std), TanhTransform(cache_size=1)), 1)
+
+    def mode(self, feat: Tensor) -> Tensor:
+        """The deterministic action for evaluation: tanh of the Normal's mean."""
+        mean, _ = self(feat).float().chunk(2, dim=-1)
+        return torch.tanh(self.mean_scale * torch.tanh(mean / self.mean_scale))

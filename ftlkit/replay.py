@@ -1,0 +1,94 @@
+"""The episode store: compressed .npz files in the run folder (written atomically), held in memory,
+and uniform sampling of training windows.
+
+A window of `length` steps is drawn uniformly among all windows of all stored episodes: an
+episode of T+1 steps has T+2-length windows, the last one ending at its final step. An episode
+shorter than the window gives one window, padded with zeros and masked out, so that short
+episodes (random hopper and walker2d episodes end after ~10 environment steps) still train.
+"""
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ftlkit.collect import Episode
+
+
+def episode_name(index: int, episode: Episode) -> str:
+    return f"{index:06d}-{episode.task}-{episode.length}.npz"
+
+
+def save_episode(path: Path, episode: Episode) -> None:
+    """Write an episode as compressed npz: write to a temporary file, fsync, rename."""
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, obs=episode.obs, action=episode.action, reward=episode.reward,
+                        task=np.array(episode.task), env_steps=np.array(episode.env_steps))
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "wb") as f:
+        f.write(buffer.getvalue())
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_episode(path: Path) -> Episode:
+    with np.load(path, allow_pickle=False) as data:
+        return Episode(task=str(data["task"]), obs=data["obs"], action=data["action"],
+                       reward=data["reward"].astype(np.float32), env_steps=int(data["env_steps"]))
+
+
+class Replay:
+    """Episodes of a run, on disk under `directory` and in memory."""
+
+    def __init__(self, directory: str | Path):
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.names: list[str] = []
+        self.episodes: list[Episode] = []
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def add(self, episode: Episode) -> str:
+        name = episode_name(len(self.names), episode)
+        save_episode(self.directory / name, episode)
+        self.names.append(name)
+        self.episodes.append(episode)
+        return name
+
+    def restore(self, names: list[str]) -> None:
+        """Load the episodes a checkpoint lists; remove files written after it (and temporary files)."""
+        self.names = list(names)
+        self.episodes = [load_episode(self.directory / name) for name in names]
+        keep = set(names)
+        for path in self.directory.iterdir():
+            if path.name not in keep:
+                path.unlink()
+
+    def sample(self, batch_size: int, length: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """batch_size windows of `length` steps: obs, action, reward and mask arrays [B, T, ...]."""
+        if not self.episodes:
+            raise RuntimeError("replay: no episodes to sample from")
+        windows = np.array([max(len(ep.reward) - length + 1, 1) for ep in self.episodes])
+        choice = rng.choice(windows.sum(), size=batch_size)                    # a window index each
+        bounds = np.cumsum(windows)
+        first = self.episodes[0]
+        batch = {
+            "obs": np.zeros((batch_size, length, *first.obs.shape[1:]), first.obs.dtype),
+            "action": np.zeros((batch_size, length, first.action.shape[1]), np.float32),
+            "reward": np.zeros((batch_size, length), np.float32),
+            "mask": np.zeros((batch_size, length), np.float32),
+        }
+        for b, w in enumerate(choice):
+            e = int(np.searchsorted(bounds, w, side="right"))
+            start = int(w - (bounds[e] - windows[e]))
+            ep = self.episodes[e]
+            n = min(length, len(ep.reward) - start)
+            batch["obs"][b, :n] = ep.obs[start:start + n]
+            batch["action"][b, :n] = ep.action[start:start + n]
+            batch["reward"][b, :n] = ep.reward[start:start + n]
+            batch["mask"][b, :n] = 1.0
+        return batch

@@ -1,0 +1,120 @@
+"""The recurrent state-space model of Dreamer v1 (PlaNet): a GRU path and a Gaussian stochastic state.
+
+The first imagination layer is split in two so that the weights that take the action as
+input live in their own parameter `rssm.action_in.weight` (no bias): the transfer plan
+keeps them at the target's initialisation while `rssm.stoch_in` (weight and bias) is copied,
+exactly the authors' treatment of concat(stochastic state, action).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch.distributions import Independent, Normal, kl_divergence
+
+
+@dataclass
+class State:
+    """A model state, batched over any leading dimensions."""
+
+    deter: Tensor  # [..., D] GRU state h_t
+    stoch: Tensor  # [..., S] sample z_t
+    mean: Tensor   # [..., S]
+    std: Tensor    # [..., S]
+
+    @property
+    def feat(self) -> Tensor:
+        return torch.cat([self.stoch, self.deter], -1)  # [..., S + D]
+
+    def map(self, fn) -> "State":
+        return State(*(fn(getattr(self, f.name)) for f in fields(self)))
+
+    def detach(self) -> "State":
+        return self.map(Tensor.detach)
+
+    def dist(self) -> Independent:
+        return Independent(Normal(self.mean.float(), self.std.float()), 1)
+
+    @staticmethod
+    def stack(states: list["State"], dim: int) -> "State":
+        return State(*(torch.stack([getattr(s, f.name) for s in states], dim) for f in fields(State)))
+
+
+def kl(post: State, prior: State) -> Tensor:
+    """KL(q(z_t | h_t, o_t) || p(z_t | h_t)), summed over stochastic dims -> [...]."""
+    return kl_divergence(post.dist(), prior.dist())
+
+
+class RSSM(nn.Module):
+    def __init__(self, action_size: int, embed_size: int, deter: int = 200, stoch: int = 30,
+                 hidden: int = 200, min_std: float = 0.1):
+        super().__init__()
+        self.deter_size, self.stoch_size, self.min_std = deter, stoch, min_std
+        self.stoch_in = nn.Linear(stoch, hidden)
+        self.action_in = nn.Linear(action_size, hidden, bias=False)
+        self.gru = nn.GRUCell(hidden, deter)
+        self.prior_hidden = nn.Linear(deter, hidden)
+        self.prior_out = nn.Linear(hidden, 2 * stoch)
+        self.post_hidden = nn.Linear(deter + embed_size, hidden)
+        self.post_out = nn.Linear(hidden, 2 * stoch)
+
+    def initial(self, batch: int, device: torch.device | str = "cpu") -> State:
+        zeros = lambda n: torch.zeros(batch, n, device=device)  # noqa: E731
+        return State(zeros(self.deter_size), zeros(self.stoch_size), zeros(self.stoch_size), zeros(self.stoch_size))
+
+    # -- the three pieces of a step --------------------------------------------------------
+    def _recurrent(self, state: State, action: Tensor) -> Tensor:
+        """h_t = GRU(h_{t-1}, ELU(W_z z_{t-1} + W_a a_{t-1}))."""
+        x = F.elu(self.stoch_in(state.stoch) + self.action_in(action))   # [B, hidden]
+        return self.gru(x, state.deter)                                  # [B, D]
+
+    def _gaussian(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        mean, std = x.chunk(2, -1)                                       # [..., S] each
+        std = F.softplus(std) + self.min_std
+        return mean + std * torch.randn_like(std), mean, std
+
+    def _prior(self, deter: Tensor) -> State:
+        """p(z_t | h_t)."""
+        stoch, mean, std = self._gaussian(self.prior_out(F.elu(self.prior_hidden(deter))))
+        return State(deter, stoch, mean, std)
+
+    def _posterior(self, deter: Tensor, embed: Tensor) -> State:
+        """q(z_t | h_t, e_t)."""
+        x = F.elu(self.post_hidden(torch.cat([deter, embed], -1)))      # [B, hidden]
+        stoch, mean, std = self._gaussian(self.post_out(x))
+        return State(deter, stoch, mean, std)
+
+    # -- the step functions ----------------------------------------------------------------
+    def img_step(self, state: State, action: Tensor) -> State:
+        """One step of imagination: (s_{t-1}, a_{t-1}) -> prior s_t."""
+        return self._prior(self._recurrent(state, action))
+
+    def obs_step(self, state: State, action: Tensor, embed: Tensor) -> tuple[State, State]:
+        """One filtering step: (s_{t-1}, a_{t-1}, e_t) -> (posterior s_t, prior s_t)."""
+        deter = self._recurrent(state, action)
+        return self._posterior(deter, embed), self._prior(deter)
+
+    # -- sequences -------------------------------------------------------------------------
+    def observe(self, embed: Tensor, action: Tensor, state: State) -> tuple[State, State]:
+        """Filter a batch of sequences: embed [B, T, E], action [B, T, A] (a_{t-1}) -> posts, priors [B, T, ...].
+
+        Only the GRU and the posterior are inside the time loop; the prior head runs once
+        over all time steps afterwards (the same distributions as calling obs_step T times).
+        """
+        posts = []
+        for t in range(embed.shape[1]):
+            deter = self._recurrent(state, action[:, t])
+            state = self._posterior(deter, embed[:, t])
+            posts.append(state)
+        post = State.stack(posts, 1)                                      # [B, T, ...]
+        return post, self._prior(post.deter)
+
+    def imagine(self, start: State, policy, horizon: int) -> State:
+        """Roll out `horizon` prior steps from start [N, ...] with actions a = policy(feat) -> [H, N, ...]."""
+        states, state = [], start
+        for _ in range(horizon):
+            state = self.img_step(state, policy(state.feat.detach()))
+            states.append(state)
+        return State.stack(states, 0)

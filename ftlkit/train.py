@@ -1,0 +1,185 @@
+"""The training loop, as in the paper's algorithm: prefill; then repeatedly train (world model,
+imagination, actor and value), collect with exploration, evaluate and checkpoint.
+
+One function serves the from-scratch baseline, the multi-task source and (with `init`) the
+transfer target. Rerunning it on the same folder resumes from the last checkpoint; the prefill
+and the transfer happen once, before the first checkpoint.
+"""
+from __future__ import annotations
+
+import os
+import random
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from ftlkit.agent import Dreamer, NonFiniteError
+from ftlkit.collect import Episode, EnvPool, RandomPolicy, TaskSpec, run_episodes
+from ftlkit.config import Config
+from ftlkit.replay import Replay
+from ftlkit.runs import RunDir, resolved_params
+from ftlkit.tasks import action_dim, state_dim
+
+
+@dataclass
+class Counters:
+    step: int = 0          # environment steps, all tasks together
+    updates: int = 0
+    episodes: int = 0      # training episodes collected (prefill included)
+    eval_rounds: int = 0
+    evals: int = 0         # index of the last eval_every boundary evaluated
+
+
+def task_specs(cfg: Config) -> list[TaskSpec]:
+    """One environment spec per (task, copy): actions padded to the set's largest action size."""
+    pad_action = max(action_dim(t) for t in cfg.tasks)
+    pad_state = max(state_dim(t) for t in cfg.tasks) if cfg.obs == "state" else None
+    return [TaskSpec(t, cfg.obs, cfg.image_size, cfg.action_repeat, cfg.time_limit, pad_action, pad_state)
+            for t in cfg.tasks for _ in range(cfg.envs_per_task)]
+
+
+def agent_shapes(cfg: Config) -> tuple[tuple[int, ...], int]:
+    """(observation shape, padded action size) of a run's agent."""
+    obs = (cfg.image_size, cfg.image_size, 3) if cfg.obs == "pixels" else (max(state_dim(t) for t in cfg.tasks),)
+    return obs, max(action_dim(t) for t in cfg.tasks)
+
+
+def build_agent(cfg: Config) -> Dreamer:
+    return Dreamer(cfg, *agent_shapes(cfg))
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def seed_for(*keys: int) -> int:
+    """A reset or noise seed derived from (run seed, stream, index): independent streams, reproducible."""
+    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
+
+
+def train(cfg: Config, out: str, init: Callable[[Dreamer, RunDir], None] | None = None,
+          source_tasks: list[str] | None = None, progress: bool = True) -> RunDir:
+    """Train a run to its budget in folder `out`, resuming it if it has a checkpoint."""
+    run = RunDir(out)
+    params = resolved_params(cfg, source_tasks)
+    run.check_compatible(params)
+    if run.complete:
+        print(f"{run.path}: complete ({cfg.steps} environment steps); nothing to do.")
+        return run
+    torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
+    seed_everything(cfg.seed)
+    agent = build_agent(cfg)
+    rng = np.random.default_rng(seed_for(cfg.seed, 3))
+    replay = Replay(run.episodes_dir)
+    run.start(params)
+    if run.has_checkpoint:
+        counters = restore(run, agent, replay, rng)
+    else:
+        counters = Counters()
+        replay.restore([])
+        run.truncate_logs(-1, -1)
+        if init is not None:
+            init(agent, run)
+
+    multi_task = len(cfg.tasks) > 1
+    with EnvPool(task_specs(cfg), parallel=cfg.parallel) as pool, \
+            tqdm(total=cfg.steps, initial=min(counters.step, cfg.steps), unit="step", desc=run.path.name,
+                 disable=not progress, dynamic_ncols=True) as bar:
+        if counters.step == 0:
+            prefill_steps = 0 if multi_task else cfg.prefill
+            policy = RandomPolicy(agent.action_size, seed_for(cfg.seed, 2, 0))
+            collect(pool, policy, prefill_steps, replay, counters, cfg, bar)
+            checkpoint(run, agent, replay, rng, counters)
+
+        while counters.step < cfg.steps:
+            train_agent(agent, replay, rng, cfg, counters, run)
+            policy = agent.policy(explore=True, seed=seed_for(cfg.seed, 2, counters.episodes))
+            collect(pool, policy, 0 if multi_task else cfg.train_every, replay, counters, cfg, bar)
+            if counters.step // cfg.eval_every > counters.evals or counters.step >= cfg.steps:
+                returns = evaluate(pool, agent, cfg, counters, run)
+                bar.set_postfix({t: f"{r:.1f}" for t, r in returns.items()})
+                checkpoint(run, agent, replay, rng, counters)
+    run.mark_done()
+    return run
+
+
+def collect(pool: EnvPool, policy, min_steps: int, replay: Replay, counters: Counters, cfg: Config, bar) -> None:
+    """One episode in every environment, repeated until at least min_steps environment steps."""
+    gathered = 0
+    while True:
+        seeds = [seed_for(cfg.seed, 0, counters.episodes + i) for i in range(len(pool))]
+        for episode in run_episodes(pool, policy, seeds):
+            replay.add(episode)
+            counters.episodes += 1
+            counters.step += episode.env_steps
+            gathered += episode.env_steps
+            bar.update(episode.env_steps)
+        if gathered >= min_steps:
+            return
+
+
+def train_agent(agent: Dreamer, replay: Replay, rng: np.random.Generator, cfg: Config,
+                counters: Counters, run: RunDir) -> None:
+    """train_steps updates on uniformly sampled windows; log their mean metrics to train.csv."""
+    start, history = time.perf_counter(), []
+    for _ in range(cfg.train_steps):
+        batch = agent.to_batch(replay.sample(cfg.batch_size, cfg.batch_length, rng))
+        try:
+            history.append(agent.update(batch))
+        except NonFiniteError as err:
+            raise NonFiniteError(f"{err} at update {counters.updates + 1} (environment step {counters.step}); "
+                                 f"the last good checkpoint is {run.checkpoint_file}") from None
+        counters.updates += 1
+    row = {"step": counters.step, "updates": counters.updates}
+    row.update({k: float(np.mean([h[k] for h in history])) for k in history[0]})
+    row["update_s"] = (time.perf_counter() - start) / cfg.train_steps
+    run.append_rows(run.train_file, [row])
+
+
+def evaluate(pool: EnvPool, agent: Dreamer, cfg: Config, counters: Counters, run: RunDir) -> dict[str, float]:
+    """eval_episodes episodes of each task with the policy's mode; rows to eval.csv. Returns mean return per task."""
+    done: dict[str, list[Episode]] = {t: [] for t in cfg.tasks}
+    while min(len(v) for v in done.values()) < cfg.eval_episodes:
+        seeds = [seed_for(cfg.seed, 1, counters.eval_rounds, i) for i in range(len(pool))]
+        counters.eval_rounds += 1
+        for episode in run_episodes(pool, agent.policy(explore=False, seed=0), seeds):
+            done[episode.task].append(episode)
+    rows = [{"step": counters.step, "task": task, "episode": k, "return": ep.ret, "length": ep.env_steps}
+            for task, episodes in done.items() for k, ep in enumerate(episodes[:cfg.eval_episodes])]
+    run.append_rows(run.eval_file, rows)
+    counters.evals = counters.step // cfg.eval_every
+    return {t: float(np.mean([ep.ret for ep in eps[:cfg.eval_episodes]])) for t, eps in done.items()}
+
+
+def checkpoint(run: RunDir, agent: Dreamer, replay: Replay, rng: np.random.Generator, counters: Counters) -> None:
+    state = {
+        "agent": agent.state_dict(),
+        "optimizers": agent.optimizer_state(),
+        "counters": vars(counters).copy(),
+        "rng": {"torch": torch.get_rng_state(), "numpy": rng.bit_generator.state},
+        "episodes": list(replay.names),
+    }
+    if torch.cuda.is_available():
+        state["rng"]["cuda"] = torch.cuda.get_rng_state_all()
+    run.save_checkpoint(state)
+
+
+def restore(run: RunDir, agent: Dreamer, replay: Replay, rng: np.random.Generator) -> Counters:
+    """Load the run's own checkpoint: weights, optimisers, counters, RNG states, replay; drop later logs."""
+    state = run.load_checkpoint()
+    agent.load_state_dict(state["agent"])
+    agent.load_optimizer_state(state["optimizers"])
+    counters = Counters(**state["counters"])
+    torch.set_rng_state(state["rng"]["torch"])
+    if "cuda" in state["rng"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["rng"]["cuda"])
+    rng.bit_generator.state = state["rng"]["numpy"]
+    replay.restore(state["episodes"])
+    run.truncate_logs(counters.step, counters.updates)
+    return counters

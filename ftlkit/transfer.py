@@ -1,0 +1,160 @@
+"""Fractional transfer (STUDY.md section 4) as data: ordered rules from parameter-name patterns
+of the agent's state_dict to a treatment.
+
+    full        W_T = W_S
+    fractional  W_T = W_T + omega * W_S         (weight and bias)
+    init        W_T kept: the target's own random initialisation
+    compatible  W_T = W_S where the shapes agree, else W_T kept (the 'full' plan's action layers)
+
+Every tensor of the target must match exactly one rule. Only weights cross: optimiser state,
+step counters, replay data and RNG states of the source never reach the target.
+"""
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from fnmatch import fnmatchcase
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from ftlkit.config import MODEL_KEYS, Config
+from ftlkit.runs import RunDir, read_params, safe_load
+
+
+@dataclass(frozen=True)
+class Rule:
+    pattern: str            # fnmatch pattern over state_dict names
+    treatment: str          # full | fractional | init | compatible
+    omega_key: str = "omega"  # which config key gives the fraction of a fractional rule
+
+
+_RSSM_FULL = ["rssm.stoch_in.*", "rssm.gru.*", "rssm.prior_hidden.*", "rssm.prior_out.*",
+              "rssm.post_hidden.*", "rssm.post_out.*"]
+
+# The paper's table (STUDY.md section 4), row by row.
+PAPER_PLAN = [
+    Rule("encoder.*", "full"),
+    Rule("decoder.*", "full"),
+    *[Rule(p, "full") for p in _RSSM_FULL],
+    Rule("rssm.action_in.*", "init"),      # the weights that take the action as input
+    Rule("reward.hidden.*", "full"),
+    Rule("reward.out.*", "fractional"),
+    Rule("value.hidden.*", "full"),
+    Rule("value.out.*", "fractional"),
+    Rule("actor.hidden.*", "full"),
+    Rule("actor.out.*", "init"),
+]
+
+PLANS: dict[str, list[Rule]] = {
+    "paper": PAPER_PLAN,
+    # The paper's future work: the dynamics model fractional too, with its own omega_dynamics.
+    "dynamics": [Rule(r.pattern, "fractional", "omega_dynamics") if r.pattern in _RSSM_FULL else r
+                 for r in PAPER_PLAN],
+    # Copy every tensor whose shape agrees (the action layers differ when action sizes do).
+    "full": [
+        Rule("rssm.action_in.*", "compatible"),
+        Rule("actor.out.*", "compatible"),
+        *[Rule(f"{m}.*", "full") for m in ("encoder", "decoder", "reward", "value")],
+        *[Rule(p, "full") for p in _RSSM_FULL],
+        Rule("actor.hidden.*", "full"),
+    ],
+    # The from-scratch condition run through the transfer path: nothing crosses.
+    "scratch": [Rule("*", "init")],
+}
+
+
+def match_rules(names: list[str], rules: list[Rule]) -> dict[str, Rule]:
+    """The one rule of each parameter name; unmatched or doubly matched names are an error."""
+    out, unmatched, double = {}, [], []
+    for name in names:
+        hits = [r for r in rules if fnmatchcase(name, r.pattern)]
+        if not hits:
+            unmatched.append(name)
+        elif len(hits) > 1:
+            double.append(f"{name} ({', '.join(r.pattern for r in hits)})")
+        else:
+            out[name] = hits[0]
+    if unmatched or double:
+        raise ValueError("plan: every parameter must match exactly one rule; "
+                         f"unmatched: {unmatched or 'none'}; matched twice: {double or 'none'}")
+    return out
+
+
+def apply_plan(target: dict[str, Tensor], source: dict[str, Tensor], rules: list[Rule],
+               omegas: dict[str, float | None]) -> tuple[dict[str, Tensor], list[dict]]:
+    """The transferred state_dict and one audit row per tensor (name, shape, treatment, omega)."""
+    matched = match_rules(list(target), rules)
+    missing = [n for n, r in matched.items() if r.treatment != "init" and n not in source]
+    mismatched = [f"{n}: source {tuple(source[n].shape)}, target {tuple(target[n].shape)}"
+                  for n, r in matched.items() if r.treatment in ("full", "fractional")
+                  and n in source and source[n].shape != target[n].shape]
+    if missing or mismatched:
+        raise ValueError("source: the source agent does not fit the target; "
+                         f"missing tensors: {missing or 'none'}; shape mismatches: {mismatched or 'none'}")
+    out, rows = {}, []
+    for name, w_t in target.items():
+        rule, omega = matched[name], None
+        treatment = rule.treatment
+        if treatment == "compatible":
+            treatment = "full" if source[name].shape == w_t.shape else "init"
+        if treatment == "full":
+            new = source[name].clone()
+        elif treatment == "fractional":
+            omega = omegas[rule.omega_key]
+            new = w_t + omega * source[name].to(w_t.dtype)
+        else:
+            new = w_t.clone()
+        out[name] = new
+        rows.append({"name": name, "shape": "x".join(map(str, w_t.shape)), "treatment": treatment,
+                     "omega": "" if omega is None else omega})
+    return out, rows
+
+
+def check_source(source: str | Path, cfg: Config) -> dict:
+    """The source run's params, after checking it is a finished run whose model sizes match cfg."""
+    run = RunDir(source)
+    if not run.params_file.exists() or not run.checkpoint_file.exists():
+        raise ValueError(f"source: {source} is not a run folder (it needs params.yaml and checkpoint.pt)")
+    if not run.complete:
+        raise ValueError(f"source: the run {source} has not finished (no 'done' marker); finish or resume it first")
+    params = read_params(source)
+    differ = [f"{k}: source {params.get(k)!r}, target {getattr(cfg, k)!r}"
+              for k in MODEL_KEYS if params.get(k) != getattr(cfg, k)]
+    if differ:
+        raise ValueError("source: the source's model sizes differ from the target's params "
+                         f"({'; '.join(differ)}); use the source's profile")
+    return params
+
+
+def source_state(source: str | Path) -> dict[str, Tensor]:
+    """Only the agent's weights of the source checkpoint (never its optimisers, counters or RNG)."""
+    return safe_load(RunDir(source).checkpoint_file)["agent"]
+
+
+def transfer_into(agent: torch.nn.Module, cfg: Config, source_sd: dict[str, Tensor]) -> list[dict]:
+    """Apply cfg.plan from source_sd to the freshly initialised agent, in place. Returns the audit rows."""
+    omegas = {"omega": cfg.omega, "omega_dynamics": cfg.omega_dynamics}
+    new, rows = apply_plan(agent.state_dict(), source_sd, PLANS[cfg.plan], omegas)
+    agent.load_state_dict(new)
+    return rows
+
+
+def write_audit(run: RunDir, init: dict[str, Tensor], transferred: dict[str, Tensor], rows: list[dict]) -> None:
+    """transfer.csv, init.pt (the target's own initialisation) and transferred.pt (before training)."""
+    torch.save(init, run.path / "init.pt")
+    torch.save(transferred, run.path / "transferred.pt")
+    with open(run.path / "transfer.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["name", "shape", "treatment", "omega"])
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def transfer_init(cfg: Config, source_sd: dict[str, Tensor]):
+    """The `init` hook of ftlkit.train.train for a transfer run."""
+    def init(agent, run: RunDir) -> None:
+        before = {k: v.detach().clone() for k, v in agent.state_dict().items()}
+        rows = transfer_into(agent, cfg, source_sd)
+        write_audit(run, before, {k: v.detach().clone() for k, v in agent.state_dict().items()}, rows)
+    return init

@@ -1,0 +1,19 @@
+# The whole mechanism in seconds, for tests and the smoke study: tiny networks and budget.
+profile: smoke
+obs: pixels
+steps: 600
+precision: float32
+time_limit: 100
+prefill: 100
+train_every: 100
+train_steps: 2
+eval_every: 200
+eval_episodes: 1
+batch_size: 4
+batch_length: 8
+deter_size: 16
+stoch_size: 4
+hidden_size: 16
+units: 16
+cnn_depth: 4
+horizon: 4

@@ -1,0 +1,359 @@
+"""Tests of ftlkit.analysis on hand-made run folders whose answers are known by hand."""
+
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from ftlkit import analysis as A
+
+STEPS = [10_000, 20_000, 30_000, 40_000, 50_000]
+BUDGET = 50_000
+WINDOW = 20_000  # final window: steps 40k and 50k
+SHAPE = [0, 0, 0, 0, 40]  # a non-linear curve, so that AUC (5) differs from the mean (8)
+
+
+def write_run(root, name, kind, tasks, seed, returns, omega=None, source_tasks=None, done=True, plan=None,
+              omega_dynamics=None):
+    """A run folder as the training code writes it; each step has 2 episodes at return ± 1."""
+    folder = root / name
+    folder.mkdir(parents=True)
+    transfer = kind == "transfer"
+    params = {
+        "kind": kind, "tasks": tasks, "seed": seed, "steps": BUDGET, "omega": omega,
+        "omega_dynamics": omega_dynamics, "plan": (plan or "paper") if transfer else None,
+        "source": str(root / "source") if transfer else None, "source_tasks": source_tasks, "profile": "test",
+    }
+    (folder / "params.yaml").write_text(yaml.safe_dump(params))
+    rows = [
+        {"step": step, "task": task, "episode": ep, "return": r + (2 * ep - 1), "length": 1000}
+        for task in tasks
+        for step, r in zip(STEPS, returns)
+        for ep in (0, 1)
+    ]
+    pd.DataFrame(rows).to_csv(folder / "eval.csv", index=False)
+    if done:
+        (folder / "done").touch()
+    return folder
+
+
+@pytest.fixture
+def root(tmp_path):
+    """hopper: 3 baseline seeds, 3 transfer seeds at omega 0.2 and 0.0 (2 sources); halfcheetah: 2 baselines."""
+    sources = ["halfcheetah", "walker2d"]
+    for seed in range(3):
+        base = [r + 10 * seed for r in SHAPE]  # overall 8/18/28, final 20/30/40, AUC 5/15/25
+        write_run(tmp_path, f"baseline/hopper/s{seed}", "baseline", ["hopper"], seed, base)
+        write_run(tmp_path, f"transfer/w0.2/hopper/s{seed}", "transfer", ["hopper"], seed,
+                  [r + 100 for r in base], omega=0.2, source_tasks=sources)
+        write_run(tmp_path, f"transfer/w0.0/hopper/s{seed}", "transfer", ["hopper"], seed,
+                  [r + 50 for r in base], omega=0.0, source_tasks=sources)
+    # an unfinished transfer seed with huge returns: must not count by default
+    write_run(tmp_path, "transfer/w0.2/hopper/s3", "transfer", ["hopper"], 3, [1000] * 5,
+              omega=0.2, source_tasks=sources, done=False)
+    for seed, value in enumerate([5, 15]):
+        write_run(tmp_path, f"baseline/halfcheetah/s{seed}", "baseline", ["halfcheetah"], seed, [value] * 5)
+    write_run(tmp_path, "source", "source", sources, 0, [1, 2, 3, 4, 5])
+    return tmp_path
+
+
+@pytest.fixture
+def evals(root):
+    return A.load_evals(root)
+
+
+def cell(numeric, **where):
+    """The single row of a long table matching where."""
+    mask = np.logical_and.reduce([numeric[k] == v for k, v in where.items()])
+    (index,) = np.flatnonzero(mask)
+    return numeric.iloc[index]
+
+
+# ---------------------------------------------------------------- loading
+
+
+def test_load_runs_columns_and_completeness(root):
+    runs = A.load_runs(root)
+    assert list(runs.columns) == A.RUN_COLUMNS
+    assert len(runs) == 3 * 3 + 2 + 1
+    source = runs[runs["kind"] == "source"].iloc[0]
+    assert source["target"] == "halfcheetah+walker2d" and source["n_sources"] == 0 and source["source_tasks"] == ""
+    assert math.isnan(source["omega"])
+    transfer = runs[runs["kind"] == "transfer"]
+    assert set(transfer["source_tasks"]) == {"halfcheetah+walker2d"} and set(transfer["n_sources"]) == {2}
+    assert set(transfer["omega"]) == {0.0, 0.2}
+    assert len(A.load_runs(root, complete_only=False)) == len(runs) + 1
+
+
+def test_load_evals_averages_episodes(evals):
+    assert len(evals) == len(evals.drop_duplicates(["run", "task", "step"]))
+    base0 = evals[(evals["kind"] == "baseline") & (evals["target"] == "hopper") & (evals["seed"] == 0)]
+    assert base0["return"].tolist() == SHAPE  # episodes r-1 and r+1 average to r
+    assert set(base0["episodes"]) == {2}
+    source = evals[evals["kind"] == "source"]
+    assert sorted(set(source["task"])) == ["halfcheetah", "walker2d"] and len(source) == 10
+
+
+def test_load_rejects_bad_inputs(tmp_path):
+    with pytest.raises(ValueError, match="root"):
+        A.load_runs(tmp_path / "missing")
+    write_run(tmp_path, "bad", "baseline", ["hopper", "ant"], 0, SHAPE)
+    with pytest.raises(ValueError, match="exactly one task"):
+        A.load_runs(tmp_path)
+
+
+def test_empty_root_gives_empty_frames(tmp_path):
+    assert A.load_runs(tmp_path).empty and A.load_evals(tmp_path).empty
+
+
+# ---------------------------------------------------------------- per-run metrics
+
+
+def test_overall_and_final_per_run(evals):
+    hopper_base = evals[(evals["kind"] == "baseline") & (evals["target"] == "hopper")]
+    overall = A.overall_performance(hopper_base).sort_values("seed")["overall"].tolist()
+    final = A.final_performance(hopper_base, window=WINDOW).sort_values("seed")["final"].tolist()
+    assert overall == [8, 18, 28]
+    assert final == [20, 30, 40]  # mean of steps 40k and 50k
+    with pytest.raises(ValueError, match="window"):
+        A.final_performance(hopper_base, window=0)
+
+
+def test_jumpstart_auc_time_to_threshold(evals):
+    hopper = evals[evals["target"] == "hopper"]
+    js = A.jumpstart(hopper, first_k=1)
+    t02 = js[(js["kind"] == "transfer") & (js["omega"] == 0.2)].sort_values("seed")
+    assert t02["jumpstart_return"].tolist() == [100, 110, 120]
+    assert t02["jumpstart"].tolist() == [90, 100, 110]  # minus the baseline mean 10
+    base = js[js["kind"] == "baseline"].sort_values("seed")
+    assert base["jumpstart"].tolist() == [-10, 0, 10]
+    js3 = A.jumpstart(hopper, first_k=3)
+    assert js3[js3["kind"] == "baseline"].sort_values("seed")["jumpstart_return"].tolist() == [0, 10, 20]
+
+    auc = A.area_under_curve(hopper)
+    assert auc[auc["kind"] == "baseline"].sort_values("seed")["auc"].tolist() == [5, 15, 25]
+    assert auc[(auc["kind"] == "transfer") & (auc["omega"] == 0.2)].sort_values("seed")["auc"].tolist() == [105, 115, 125]
+
+    ttt = A.time_to_threshold(hopper, threshold=50)
+    base_ttt = ttt[ttt["kind"] == "baseline"].sort_values("seed")["time_to_threshold"].tolist()
+    assert math.isnan(base_ttt[0]) and base_ttt[1:] == [50_000, 50_000]
+    t02_ttt = ttt[(ttt["kind"] == "transfer") & (ttt["omega"] == 0.2)].sort_values("seed")["time_to_threshold"]
+    assert t02_ttt.tolist() == [10_000, 10_000, 10_000]
+    with pytest.raises(ValueError, match="first_k"):
+        A.jumpstart(hopper, first_k=0)
+
+
+# ---------------------------------------------------------------- tables
+
+
+def test_paper_table_numeric_and_strings(evals):
+    numeric = A.paper_table_numeric(evals, omega=0.2)
+    t = cell(numeric, target="hopper", column="2 Tasks")
+    assert (t["mean"], t["std"], t["n_seeds"], t["steps"]) == (118, 10, 3, BUDGET)
+    b = cell(numeric, target="hopper", column="Baseline")
+    assert (b["mean"], b["std"]) == (18, 10)
+    # the authors' pooled std: over all 15 returns of the 3 baseline seeds (ddof=0)
+    assert b["pooled_std"] == pytest.approx(math.sqrt(4840 / 15))
+    assert b["pooled_std"] != pytest.approx(b["std"])
+
+    table = A.paper_table(evals, omega=0.2)
+    assert list(table.index) == ["halfcheetah", "hopper"] and list(table.columns) == ["2 Tasks", "Baseline"]
+    assert table.loc["hopper", "2 Tasks"] == "118 ± 10"
+    assert table.loc["hopper", "Baseline"] == "18 ± 10"
+    assert table.loc["halfcheetah", "Baseline"] == "10 ± 7"  # std of 5, 15 with ddof=1 = 7.07
+    assert table.loc["halfcheetah", "2 Tasks"] == ""
+    pooled = A.paper_table(evals, omega=0.2, std="pooled_std")
+    assert pooled.loc["hopper", "Baseline"] == "18 ± 18"
+    assert pooled.loc["halfcheetah", "Baseline"] == "10 ± 5"
+
+
+def test_final_table_and_omega_zero(evals):
+    final = A.paper_table(evals, omega=0.2, metric="final", window=WINDOW)
+    assert final.loc["hopper", "2 Tasks"] == "130 ± 10" and final.loc["hopper", "Baseline"] == "30 ± 10"
+    zero = A.paper_table(evals, omega=0.0)
+    assert zero.loc["hopper", "2 Tasks"] == "68 ± 10"
+    with pytest.raises(ValueError, match="metric"):
+        A.paper_table(evals, omega=0.2, metric="best")
+    with pytest.raises(ValueError, match="omega"):
+        A.paper_table(evals, omega=2.0)
+
+
+def test_incomplete_runs_only_when_asked(root):
+    everything = A.load_evals(root, complete_only=False)
+    t = cell(A.paper_table_numeric(everything, omega=0.2), target="hopper", column="2 Tasks")
+    assert t["n_seeds"] == 4 and t["mean"] == (108 + 118 + 128 + 1000) / 4
+
+
+def test_pooled_std_function(evals):
+    pooled = A.pooled_std(evals[evals["target"] == "hopper"])
+    base = pooled[pooled["kind"] == "baseline"]["pooled_std"].item()
+    assert base == pytest.approx(math.sqrt(4840 / 15))
+
+
+def test_two_conditions_in_one_cell_are_refused(root):
+    write_run(root, "transfer/other/hopper/s0", "transfer", ["hopper"], 0, SHAPE, omega=0.2,
+              source_tasks=["ant", "walker2d"])
+    with pytest.raises(ValueError, match="several conditions"):
+        A.paper_table(A.load_evals(root), omega=0.2)
+
+
+def test_other_plans_are_their_own_conditions(root):
+    sources = ["halfcheetah", "walker2d"]
+    write_run(root, "full/hopper/s0", "transfer", ["hopper"], 0, SHAPE, source_tasks=sources, plan="full")
+    write_run(root, "dyn/hopper/s0", "transfer", ["hopper"], 0, SHAPE, omega=0.2, source_tasks=sources,
+              plan="dynamics", omega_dynamics=0.5)
+    evals = A.load_evals(root)
+    groups = set(A.learning_curves(evals)["group"])
+    assert {"transfer full (2 tasks)", "transfer dynamics ω=0.2 ω_dyn=0.5 (2 tasks)"} <= groups
+    assert A.paper_table(evals, omega=0.2).loc["hopper", "2 Tasks"] == "118 ± 10"  # plan 'paper' only
+    assert A.paper_table(evals, omega=0.2, plan="dynamics").loc["hopper", "2 Tasks"] == "8"  # one seed: no std
+
+
+def test_omega_table(evals):
+    table = A.omega_table(evals, "hopper")
+    assert list(table.index) == ["0.0", "0.2", "Baseline"] and list(table.columns) == ["2 Tasks"]
+    assert table.loc["0.0", "2 Tasks"] == "68 ± 10"
+    assert table.loc["0.2", "2 Tasks"] == "118 ± 10"
+    assert table.loc["Baseline", "2 Tasks"] == "18 ± 10"
+    with pytest.raises(ValueError, match="target"):
+        A.omega_table(evals, "ant")
+
+
+# ---------------------------------------------------------------- the paper's numbers
+
+
+def test_paper_reference_spot_checks():
+    def ref(table, target, column, omega=None):
+        rows = A.paper_reference(table)
+        rows = rows[(rows["target"] == target) & (rows["column"] == column)]
+        if omega is not None:
+            rows = rows[np.isclose(rows["omega"], omega)]
+        (row,) = rows.itertuples()
+        return row.mean, row.std
+
+    assert ref("overall_omega0.2", "hopper", "3 Tasks") == (5538, 4720)
+    assert ref("final_omega0.0", "walker2d", "3 Tasks") == (1368, 613)
+    assert ref("final_omega0.0", "invertedpendulum", "Baseline") == (883, 17)
+    assert ref("overall_omega0.0", "invertedpendulum", "2 Tasks") == (847, 135)
+    assert ref("sweep_hopper", "hopper", "3 Tasks", omega=0.1) == (6542, 4469)
+    assert ref("sweep_inverteddoublependulum", "inverteddoublependulum", "Baseline") == (1194, 306)
+    counts = A.paper_reference().groupby("table").size()
+    assert counts.to_dict() == {t: 24 if "omega" in t else 19 for t in A.PAPER_TABLES}
+    with pytest.raises(ValueError, match="table"):
+        A.paper_reference("table1")
+
+
+def test_paper_reference_is_self_consistent():
+    """The sweep rows for omega 0.2 and 0.0 repeat the main tables; baselines agree everywhere."""
+    ref = A.paper_reference()
+    for table in ("sweep_halfcheetah", "sweep_hopper", "sweep_inverteddoublependulum"):
+        target = table.removeprefix("sweep_")
+        sweep = ref[ref["table"] == table]
+        for omega in ("0.2", "0.0"):
+            main = ref[(ref["table"] == f"overall_omega{omega}") & (ref["target"] == target)]
+            rows = sweep[np.isclose(sweep["omega"].fillna(-1), float(omega)) | sweep["omega"].isna()]
+            pair = rows.merge(main, on=["column"])
+            assert len(pair) == 4 and (pair["mean_x"] == pair["mean_y"]).all() and (pair["std_x"] == pair["std_y"]).all()
+
+
+def test_format_table_of_paper_reference():
+    table = A.format_table(A.paper_reference("overall_omega0.2"))
+    assert list(table.index) == list(A.PAPER_TARGETS)
+    assert table.loc["hopper", "3 Tasks"] == "5538 ± 4720"
+    sweep = A.format_table(A.paper_reference("sweep_halfcheetah"), rows="omega")
+    assert list(sweep.index) == ["0.0", "0.1", "0.2", "0.3", "0.4", "0.5", "Baseline"]
+    assert sweep.loc["0.4", "4 Tasks"] == "2162 ± 789"
+
+
+def test_comparison_table(evals):
+    comp = A.comparison_table(A.paper_table_numeric(evals, omega=0.2), "overall_omega0.2")
+    row = cell(comp, target="hopper", column="2 Tasks")
+    assert (row["ours_mean"], row["ours_std"], row["paper_mean"], row["paper_std"]) == (118, 10, 1911, 712)
+    assert "budgets differ" in row["note"] and "source tasks" not in row["note"]
+    idp = comp[comp["target"] == "inverteddoublependulum"]
+    assert len(idp) == 4 and idp["note"].str.contains("not comparable").all()
+    assert "no runs" in cell(comp, target="ant", column="Baseline")["note"]
+    assert list(comp["target"].drop_duplicates()) == list(A.PAPER_TARGETS)
+    with pytest.raises(ValueError, match="metric"):
+        A.comparison_table(A.paper_table_numeric(evals, omega=0.2), "final_omega0.2")
+    with pytest.raises(ValueError, match="omega"):
+        A.comparison_table(A.paper_table_numeric(evals, omega=0.0), "overall_omega0.2")
+    sweep = A.comparison_table(A.omega_table_numeric(evals, "hopper"), "sweep_hopper")
+    assert cell(sweep, column="2 Tasks", omega=0.0)["ours_mean"] == 68
+    assert len(sweep) == 19
+
+
+# ---------------------------------------------------------------- curves and intervals
+
+
+def test_learning_curves(evals):
+    curves = A.learning_curves(evals)
+    base = curves[(curves["group"] == "baseline") & (curves["target"] == "hopper")]
+    last = base[base["step"] == 50_000].iloc[0]
+    assert (last["mean"], last["std"], last["n_seeds"]) == (50, 10, 3)
+    assert "transfer ω=0.2 (2 tasks)" in set(curves["group"]) and "transfer ω=0.0 (2 tasks)" in set(curves["group"])
+    assert base["step"].tolist() == STEPS
+
+
+def test_plot_learning_curves_one_axes_per_target(evals):
+    fig = A.plot_learning_curves(evals)
+    try:
+        assert isinstance(fig, matplotlib.figure.Figure)
+        assert [ax.get_title() for ax in fig.axes] == ["HalfCheetah", "Hopper"]
+        labels = {text.get_text() for text in fig.axes[1].get_legend().get_texts()}
+        assert labels == {"baseline", "transfer ω=0.2 (2 tasks)", "transfer ω=0.0 (2 tasks)"}
+    finally:
+        plt.close(fig)
+    fig = A.plot_learning_curves(evals, targets=["hopper"], omegas=[0.2])
+    try:
+        assert len(fig.axes) == 1
+        assert len(fig.axes[0].get_lines()) == 2
+    finally:
+        plt.close(fig)
+    with pytest.raises(ValueError, match="targets"):
+        A.plot_learning_curves(evals, targets=["ant"])
+
+
+def test_bootstrap_ci_and_iqm():
+    values = [1.0, 2.0, 3.0, 10.0]
+    low, high = A.bootstrap_ci(values, n_boot=2000, seed=3)
+    assert (low, high) == A.bootstrap_ci(values, n_boot=2000, seed=3)
+    assert low <= np.mean(values) <= high and low >= 1 and high <= 10
+    assert A.bootstrap_ci([5.0], n_boot=100) == (5.0, 5.0)
+    assert A.iqm([1, 2, 3, 4, 100, 0, 2, 3]) == pytest.approx(np.mean([2, 2, 3, 3]))
+    lo_iqm, hi_iqm = A.bootstrap_ci(values, n_boot=500, statistic=A.iqm)
+    assert lo_iqm <= hi_iqm
+    with pytest.raises(ValueError, match="ci"):
+        A.bootstrap_ci(values, ci=1.5)
+    with pytest.raises(ValueError, match="values"):
+        A.bootstrap_ci([])
+
+
+def test_transfer_metrics_table(evals):
+    table = A.transfer_metrics_table(evals[evals["target"] == "hopper"], window=WINDOW, threshold=110, n_boot=500)
+    assert list(table["label"]) == ["transfer ω=0.0 (2 tasks)", "transfer ω=0.2 (2 tasks)", "baseline"]
+    t = table[table["label"] == "transfer ω=0.2 (2 tasks)"].iloc[0]
+    assert (t["jumpstart"], t["auc"], t["final"], t["n_seeds"]) == (100, 115, 130, 3)
+    assert t["time_to_threshold"] == pytest.approx((50_000 + 10_000 + 10_000) / 3)
+    for metric in ("jumpstart", "auc", "final"):
+        assert t[f"{metric}_low"] <= t[metric] <= t[f"{metric}_high"]
+    assert math.isnan(table[table["label"] == "baseline"]["time_to_threshold"].item())
+    again = A.transfer_metrics_table(evals[evals["target"] == "hopper"], window=WINDOW, threshold=110, n_boot=500)
+    pd.testing.assert_frame_equal(table, again)
+
+
+def test_analysis_does_not_import_torch():
+    import ast
+    import inspect
+
+    nodes = list(ast.walk(ast.parse(inspect.getsource(A))))
+    imported = {alias.name.split(".")[0] for n in nodes if isinstance(n, ast.Import) for alias in n.names}
+    imported |= {n.module.split(".")[0] for n in nodes if isinstance(n, ast.ImportFrom) and n.module}
+    assert "numpy" in imported and "torch" not in imported

@@ -1,0 +1,64 @@
+import numpy as np
+
+from ftlkit.collect import Episode
+from ftlkit.replay import Replay, load_episode
+
+
+def make_episode(T, task="hopper", start=0):
+    obs = np.arange(start, start + T + 1, dtype=np.float32)[:, None].repeat(2, 1)  # obs[t] = start + t
+    action = np.zeros((T + 1, 3), np.float32)
+    action[1:] = 1.0
+    reward = np.linspace(0, 1, T + 1).astype(np.float32)
+    reward[0] = 0.0
+    return Episode(task=task, obs=obs, action=action, reward=reward, env_steps=2 * T)
+
+
+def test_episode_roundtrip_and_float32_rewards(tmp_path):
+    replay = Replay(tmp_path)
+    ep = make_episode(5)
+    ep.reward[1] = 1.0 + 1e-6  # float16 would lose this
+    name = replay.add(ep)
+    back = load_episode(tmp_path / name)
+    assert back.reward.dtype == np.float32 and back.reward[1] == np.float32(1.0 + 1e-6)
+    np.testing.assert_array_equal(back.obs, ep.obs)
+    assert back.task == "hopper" and back.env_steps == 10
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_sampling_reaches_the_last_window(tmp_path):
+    replay = Replay(tmp_path)
+    replay.add(make_episode(19))  # 20 steps, windows of 8 -> 13 windows, starts 0..12
+    rng = np.random.default_rng(0)
+    starts = set()
+    for _ in range(50):
+        batch = replay.sample(8, 8, rng)
+        assert batch["mask"].all()
+        starts.update(batch["obs"][:, 0, 0].astype(int).tolist())
+    assert starts == set(range(13))  # the last window (ending at the final step) is drawn
+
+
+def test_short_episodes_are_kept_and_padded(tmp_path):
+    replay = Replay(tmp_path)
+    replay.add(make_episode(3, start=1000))  # 4 steps, shorter than the window
+    batch = replay.sample(4, 8, np.random.default_rng(0))
+    np.testing.assert_array_equal(batch["mask"][0], [1, 1, 1, 1, 0, 0, 0, 0])
+    np.testing.assert_array_equal(batch["obs"][0, :4, 0], [1000, 1001, 1002, 1003])
+    assert (batch["obs"][0, 4:] == 0).all() and (batch["reward"][0, 4:] == 0).all()
+
+
+def test_windows_are_uniform_over_episodes_by_window_count(tmp_path):
+    replay = Replay(tmp_path)
+    replay.add(make_episode(3, start=0))          # 1 window
+    replay.add(make_episode(10, start=1000))      # 11 - 8 + 1 = 4 windows
+    batch = replay.sample(5000, 8, np.random.default_rng(1))
+    share_short = (batch["obs"][:, 0, 0] < 1000).mean()
+    assert abs(share_short - 1 / 5) < 0.03
+
+
+def test_restore_drops_files_after_checkpoint(tmp_path):
+    replay = Replay(tmp_path)
+    names = [replay.add(make_episode(4)) for _ in range(3)]
+    (tmp_path / "junk.tmp").write_bytes(b"partial")
+    again = Replay(tmp_path)
+    again.restore(names[:2])
+    assert len(again) == 2 and sorted(p.name for p in tmp_path.iterdir()) == names[:2]

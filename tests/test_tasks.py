@@ -1,0 +1,163 @@
+"""Tests of ftlkit.tasks: observations, padding, action repeat, time limit, seeding, swing-up."""
+
+import numpy as np
+import pytest
+
+from ftlkit.tasks import (TASK_NAMES, action_dim, check_tasks, make_task, state_dim,
+                          swingup_reward)
+
+
+def actions(size: int, n: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-1, 1, (n, size)).astype(np.float32)
+
+
+def rollout(task, seed: int, acts: np.ndarray):
+    """Frames and rewards of one episode under fixed actions (stops when done)."""
+    frames, rewards = [task.reset(seed)], []
+    for a in acts:
+        obs, reward, done, _ = task.step(a)
+        frames.append(obs)
+        rewards.append(reward)
+        if done:
+            break
+    return np.stack(frames), np.array(rewards)
+
+
+def test_task_names():
+    assert TASK_NAMES == ("halfcheetah", "hopper", "walker2d", "ant", "invertedpendulum",
+                          "inverteddoublependulum")
+
+
+@pytest.mark.parametrize("name", TASK_NAMES)
+def test_pixels_sizes_and_tables_match_env(name):
+    task = make_task(name, pad_action_to=8)
+    obs = task.reset(0)
+    assert obs.shape == (64, 64, 3) and obs.dtype == np.uint8
+    assert task.obs_shape == (64, 64, 3)
+    assert task.action_size == 8
+    assert task.env.action_space.shape == (action_dim(name),)
+    assert task.env.observation_space.shape == (state_dim(name),)
+    assert obs.std() > 0  # not a blank image
+    obs, reward, done, info = task.step(np.zeros(8, np.float32))
+    assert obs.shape == (64, 64, 3) and isinstance(reward, float) and not done
+    assert np.array_equal(obs, task.render_frame())
+    task.close()
+    assert make_task(name).action_size == action_dim(name)
+
+
+def test_unknown_and_invalid_arguments():
+    with pytest.raises(ValueError, match="tasks: unknown task 'foo'; allowed: halfcheetah"):
+        check_tasks(["hopper", "foo"])
+    with pytest.raises(ValueError, match="tasks: empty"):
+        check_tasks([])
+    with pytest.raises(ValueError, match="tasks: duplicate task"):
+        check_tasks(["hopper", "ant", "hopper"])
+    check_tasks(["hopper", "ant"])
+    with pytest.raises(ValueError, match="task: unknown task 'foo'"):
+        make_task("foo")
+    with pytest.raises(ValueError, match="task: unknown task"):
+        action_dim("foo")
+    with pytest.raises(ValueError, match="pad_action_to"):
+        make_task("ant", pad_action_to=6)
+    with pytest.raises(ValueError, match="pad_state_to"):
+        make_task("ant", obs="state", pad_state_to=10)
+    with pytest.raises(ValueError, match="obs: unknown kind 'rgb'; allowed: pixels, state"):
+        make_task("ant", obs="rgb")
+    with pytest.raises(ValueError, match="action_repeat"):
+        make_task("ant", action_repeat=0)
+
+
+@pytest.mark.parametrize("name", ["halfcheetah", "hopper", "inverteddoublependulum"])
+def test_same_seed_same_episode(name):
+    acts = actions(action_dim(name), 15)
+    task = make_task(name)
+    frames, rewards = rollout(task, 3, acts)
+    other_frames, _ = rollout(task, 4, acts)
+    again_frames, again_rewards = rollout(task, 3, acts)
+    fresh_frames, fresh_rewards = rollout(make_task(name), 3, acts)
+    assert np.array_equal(frames, again_frames) and np.array_equal(rewards, again_rewards)
+    assert np.array_equal(frames, fresh_frames) and np.array_equal(rewards, fresh_rewards)
+    n = min(len(frames), len(other_frames))
+    assert not np.array_equal(frames[:n], other_frames[:n])
+
+
+def test_padding_drops_extra_elements():
+    acts = actions(8, 10)
+    results = []
+    for extra in (1.0, -1.0):
+        padded = acts.copy()
+        padded[:, 3:] = extra
+        results.append(rollout(make_task("hopper", pad_action_to=8), 0, padded))
+    assert np.array_equal(results[0][0], results[1][0])
+    assert np.array_equal(results[0][1], results[1][1])
+    task = make_task("hopper", pad_action_to=8)
+    task.reset(0)
+    with pytest.raises(ValueError, match=r"action must have shape \(8,\)"):
+        task.step(np.zeros(3))
+
+
+def test_action_repeat_counts_env_steps():
+    acts = actions(3, 12)
+    twice = make_task("hopper", action_repeat=2)
+    once = make_task("hopper", action_repeat=1)
+    twice.reset(5)
+    once.reset(5)
+    for a in acts:
+        obs2, r2, done2, info2 = twice.step(a)
+        r1, n1 = 0.0, 0
+        for _ in range(2):
+            obs1, r, done1, info1 = once.step(a)
+            r1, n1 = r1 + r, n1 + 1
+            if done1:
+                break
+        assert info2["env_steps"] == n1 and r2 == pytest.approx(r1, abs=1e-12)
+        assert np.array_equal(obs1, obs2) and done1 == done2
+        if done2:
+            break
+    assert done2 and info2["terminated"]  # a random hopper falls within 24 env steps
+
+
+def test_time_limit_counts_env_steps():
+    task = make_task("halfcheetah", action_repeat=3, time_limit=20)
+    task.reset(0)
+    steps = []
+    for a in actions(6, 10):
+        _, _, done, info = task.step(a)
+        steps.append(info["env_steps"])
+        if done:
+            break
+    assert steps == [3, 3, 3, 3, 3, 3, 2] and not info["terminated"]
+    with pytest.raises(RuntimeError, match="episode is over"):
+        task.step(np.zeros(6, np.float32))
+    task.reset(0)  # a new episode restarts the count
+    assert task.step(np.zeros(6, np.float32))[3]["env_steps"] == 3
+
+
+def test_state_obs_padded_with_zeros():
+    task = make_task("hopper", obs="state", pad_state_to=32)
+    obs = task.reset(0)
+    assert task.obs_shape == (32,) and obs.shape == (32,) and obs.dtype == np.float32
+    assert np.all(obs[15:] == 0) and np.any(obs[:15] != 0)
+    obs, _, _, _ = task.step(np.zeros(3, np.float32))
+    assert obs.shape == (32,) and np.all(obs[15:] == 0)
+    assert make_task("ant", obs="state").reset(0).shape == (28,)
+
+
+def test_swingup_reward_formula():
+    assert swingup_reward(0.0, 0.0, 0.0) == pytest.approx(1.0)  # upright, centred
+    assert swingup_reward(0.0, np.pi, 0.0) == pytest.approx(0.0)  # hanging
+    assert swingup_reward(1.0, 0.0, 0.0) == pytest.approx(0.5)  # upright at the rail end
+    assert swingup_reward(0.0, np.pi / 2, 0.0) == pytest.approx(0.5)  # horizontal
+
+
+def test_double_pendulum_swingup_starts_hanging_and_never_terminates():
+    task = make_task("inverteddoublependulum")
+    task.reset(0)
+    robot = task.env.robot
+    cart_z = robot.parts["cart"].current_position()[2]
+    assert robot.parts["pole2"].current_position()[2] < cart_z - 0.8  # hanging below the cart
+    _, reward, _, _ = task.step(np.zeros(1, np.float32))
+    assert 0.0 <= reward < 0.05  # two env steps, each near 0
+    for a in actions(1, 60):
+        _, reward, done, info = task.step(a)
+        assert 0.0 <= reward <= 2.0 and not done and not info["terminated"]

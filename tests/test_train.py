@@ -1,0 +1,100 @@
+import csv
+
+import pandas as pd
+import pytest
+import torch
+import yaml
+
+import ftlkit.train as train_mod
+from ftlkit.experiment import train_run
+from ftlkit.runs import RunDir
+
+from conftest import FAST
+
+STEPS = {**FAST, "steps": 500}
+
+
+def read_eval(path):
+    return pd.read_csv(path / "eval.csv")
+
+
+def test_smoke_run_writes_the_run_folder(smoke_source):
+    run = RunDir(smoke_source)
+    params = yaml.safe_load(run.params_file.read_text())
+    assert params["tasks"] == ["hopper", "invertedpendulum"] and params["kind"] == "source"
+    ev = read_eval(smoke_source)
+    assert list(ev.columns) == ["step", "task", "episode", "return", "length"]
+    assert set(ev.task) == {"hopper", "invertedpendulum"} and ev.step.is_monotonic_increasing
+    assert ev.step.max() >= 400
+    tr = pd.read_csv(run.train_file)
+    assert {"step", "model_loss", "kl", "actor_loss", "value_loss", "model_grad_norm"} <= set(tr.columns)
+    ckpt = torch.load(run.checkpoint_file, weights_only=True)
+    assert {"agent", "optimizers", "counters", "rng", "episodes"} <= set(ckpt)
+    assert "rssm.action_in.weight" in ckpt["agent"]
+    assert ckpt["counters"]["step"] >= 400
+    files = sorted(p.name for p in run.episodes_dir.iterdir())
+    assert files == sorted(ckpt["episodes"]) and all(f.endswith(".npz") for f in files)
+    assert run.complete
+
+
+def test_same_seed_same_run_and_resume_continues(tmp_path, monkeypatch):
+    full = tmp_path / "full"
+    train_run(full, "smoke", ["hopper"], seed=3, overrides=STEPS, progress=False)
+
+    # Interrupt a second run of the same config after its first evaluation, then rerun it.
+    part = tmp_path / "part"
+    real_evaluate = train_mod.evaluate
+    calls = {"n": 0}
+
+    def interrupted(*args, **kwargs):
+        out = real_evaluate(*args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] == 2:  # killed after the second eval's rows were written, before its checkpoint
+            raise KeyboardInterrupt
+        return out
+
+    monkeypatch.setattr(train_mod, "evaluate", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train_run(part, "smoke", ["hopper"], seed=3, overrides=STEPS, progress=False)
+    monkeypatch.setattr(train_mod, "evaluate", real_evaluate)
+    first_episode = sorted((part / "episodes").iterdir())[0]
+    mtime = first_episode.stat().st_mtime_ns
+    train_run(part, "smoke", ["hopper"], seed=3, overrides=STEPS, progress=False)
+
+    assert first_episode.stat().st_mtime_ns == mtime  # prefill did not run again
+    pd.testing.assert_frame_equal(read_eval(part), read_eval(full))  # same curve as never interrupted
+    assert not read_eval(part).duplicated(["step", "task", "episode"]).any()
+    assert pd.read_csv(part / "train.csv").step.is_unique
+
+
+def test_complete_run_does_nothing_and_other_config_is_refused(smoke_source, capsys):
+    before = (smoke_source / "eval.csv").read_bytes()
+    train_run(smoke_source, "smoke", ["hopper", "invertedpendulum"], seed=0, overrides={**FAST, "steps": 400},
+              progress=False)
+    assert "nothing to do" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="batch_size"):
+        train_run(smoke_source, "smoke", ["hopper", "invertedpendulum"], seed=0,
+                  overrides={**FAST, "steps": 400, "batch_size": 7}, progress=False)
+    assert (smoke_source / "eval.csv").read_bytes() == before
+
+
+def test_multitask_prefill_one_episode_per_task_and_padding(smoke_source):
+    ckpt = torch.load(smoke_source / "checkpoint.pt", weights_only=True)
+    first_two = sorted(ckpt["episodes"])[:2]
+    assert ["hopper" in first_two[0], "invertedpendulum" in first_two[1]] == [True, True]
+    assert ckpt["agent"]["rssm.action_in.weight"].shape[1] == 3  # padded to hopper's 3 dims
+
+
+def test_cli_train_parallel(tmp_path):
+    import subprocess
+    import sys
+    out = tmp_path / "cli"
+    proc = subprocess.run([sys.executable, "-m", "ftlkit", "train", "--params", "smoke", "--tasks", "hopper,ant",
+                           "--seed", "1", "--out", str(out), "--set", "steps=200", "--no-progress"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rows = list(csv.DictReader(open(out / "eval.csv")))
+    assert {r["task"] for r in rows} == {"hopper", "ant"}
+    bad = subprocess.run([sys.executable, "-m", "ftlkit", "train", "--tasks", "hoppr", "--out", str(tmp_path / "x")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "tasks" in bad.stderr and not (tmp_path / "x").exists()

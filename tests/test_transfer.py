@@ -1,0 +1,166 @@
+import pandas as pd
+import pytest
+import torch
+import yaml
+
+from ftlkit.agent import Dreamer
+from ftlkit.config import make_config
+from ftlkit.experiment import transfer_run
+from ftlkit.transfer import PLANS, Rule, apply_plan, match_rules, transfer_into
+
+from conftest import FAST
+
+SMALL = {"threads": 1}
+
+
+def small_agent(seed, action_size, **overrides):
+    torch.manual_seed(seed)
+    cfg = make_config("smoke", {**SMALL, "tasks": ["hopper"], **overrides})
+    return Dreamer(cfg, (64, 64, 3), action_size)
+
+
+def target_cfg(omega=0.3, plan="paper", **extra):
+    return make_config("smoke", {**SMALL, "tasks": ["walker2d"], "source": "/s", "plan": plan, "omega": omega, **extra})
+
+
+EXPECTED_PAPER = {  # STUDY.md section 4, by module part
+    "encoder": "full", "decoder": "full", "rssm.action_in": "init", "rssm": "full",
+    "reward.hidden": "full", "reward.out": "fractional", "value.hidden": "full", "value.out": "fractional",
+    "actor.hidden": "full", "actor.out": "init",
+}
+
+
+def expected_treatment(name):
+    for prefix in sorted(EXPECTED_PAPER, key=len, reverse=True):
+        if name.startswith(prefix + "."):
+            return EXPECTED_PAPER[prefix]
+    raise AssertionError(name)
+
+
+def test_paper_plan_tensor_by_tensor_with_other_action_size():
+    source = small_agent(1, action_size=6)
+    target = small_agent(2, action_size=3)
+    w_s, w_t = source.state_dict(), {k: v.clone() for k, v in target.state_dict().items()}
+    rows = transfer_into(target, target_cfg(0.3), w_s)
+    after = target.state_dict()
+    assert len(rows) == len(after)
+    for row in rows:
+        name = row["name"]
+        assert row["treatment"] == expected_treatment(name), name
+        if row["treatment"] == "full":
+            assert torch.equal(after[name], w_s[name]), name
+        elif row["treatment"] == "fractional":
+            assert torch.equal(after[name], w_t[name] + 0.3 * w_s[name]) and row["omega"] == 0.3, name
+        else:
+            assert torch.equal(after[name], w_t[name]), name
+    fractional = {r["name"] for r in rows if r["treatment"] == "fractional"}
+    assert fractional == {"reward.out.weight", "reward.out.bias", "value.out.weight", "value.out.bias"}
+
+
+def test_omega_zero_keeps_target_init():
+    source, target = small_agent(1, 3), small_agent(2, 3)
+    w_t = {k: v.clone() for k, v in target.state_dict().items()}
+    transfer_into(target, target_cfg(0.0), source.state_dict())
+    for name in ("reward.out.weight", "value.out.bias"):
+        assert torch.equal(target.state_dict()[name], w_t[name])
+
+
+def test_dynamics_full_and_scratch_plans():
+    source, target = small_agent(1, 6), small_agent(2, 3)
+    w_s, w_t = source.state_dict(), {k: v.clone() for k, v in target.state_dict().items()}
+    transfer_into(target, target_cfg(0.2, "dynamics", omega_dynamics=0.5), w_s)
+    sd = target.state_dict()
+    assert torch.equal(sd["rssm.gru.weight_hh"], w_t["rssm.gru.weight_hh"] + 0.5 * w_s["rssm.gru.weight_hh"])
+    assert torch.equal(sd["rssm.action_in.weight"], w_t["rssm.action_in.weight"])
+
+    target = small_agent(2, 3)
+    rows = transfer_into(target, target_cfg(None, "full"), w_s)
+    by_name = {r["name"]: r["treatment"] for r in rows}
+    assert by_name["actor.out.weight"] == "init" and by_name["rssm.action_in.weight"] == "init"  # shapes differ
+    assert by_name["reward.out.weight"] == "full"
+    assert torch.equal(target.state_dict()["value.out.weight"], w_s["value.out.weight"])
+
+    same = small_agent(3, 6)
+    rows = transfer_into(same, target_cfg(None, "full"), w_s)
+    assert all(r["treatment"] == "full" for r in rows)
+
+    target = small_agent(2, 3)
+    transfer_into(target, target_cfg(None, "scratch"), w_s)
+    assert all(torch.equal(v, w_t[k]) for k, v in target.state_dict().items())
+
+
+def test_mismatched_sizes_list_each_tensor():
+    source = small_agent(1, 3, deter_size=24)
+    target = small_agent(2, 3)
+    with pytest.raises(ValueError, match=r"rssm.gru.weight_hh: source \(72, 24\), target \(48, 16\)"):
+        transfer_into(target, target_cfg(), source.state_dict())
+
+
+def test_unmatched_and_double_matches_raise():
+    names = list(small_agent(1, 3).state_dict())
+    with pytest.raises(ValueError, match="unmatched: .*actor.out.weight"):
+        match_rules(names, [r for r in PLANS["paper"] if r.pattern != "actor.out.*"])
+    with pytest.raises(ValueError, match="matched twice: .*encoder"):
+        match_rules(names, PLANS["paper"] + [Rule("encoder.convs.*", "init")])
+    with pytest.raises(ValueError, match="missing tensors"):
+        apply_plan(small_agent(1, 3).state_dict(), {}, PLANS["paper"], {"omega": 0.2})
+
+
+def test_target_optimiser_starts_empty():
+    target = small_agent(2, 3)
+    transfer_into(target, target_cfg(), small_agent(1, 3).state_dict())
+    assert all(not opt.state for opt in (target.model_opt, target.actor_opt, target.value_opt))
+
+
+def test_smoke_transfer_writes_audit_and_resumes_own_checkpoint(smoke_source, tmp_path):
+    out = tmp_path / "target"
+    transfer_run(out, smoke_source, "walker2d", omega=0.2, profile="smoke", seed=0,
+                 overrides={**FAST, "steps": 300}, progress=False)
+    params = yaml.safe_load((out / "params.yaml").read_text())
+    assert params["kind"] == "transfer" and params["plan"] == "paper" and params["omega"] == 0.2
+    assert params["source_tasks"] == ["hopper", "invertedpendulum"] and params["tasks"] == ["walker2d"]
+    audit = pd.read_csv(out / "transfer.csv")
+    assert list(audit.columns) == ["name", "shape", "treatment", "omega"]
+    init = torch.load(out / "init.pt", weights_only=True)
+    transferred = torch.load(out / "transferred.pt", weights_only=True)
+    source = torch.load(smoke_source / "checkpoint.pt", weights_only=True)
+    assert torch.equal(transferred["reward.out.weight"], init["reward.out.weight"] + 0.2 * source["agent"]["reward.out.weight"])
+    assert torch.equal(transferred["encoder.convs.0.weight"], source["agent"]["encoder.convs.0.weight"])
+    assert set(audit.name) == set(init)
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert ckpt["counters"]["step"] < source["counters"]["step"] or ckpt["counters"]["updates"] < source["counters"]["updates"]
+    assert not any(n in source["episodes"] for n in ckpt["episodes"] if "walker2d" not in n)
+    # Rerunning the complete run changes nothing (the transfer is never reapplied).
+    stamp = (out / "transferred.pt").stat().st_mtime_ns
+    transfer_run(out, smoke_source, "walker2d", omega=0.2, profile="smoke", seed=0,
+                 overrides={**FAST, "steps": 300}, progress=False)
+    assert (out / "transferred.pt").stat().st_mtime_ns == stamp
+
+
+@pytest.mark.parametrize("kwargs, key", [
+    ({"omega": 1.5}, "omega"),
+    ({"omega": -0.1}, "omega"),
+    ({"target": "pong"}, "tasks"),
+    ({"plan": "half"}, "plan"),
+])
+def test_bad_transfer_input(smoke_source, tmp_path, kwargs, key):
+    args = {"target": "walker2d", "omega": 0.2, "plan": "paper", **kwargs}
+    with pytest.raises(ValueError, match=key):
+        transfer_run(tmp_path / "t", smoke_source, args["target"], omega=args["omega"], plan=args["plan"],
+                     profile="smoke", overrides=FAST, progress=False)
+    assert not (tmp_path / "t").exists()
+
+
+def test_missing_unfinished_or_incompatible_source(smoke_source, tmp_path):
+    with pytest.raises(ValueError, match="source"):
+        transfer_run(tmp_path / "t", tmp_path / "nowhere", "walker2d", profile="smoke", progress=False)
+    with pytest.raises(ValueError, match="source: the source's model sizes differ.*deter_size"):
+        transfer_run(tmp_path / "t", smoke_source, "walker2d", profile="smoke",
+                     overrides={**FAST, "deter_size": 32}, progress=False)
+    unfinished = tmp_path / "unfinished"
+    unfinished.mkdir()
+    for name in ("params.yaml", "checkpoint.pt"):
+        (unfinished / name).write_bytes((smoke_source / name).read_bytes())
+    with pytest.raises(ValueError, match="has not finished"):
+        transfer_run(tmp_path / "t", unfinished, "walker2d", profile="smoke", overrides=FAST, progress=False)
+    assert not (tmp_path / "t").exists()
