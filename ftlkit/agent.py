@@ -161,10 +161,11 @@ class Dreamer(nn.Module):
         val_loss = losses.value_loss(value_pred, returns, weights)
         value_norm = self._step(self.value_opt, val_loss, self.value.parameters())
 
-        return {"model_loss": model_loss.detach(), "image_ll": image_ll.detach(), "reward_ll": reward_ll.detach(),
-                "kl": kl_value.detach(), "actor_loss": act_loss.detach(), "value_loss": val_loss.detach(),
-                "model_grad_norm": model_norm, "actor_grad_norm": actor_norm, "value_grad_norm": value_norm,
-                "imagined_return": returns.mean().detach()}
+        # Components before totals: a non-finite value is reported by the first term that shows it.
+        return {"image_ll": image_ll.detach(), "reward_ll": reward_ll.detach(), "kl": kl_value.detach(),
+                "model_loss": model_loss.detach(), "model_grad_norm": model_norm,
+                "imagined_return": returns.mean().detach(), "actor_loss": act_loss.detach(),
+                "actor_grad_norm": actor_norm, "value_loss": val_loss.detach(), "value_grad_norm": value_norm}
 
     def _step(self, opt: torch.optim.Optimizer, loss: Tensor, params) -> Tensor:
         """Backward, clip the gradient norm to grad_clip, Adam step. Returns the norm before clipping."""

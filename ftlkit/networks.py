@@ -104,7 +104,9 @@ class Actor(MLP):
         mean, std = self(feat).float().chunk(2, dim=-1)             # [..., A] each
         mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
         std = F.softplus(std + self.raw_init_std) + self.min_std
-        return Independent(TransformedDistribution(Normal(mean, std), TanhTransform(cache_size=1)), 1)
+        base = Normal(mean, std, validate_args=False)  # no checks: a NaN must reach the finiteness check in update
+        return Independent(TransformedDistribution(base, TanhTransform(cache_size=1), validate_args=False), 1,
+                           validate_args=False)
 
     def mode(self, feat: Tensor) -> Tensor:
         """The deterministic action for evaluation: tanh of the Normal's mean."""

@@ -35,7 +35,7 @@ class State:
         return self.map(Tensor.detach)
 
     def dist(self) -> Independent:
-        return Independent(Normal(self.mean.float(), self.std.float()), 1)
+        return Independent(Normal(self.mean.float(), self.std.float(), validate_args=False), 1, validate_args=False)
 
     @staticmethod
     def stack(states: list["State"], dim: int) -> "State":
