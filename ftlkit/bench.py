@@ -1,0 +1,182 @@
+"""The benchmark: `python -m ftlkit.bench [--profile paper|cpu|smoke] [--json FILE]`.
+
+Measures, in one run on one device: environment throughput (serial and in worker processes),
+one full training update at the profile's sizes and precision (seconds, FLOPs counted from the
+model's operations, FLOP/s), the peak dense-matmul FLOP/s in float32 and bfloat16, the policy's
+cost per decision, peak memory, and the projected hours per 1e6 environment steps at the
+profile's schedule.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import time
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from ftlkit.collect import throughput
+from ftlkit.config import Config, make_config
+from ftlkit.train import agent_shapes, build_agent, task_specs
+
+BENCH_TASKS = ["hopper", "walker2d"]  # a two-task set: two worker processes on two cores
+
+
+def env_rates(cfg: Config, decisions: int) -> dict[str, float]:
+    """Agent decisions per second with rendering: each task alone serially, and the set in parallel."""
+    specs = task_specs(cfg)
+    rates = {f"decisions_per_s_{s.task}": throughput([s], decisions, parallel=False) for s in specs}
+    rates["decisions_per_s_serial"] = throughput(specs, decisions * len(specs), parallel=False)
+    rates["decisions_per_s_parallel"] = throughput(specs, decisions * len(specs), parallel=True)
+    return rates
+
+
+def random_batch(cfg: Config, agent) -> dict[str, np.ndarray]:
+    obs_shape, action_size = agent_shapes(cfg)
+    rng = np.random.default_rng(0)
+    B, T = cfg.batch_size, cfg.batch_length
+    obs = (rng.integers(0, 255, (B, T, *obs_shape), dtype=np.uint8) if cfg.obs == "pixels"
+           else rng.standard_normal((B, T, *obs_shape)).astype(np.float32))
+    return {"obs": obs, "action": rng.uniform(-1, 1, (B, T, action_size)).astype(np.float32),
+            "reward": rng.standard_normal((B, T)).astype(np.float32), "mask": np.ones((B, T), np.float32)}
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def update_timing(cfg: Config, repeats: int = 5, warmup: int = 2) -> dict[str, float]:
+    """Median seconds of one full update (after warm-up) and the FLOPs it performs."""
+    torch.manual_seed(0)
+    agent = build_agent(cfg)
+    arrays = random_batch(cfg, agent)
+    for _ in range(warmup):
+        agent.update(agent.to_batch(arrays))
+    times = []
+    for _ in range(repeats):
+        _sync(agent.device)
+        start = time.perf_counter()
+        agent.update(agent.to_batch(arrays))
+        _sync(agent.device)
+        times.append(time.perf_counter() - start)
+    counter = FlopCounterMode(display=False)
+    with counter:
+        agent.update(agent.to_batch(arrays))
+    flops = counter.get_total_flops()
+    policy_s = policy_timing(agent, len(cfg.tasks) * cfg.envs_per_task)
+    return {"update_s": statistics.median(times), "update_s_all": times, "flops_per_update": float(flops),
+            "policy_s_per_step": policy_s, "device": str(agent.device), "dtype": str(agent.dtype).replace("torch.", "")}
+
+
+def policy_timing(agent, n_envs: int, steps: int = 50) -> float:
+    """Seconds of one batched policy step (encode, filter, act) for n_envs environments."""
+    obs = np.zeros((n_envs, *agent.obs_shape), np.uint8 if agent.cfg.obs == "pixels" else np.float32)
+    policy = agent.policy(explore=True, seed=0)
+    policy.reset(n_envs)
+    active = np.ones(n_envs, bool)
+    for _ in range(5):
+        policy.act(obs, active)
+    start = time.perf_counter()
+    for _ in range(steps):
+        policy.act(obs, active)
+    return (time.perf_counter() - start) / steps
+
+
+def matmul_peak(dtype: torch.dtype, device: torch.device, n: int = 2048, repeats: int = 10) -> float:
+    """FLOP/s of a large dense matmul: the ceiling the update's FLOP/s is compared with."""
+    a = torch.randn(n, n, device=device, dtype=dtype)
+    b = torch.randn(n, n, device=device, dtype=dtype)
+    for _ in range(3):
+        a @ b
+    _sync(device)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    _sync(device)
+    return 2 * n ** 3 * repeats / (time.perf_counter() - start)
+
+
+def peak_memory_mb(device: torch.device) -> float:
+    if device.type == "cuda":
+        return torch.cuda.max_memory_allocated(device) / 2 ** 20
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
+
+
+def projected_hours(cfg: Config, update_s: float, decisions_per_s: float, policy_s: float,
+                    steps: int = 1_000_000) -> float:
+    """Hours for `steps` environment steps at the profile's schedule: updates, collection, evaluation."""
+    updates = steps / cfg.train_every * cfg.train_steps
+    n_envs = len(cfg.tasks) * cfg.envs_per_task
+    decisions = steps / cfg.action_repeat
+    eval_decisions = steps / cfg.eval_every * cfg.eval_episodes * len(cfg.tasks) * cfg.time_limit / cfg.action_repeat
+    collect_s = (decisions + eval_decisions) * (1 / decisions_per_s + policy_s / n_envs)
+    return (updates * update_s + collect_s) / 3600
+
+
+def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides: dict) -> dict:
+    cfg = make_config(profile, {"tasks": tasks, **overrides})
+    torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
+    result: dict = {"profile": profile, "tasks": tasks, "threads": torch.get_num_threads(),
+                    "cpu": platform.processor() or platform.machine(), "torch": torch.__version__}
+    result.update(env_rates(cfg, decisions))
+    result["parallel_speedup"] = result["decisions_per_s_parallel"] / result["decisions_per_s_serial"]
+    timing = update_timing(cfg, repeats)
+    device = torch.device(timing.pop("device"))
+    result["device"] = torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu ({result['cpu']})"
+    result["precision"] = timing.pop("dtype")
+    result.update(timing)
+    result["achieved_flops"] = result["flops_per_update"] / result["update_s"]
+    result["peak_flops_fp32"] = matmul_peak(torch.float32, device)
+    result["peak_flops_bf16"] = matmul_peak(torch.bfloat16, device)
+    peak = result["peak_flops_bf16"] if result["precision"] in ("bfloat16", "float16") else result["peak_flops_fp32"]
+    result["utilization"] = result["achieved_flops"] / peak
+    result["peak_memory_mb"] = peak_memory_mb(device)
+    result["hours_per_1e6_steps"] = projected_hours(cfg, result["update_s"], result["decisions_per_s_parallel"],
+                                                    result["policy_s_per_step"])
+    return result
+
+
+def report(result: dict) -> str:
+    g = 1e9
+    lines = [
+        f"device {result['device']}, precision {result['precision']}, threads {result['threads']}, "
+        f"profile {result['profile']}, tasks {'+'.join(result['tasks'])}",
+        *[f"  env {k.removeprefix('decisions_per_s_')}: {v:.0f} decisions/s" for k, v in result.items()
+          if k.startswith("decisions_per_s_") and k not in ("decisions_per_s_serial", "decisions_per_s_parallel")],
+        f"  collection: serial {result['decisions_per_s_serial']:.0f}, parallel {result['decisions_per_s_parallel']:.0f}"
+        f" decisions/s ({result['parallel_speedup']:.2f}x)",
+        f"  update: {result['update_s']:.3f} s (median of {len(result['update_s_all'])}), "
+        f"{result['flops_per_update'] / g:.1f} GFLOP, {result['achieved_flops'] / g:.1f} GFLOP/s",
+        f"  matmul peak: fp32 {result['peak_flops_fp32'] / g:.0f}, bf16 {result['peak_flops_bf16'] / g:.0f} GFLOP/s; "
+        f"utilization {100 * result['utilization']:.1f}% of the {result['precision']} peak",
+        f"  policy step: {1000 * result['policy_s_per_step']:.2f} ms; peak memory {result['peak_memory_mb']:.0f} MB",
+        f"  projected: {result['hours_per_1e6_steps']:.2f} hours per 1e6 environment steps",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    from ftlkit.config import parse_set
+    parser = argparse.ArgumentParser(prog="python -m ftlkit.bench", description=__doc__)
+    parser.add_argument("--profile", default="paper", help="paper | cpu | smoke or a YAML path")
+    parser.add_argument("--tasks", default=",".join(BENCH_TASKS), help="the task set to collect from")
+    parser.add_argument("--decisions", type=int, default=2000, help="decisions per env-throughput measurement")
+    parser.add_argument("--repeats", type=int, default=5, help="timed updates (median reported)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    args = parser.parse_args(argv)
+    result = run(args.profile, args.tasks.split(","), args.decisions, args.repeats, parse_set(args.set))
+    print(report(result))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
