@@ -37,6 +37,19 @@ class ConvEncoder(nn.Module):
         return x.reshape(*batch, -1)                                 # [..., 32d]
 
 
+class PointDeconv(nn.ConvTranspose2d):
+    """A stride-2 transposed conv applied to a 1x1 input, computed as the one matmul it is.
+
+    Same parameters and output as nn.ConvTranspose2d (CPU backends run this case very slowly).
+    """
+
+    def forward(self, x: Tensor) -> Tensor:
+        n, k = x.shape[0], self.kernel_size[0]
+        y = x.reshape(n, -1) @ self.weight.reshape(self.in_channels, -1)       # [N, C_out * k * k]
+        y = y.reshape(n, self.out_channels, k, k) + self.bias[None, :, None, None].to(y.dtype)
+        return y.contiguous(memory_format=torch.channels_last)
+
+
 class ConvDecoder(nn.Module):
     """Dense to 1x1x32d, 4 transposed convs (kernels 5, 5, 6, 6; stride 2), ReLU but last."""
 
@@ -45,7 +58,7 @@ class ConvDecoder(nn.Module):
         d = depth
         self.dense = nn.Linear(feat_size, 32 * d)
         self.deconvs = nn.Sequential(
-            nn.ConvTranspose2d(32 * d, 4 * d, 5, 2), nn.ReLU(),  # [N, 4d, 5, 5]
+            PointDeconv(32 * d, 4 * d, 5, 2), nn.ReLU(),         # [N, 4d, 5, 5]
             nn.ConvTranspose2d(4 * d, 2 * d, 5, 2), nn.ReLU(),   # [N, 2d, 13, 13]
             nn.ConvTranspose2d(2 * d, d, 6, 2), nn.ReLU(),       # [N, d, 30, 30]
             nn.ConvTranspose2d(d, 3, 6, 2),                      # [N, 3, 64, 64]

@@ -1,0 +1,129 @@
+"""The optimised update keeps float32 numerics, and bf16 autocast tracks float32."""
+import copy
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+from torch.distributions import Normal, kl_divergence
+
+from ftlkit.agent import Dreamer
+from ftlkit.config import make_config
+from ftlkit.networks import PointDeconv
+
+
+def build(precision="float32", seed=0):
+    torch.manual_seed(seed)
+    cfg = make_config("smoke", {"tasks": ["hopper"], "threads": 1, "precision": precision,
+                                "batch_size": 3, "batch_length": 6, "horizon": 5})
+    return Dreamer(cfg, (64, 64, 3), 3)
+
+
+def arrays(agent, seed=0):
+    rng = np.random.default_rng(seed)
+    B, T = agent.cfg.batch_size, agent.cfg.batch_length
+    obs = rng.integers(80, 120, (B, T, 64, 64, 3), dtype=np.uint8)
+    obs[:, :, 10:30] = 220
+    mask = np.ones((B, T), np.float32)
+    mask[1, 4:] = 0.0
+    return {"obs": obs, "action": rng.uniform(-1, 1, (B, T, 3)).astype(np.float32),
+            "reward": rng.standard_normal((B, T)).astype(np.float32), "mask": mask}
+
+
+@pytest.fixture
+def no_noise(monkeypatch):
+    """Zero sampling noise, so that the two implementations see the same latent samples."""
+    monkeypatch.setattr(torch, "randn_like", torch.zeros_like)
+    monkeypatch.setattr(torch.distributions.normal, "_standard_normal",
+                        lambda shape, dtype, device: torch.zeros(shape, dtype=dtype, device=device))
+
+
+def decode_reference(agent, feat):
+    """The decoder with plain transposed convs (PointDeconv replaced by F.conv_transpose2d)."""
+    dec = agent.decoder
+    x = dec.dense(feat).reshape(-1, dec.dense.out_features, 1, 1)
+    for layer in dec.deconvs:
+        x = F.conv_transpose2d(x, layer.weight, layer.bias, stride=2) if isinstance(layer, PointDeconv) else layer(x)
+    return x.reshape(*feat.shape[:-1], 3, 64, 64)
+
+
+def reference_update(agent, batch):
+    """The straightforward Dreamer v1 update: obs_step per time step, distributions, full backward."""
+    cfg, m = agent.cfg, batch.mask
+    embed = agent.encoder(batch.obs)
+    state = agent.rssm.initial(batch.obs.shape[0])
+    posts, priors = [], []
+    for t in range(batch.obs.shape[1]):
+        post, prior = agent.rssm.obs_step(state, batch.action[:, t], embed[:, t])
+        posts.append(post)
+        priors.append(prior)
+        state = post
+    feat = torch.stack([p.feat for p in posts], 1)
+    target = batch.obs.permute(0, 1, 4, 2, 3).float() / 255.0 - 0.5
+    image_ll = (Normal(decode_reference(agent, feat), 1.0).log_prob(target).sum((-3, -2, -1)) * m).sum() / m.sum()
+    reward_ll = (Normal(agent.reward(feat).squeeze(-1), 1.0).log_prob(batch.reward) * m).sum() / m.sum()
+    kl = torch.stack([kl_divergence(Normal(p.mean, p.std), Normal(q.mean, q.std)).sum(-1)
+                      for p, q in zip(posts, priors)], 1)
+    kl_value = (kl * m).sum() / m.sum()
+    model_loss = cfg.kl_scale * torch.clamp(kl_value, min=cfg.free_nats) - image_ll - reward_ll
+    model_params = [p for mod in agent.model_modules for p in mod.parameters()]
+    agent.model_opt.zero_grad()
+    model_loss.backward()
+    torch.nn.utils.clip_grad_norm_(model_params, cfg.grad_clip)
+    agent.model_opt.step()
+
+    # Imagination starts from every real posterior state.
+    states = [post.detach() for post in posts]
+    start_state = type(posts[0])(*(torch.stack([getattr(s, f) for s in states], 1)[m.bool()]
+                                   for f in ("deter", "stoch", "mean", "std")))
+    imag, s = [], start_state
+    for _ in range(cfg.horizon):
+        s = agent.rssm.img_step(s, agent.actor.dist(s.feat.detach()).rsample())
+        imag.append(s)
+    feats = torch.stack([x.feat for x in imag], 0)
+    reward = agent.reward(feats).squeeze(-1)
+    value = agent.value(feats).squeeze(-1)
+    H = cfg.horizon - 1
+    returns, nxt = [None] * H, value[-1]
+    for t in reversed(range(H)):
+        nxt = reward[t] + cfg.discount * ((1 - cfg.return_lambda) * value[t + 1] + cfg.return_lambda * nxt)
+        returns[t] = nxt
+    returns = torch.stack(returns, 0)
+    weights = (cfg.discount ** torch.arange(H, dtype=torch.float32))[:, None]
+    actor_loss = -(weights * returns).mean()
+    agent.actor_opt.zero_grad()
+    actor_loss.backward()
+    torch.nn.utils.clip_grad_norm_(agent.actor.parameters(), cfg.grad_clip)
+    agent.actor_opt.step()
+    value_pred = agent.value(feats.detach()[:-1]).squeeze(-1)
+    value_loss = -(weights * Normal(value_pred, 1.0).log_prob(returns.detach())).mean()
+    agent.value_opt.zero_grad()
+    value_loss.backward()
+    torch.nn.utils.clip_grad_norm_(agent.value.parameters(), cfg.grad_clip)
+    agent.value_opt.step()
+    return {"image_ll": image_ll.item(), "reward_ll": reward_ll.item(), "kl": kl_value.item(),
+            "model_loss": model_loss.item(), "actor_loss": actor_loss.item(), "value_loss": value_loss.item()}
+
+
+def test_optimised_update_equals_straightforward_in_float32(no_noise):
+    fast = build()
+    slow = copy.deepcopy(fast)
+    data = arrays(fast)
+    for _ in range(3):
+        got = fast.update(fast.to_batch(data))
+        want = reference_update(slow, slow.to_batch(data))
+        for key, value in want.items():
+            assert got[key] == pytest.approx(value, rel=1e-4, abs=1e-4), key
+    for (name, a), b in zip(fast.state_dict().items(), slow.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5, msg=name)
+
+
+def test_bf16_losses_track_float32_on_a_fixed_batch():
+    fp32, bf16 = build("float32"), build("bfloat16")
+    data = arrays(fp32)
+    a = [fp32.update(fp32.to_batch(data)) for _ in range(25)]
+    b = [bf16.update(bf16.to_batch(data)) for _ in range(25)]
+    floor = 64 * 64 * 3 * 0.5 * np.log(2 * np.pi)
+    for x, y in zip(a, b):
+        assert abs(x["model_loss"] - y["model_loss"]) < 0.02 * (x["model_loss"] - floor) + 1.0
+    assert b[-1]["model_loss"] < b[0]["model_loss"]  # bf16 learns as float32 does
