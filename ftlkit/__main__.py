@@ -1,10 +1,14 @@
-"""Command line: `python -m ftlkit train|transfer ...` (see README.md)."""
+"""Command line: `python -m ftlkit train|transfer|study|sweep ...` (see README.md)."""
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
 
-from ftlkit.config import parse_set
+from ftlkit.config import PARAMS_DIR, parse_set
+
+GRID = PARAMS_DIR / "grid.yaml"
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -28,7 +32,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plan", default="paper", help="paper | dynamics | full | scratch")
     p.add_argument("--params", default=None, help="profile or YAML (default: the source run's params)")
     _common(p)
+    p = sub.add_parser("study", help="a whole study of a grid section through papermill, the report last")
+    p.add_argument("--grid", default=str(GRID), help="the grid YAML (default params/grid.yaml)")
+    _study_options(p)
+    p = sub.add_parser("sweep", help="the same as study, with the grid first")
+    p.add_argument("grid", help="the grid YAML, e.g. params/grid.yaml")
+    _study_options(p)
     args = parser.parse_args(argv)
+    if args.command in ("study", "sweep"):
+        return _study(args)
 
     from ftlkit import experiment  # after parsing: --help stays fast
     try:
@@ -42,6 +54,36 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0
+
+
+def _study_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", required=True, help="grid section and run config (params/<profile>.yaml)")
+    p.add_argument("--out", default=None, help="the study folder (default outputs/<profile>)")
+    p.add_argument("--max-parallel", type=int, default=1, help="runs executed at the same time")
+    p.add_argument("--retries", type=int, default=1, help="attempts after a failed one, per run")
+    p.add_argument("--backend", default="local", help="where runs execute: local")
+    p.add_argument("--dry-run", action="store_true", help="print the runs, dependencies and compute; run nothing")
+    p.add_argument("--json", default=None, metavar="FILE", help="write the list of runs to FILE as JSON")
+
+
+def _study(args: argparse.Namespace) -> int:
+    from ftlkit import study
+
+    try:
+        runs = study.expand(args.grid, args.profile)
+        if args.json:
+            Path(args.json).write_text(json.dumps(study.runs_json(runs), indent=1))
+        if args.dry_run:
+            print(study.describe(runs))
+            return 0
+        status = study.run_study(runs, args.out or f"outputs/{args.profile}", args.max_parallel, args.retries,
+                                 args.backend)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    counts = {s: sum(v == s for v in status.values()) for s in ("done", "skipped", "failed", "blocked")}
+    print("study: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
+    return 1 if counts["failed"] or counts["blocked"] else 0
 
 
 if __name__ == "__main__":

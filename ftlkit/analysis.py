@@ -31,6 +31,10 @@ Curves and interval estimates
     iqm(values)                                interquartile mean
     transfer_metrics_table(evals, ...)         per condition: jumpstart, AUC, final (and time to
                                                threshold), each a statistic over seeds with its CI
+The study report (notebooks/04_report.ipynb)
+    report_tables(evals, omega, window, ...)   every table of the report by name, numeric
+    plot_omega_sweep(numeric)                  a metric against omega, one line per source count
+    style_table(table, decimals)               a table for display (rounded, blanks for NaN, no index)
 
 A condition is the set of runs that differ only in their seed (CONDITION_COLUMNS: target,
 task, kind, transfer plan, omega, omega_dynamics, source set, budget, profile). The paper's
@@ -93,7 +97,7 @@ KINDS = ("source", "baseline", "transfer")
 METRICS = ("overall", "final")
 RUN_COLUMNS = [
     "run", "kind", "target", "tasks", "n_sources", "source_tasks",
-    "omega", "omega_dynamics", "plan", "seed", "steps", "profile", "source",
+    "omega", "omega_dynamics", "plan", "seed", "steps", "profile", "source", "eval_every",
 ]
 EVAL_COLUMNS = ("step", "task", "episode", "return", "length")
 CONDITION_COLUMNS = [
@@ -147,6 +151,7 @@ def _read_params(folder: Path) -> dict:
         "steps": int(params["steps"]),
         "profile": params.get("profile"),
         "source": params.get("source"),
+        "eval_every": math.nan if params.get("eval_every") is None else int(params["eval_every"]),
     }
 
 
@@ -531,11 +536,27 @@ def comparison_table(ours_numeric: pd.DataFrame, table: str) -> pd.DataFrame:
 # ---------------------------------------------------------------- curves
 
 
+def _boundary_steps(evals: pd.DataFrame) -> np.ndarray:
+    """Each evaluation's step floored to a multiple of its run's eval_every (the step itself if unknown)."""
+    steps = evals["step"].to_numpy(float)
+    every = evals["eval_every"].to_numpy(float)
+    known = ~np.isnan(every)
+    steps[known] = np.floor(steps[known] / every[known]) * every[known]
+    return steps.astype(int)
+
+
 def learning_curves(evals: pd.DataFrame) -> pd.DataFrame:
-    """Per (condition, step): mean, std (ddof=1) and number of seeds; 'group' labels the condition."""
+    """Per (condition, step): mean, std (ddof=1) and number of seeds; 'group' labels the condition.
+
+    A run evaluates once its collection crosses an eval_every boundary, a few steps past it
+    and not at the same step in every seed; each evaluation therefore counts at its boundary
+    (step floored to a multiple of eval_every, when params.yaml gives it).
+    """
     _check_evals(evals)
+    aligned = evals.assign(step=_boundary_steps(evals))
+    per_run = aligned.groupby(CONDITION_COLUMNS + ["run", "step"], dropna=False, sort=False)["return"].mean()
     curves = (
-        evals.groupby(CONDITION_COLUMNS + ["step"], dropna=False, sort=False)["return"]
+        per_run.groupby(CONDITION_COLUMNS + ["step"], dropna=False, sort=False)
         .agg(mean="mean", std="std", n_seeds="size")
         .reset_index()
     )
@@ -672,3 +693,88 @@ def transfer_metrics_table(
             row[f"{metric}_low"], row[f"{metric}_high"] = bootstrap_ci(values, n_boot, ci, seed, statistic)
         out.append(row)
     return _sort_conditions(pd.DataFrame(out))
+
+
+# ---------------------------------------------------------------- the study report
+
+
+STATISTICS = {"mean": np.mean, "iqm": iqm}  # across-seed statistics of transfer_metrics_table, by name
+
+
+def _has_transfer(numeric: pd.DataFrame) -> bool:
+    return bool((numeric["kind"] == "transfer").any())
+
+
+def report_tables(
+    evals: pd.DataFrame, omega: float = 0.2, window: float = 100_000, statistic: str = "mean", n_boot: int = 10_000
+) -> dict[str, pd.DataFrame]:
+    """Every table of the study report, numeric, by name (the report writes each to tables/<name>.csv).
+
+    <metric>_omega<w>    paper_table_numeric for w = omega and 0.0, metric overall and final
+    sweep_<target>_<metric>   omega_table_numeric of each target with transfer runs
+    transfer_metrics     transfer_metrics_table (jumpstart, AUC, final) with `statistic` over seeds
+    paper_<table>        comparison_table with each of the paper's tables that covers our runs,
+                         restricted to our targets (and, for the sweeps, the paper's omegas)
+    A table without transfer runs of ours is left out.
+    """
+    if statistic not in STATISTICS:
+        raise ValueError(f"statistic must be one of {tuple(STATISTICS)}, got {statistic!r}")
+    tables: dict[str, pd.DataFrame] = {}
+    for w in dict.fromkeys((omega, 0.0)):
+        for metric in METRICS:
+            tables[f"{metric}_omega{_omega_label(w)}"] = paper_table_numeric(evals, w, metric, window)
+    targets = _ordered_targets(evals.loc[evals["kind"] == "transfer", "target"])
+    for target in targets:
+        for metric in METRICS:
+            tables[f"sweep_{target}_{metric}"] = omega_table_numeric(evals, target, metric, window)
+    tables = {name: table for name, table in tables.items() if _has_transfer(table)}
+    if targets:
+        tables["transfer_metrics"] = transfer_metrics_table(
+            evals, window=window, n_boot=n_boot, statistic=STATISTICS[statistic]
+        )
+    for name in PAPER_TABLES:
+        ref = paper_reference(name)
+        ours = tables.get(name) if not name.startswith("sweep_") else tables.get(f"{name}_overall")
+        if ours is None:
+            continue
+        ours = ours[ours["omega"].isna() | ours["omega"].round(6).isin(ref["omega"].dropna().round(6))]
+        compared = comparison_table(ours, name)
+        tables[f"paper_{name}"] = compared[compared["target"].isin(ours["target"])].reset_index(drop=True)
+    return tables
+
+
+def plot_omega_sweep(numeric: pd.DataFrame) -> Figure:
+    """A metric against omega (omega_table_numeric of one target): per source count the across-seed
+    mean with ±1 std error bars; the baseline as a horizontal line with a ±1 std band."""
+    import matplotlib.pyplot as plt
+
+    if numeric["target"].nunique() != 1:
+        raise ValueError("numeric must hold one target (omega_table_numeric)")
+    target, metric = numeric["target"].iloc[0], numeric["metric"].iloc[0]
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    transfer = numeric[numeric["kind"] == "transfer"]
+    for column, rows in transfer.groupby("column", sort=True):
+        rows = rows.sort_values("omega")
+        ax.errorbar(rows["omega"], rows["mean"], yerr=rows["std"], marker="o", capsize=3, label=column)
+    for _, row in numeric[numeric["kind"] == "baseline"].iterrows():
+        ax.axhline(row["mean"], color="tab:green", label="Baseline")
+        if not pd.isna(row["std"]):
+            ax.axhspan(row["mean"] - row["std"], row["mean"] + row["std"], color="tab:green", alpha=0.15, linewidth=0)
+    ax.set_title(f"{TASK_TITLES.get(target, target)}: {metric} return against ω")
+    ax.set_xlabel("ω")
+    ax.set_ylabel(f"{metric} episode return")
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    return fig
+
+
+def style_table(table: pd.DataFrame, decimals: int = 1):
+    """A table for display: numbers rounded to `decimals` (whole-number columns without decimals,
+    omegas as the paper writes them), missing values blank, no index. Returns a pandas Styler."""
+    def number_format(column: str):
+        if column.startswith("omega"):
+            return _omega_label
+        return "{:,.0f}" if (table[column].dropna() % 1 == 0).all() else f"{{:,.{decimals}f}}"
+
+    formats = {c: number_format(c) for c in table.select_dtypes("number").columns}
+    return table.style.format(formats, na_rep="").hide(axis="index")

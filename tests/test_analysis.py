@@ -357,3 +357,58 @@ def test_analysis_does_not_import_torch():
     imported = {alias.name.split(".")[0] for n in nodes if isinstance(n, ast.Import) for alias in n.names}
     imported |= {n.module.split(".")[0] for n in nodes if isinstance(n, ast.ImportFrom) and n.module}
     assert "numpy" in imported and "torch" not in imported
+
+
+# ---------------------------------------------------------------- the study report
+
+
+def test_learning_curves_align_evaluations_to_their_boundary(tmp_path):
+    """Seeds evaluate a few steps past each eval_every boundary: they are averaged per boundary."""
+    for seed, late in enumerate([130, 470]):
+        folder = write_run(tmp_path, f"s{seed}", "baseline", ["hopper"], seed, [10 * seed] * 5)
+        params = yaml.safe_load((folder / "params.yaml").read_text())
+        (folder / "params.yaml").write_text(yaml.safe_dump({**params, "eval_every": 10_000}))
+        ev = pd.read_csv(folder / "eval.csv")
+        ev.assign(step=ev["step"] + late).to_csv(folder / "eval.csv", index=False)
+    curves = A.learning_curves(A.load_evals(tmp_path))
+    assert curves["step"].tolist() == STEPS
+    assert curves["n_seeds"].tolist() == [2] * 5 and curves["mean"].tolist() == [5] * 5
+
+
+def test_report_tables(evals):
+    tables = A.report_tables(evals, omega=0.2, window=WINDOW, n_boot=200)
+    assert list(tables) == [
+        "overall_omega0.2", "final_omega0.2", "overall_omega0.0", "final_omega0.0",
+        "sweep_hopper_overall", "sweep_hopper_final", "transfer_metrics",
+        "paper_overall_omega0.2", "paper_final_omega0.2", "paper_overall_omega0.0", "paper_final_omega0.0",
+        "paper_sweep_hopper",
+    ]
+    assert cell(tables["overall_omega0.2"], target="hopper", column="2 Tasks")["mean"] == 118
+    assert cell(tables["final_omega0.0"], target="hopper", column="2 Tasks")["mean"] == 80
+    assert cell(tables["sweep_hopper_overall"], omega=0.0, column="2 Tasks")["mean"] == 68
+    paper = tables["paper_overall_omega0.2"]
+    assert set(paper["target"]) == {"hopper", "halfcheetah"}  # our targets only
+    row = cell(paper, target="hopper", column="2 Tasks")
+    assert (row["ours_mean"], row["paper_mean"]) == (118, 1911)
+    assert set(tables["paper_sweep_hopper"]["omega"].dropna()) == {0.0, 0.1, 0.2, 0.3, 0.4, 0.5}
+    assert list(A.report_tables(evals[evals["kind"] != "transfer"])) == []
+    with pytest.raises(ValueError, match="statistic"):
+        A.report_tables(evals, statistic="median")
+
+
+def test_plot_omega_sweep(evals):
+    fig = A.plot_omega_sweep(A.omega_table_numeric(evals, "hopper"))
+    try:
+        labels = [text.get_text() for text in fig.axes[0].get_legend().get_texts()]
+        assert sorted(labels) == ["2 Tasks", "Baseline"]
+    finally:
+        plt.close(fig)
+    with pytest.raises(ValueError, match="one target"):
+        A.plot_omega_sweep(A.paper_table_numeric(evals, 0.2))
+
+
+def test_style_table():
+    table = pd.DataFrame({"omega": [0.0, math.nan], "n_seeds": [3.0, math.nan], "mean": [1.25, 2.0], "note": ["a", ""]})
+    html = A.style_table(table, decimals=1).to_html()
+    cells = [td.split(">", 1)[1] for td in html.split("<td ")[1:]]
+    assert [c.split("<", 1)[0] for c in cells] == ["0.0", "3", "1.2", "a", "", "", "2.0", ""]

@@ -1,0 +1,79 @@
+# Studies as grids, one section per profile: `python -m ftlkit study --profile P` expands
+# section P (ftlkit.study.expand) and trains every run with the config of params/P.yaml.
+#
+#   targets       target task: its source sets (each a list of tasks trained together)
+#   omegas        the fractions of the transfer runs (plan 'paper')
+#   seeds         the seeds of every transfer and baseline run
+#   source_seed   one source run per source set, as in the paper
+#   source_steps  budget of a source run (environment steps, all its tasks together)
+#   target_steps  budget of a transfer and of a from-scratch baseline run
+#   baseline      one from-scratch run per target and seed
+#   report        parameters of notebooks/04_report.ipynb
+#
+# A source set shared by two targets is trained once: sources are identified by their task
+# set (order aside), seed and profile. The paper's 18 source sets are 16 source runs:
+# {halfcheetah, walker2d} serves hopper and ant, and {hopper, ant, walker2d, invertedpendulum}
+# serves halfcheetah and inverteddoublependulum (which lists it in another order).
+
+# The paper (Appendix "Experiment setup details"): 16 sources, 18 baselines, 324 transfers.
+paper:
+  targets:
+    halfcheetah:
+      - [hopper, ant]
+      - [hopper, ant, walker2d]
+      - [hopper, ant, walker2d, invertedpendulum]
+    hopper:
+      - [halfcheetah, walker2d]
+      - [halfcheetah, walker2d, ant]
+      - [halfcheetah, walker2d, ant, invertedpendulum]
+    walker2d:
+      - [halfcheetah, hopper]
+      - [halfcheetah, hopper, ant]
+      - [halfcheetah, hopper, ant, invertedpendulum]
+    invertedpendulum:
+      - [halfcheetah, inverteddoublependulum]
+      - [halfcheetah, inverteddoublependulum, hopper]
+      - [halfcheetah, inverteddoublependulum, hopper, ant]
+    inverteddoublependulum:
+      - [hopper, invertedpendulum]
+      - [hopper, invertedpendulum, walker2d]
+      - [hopper, invertedpendulum, walker2d, ant]
+    ant:
+      - [halfcheetah, walker2d]
+      - [halfcheetah, walker2d, hopper]
+      - [halfcheetah, walker2d, hopper, invertedpendulum]
+  omegas: [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
+  seeds: [0, 1, 2]
+  source_seed: 0
+  source_steps: 2000000
+  target_steps: 1000000
+  baseline: true
+  report: {omega: 0.2, final_window: 100000}
+
+# A learning experiment on 2 CPU cores (about an hour a run): the paper's 2-task source set
+# of one target, omega 0.2 against 0.0 and the baseline, 3 seeds (1 source, 3 baselines,
+# 6 transfers).
+cpu:
+  targets:
+    invertedpendulum:
+      - [halfcheetah, inverteddoublependulum]
+  omegas: [0.2, 0.0]
+  seeds: [0, 1, 2]
+  source_seed: 0
+  source_steps: 100000
+  target_steps: 50000
+  baseline: true
+  report: {omega: 0.2, final_window: 10000}
+
+# The whole mechanism in minutes: 1 source, 2 baselines, 4 transfers and the report.
+smoke:
+  targets:
+    walker2d:
+      - [halfcheetah, hopper]
+  omegas: [0.2, 0.0]
+  seeds: [0, 1]
+  source_seed: 0
+  source_steps: 600
+  target_steps: 600
+  baseline: true
+  report: {omega: 0.2, final_window: 200}

@@ -1,0 +1,159 @@
+"""The notebooks executed by papermill at smoke scale, asserting on the run folders they write.
+
+The report is run over synthetic run folders whose table values are known by hand.
+"""
+import ast
+
+import nbformat
+import numpy as np
+import pandas as pd
+import papermill
+import pytest
+import yaml
+
+from ftlkit import study
+
+from conftest import FAST
+
+NOTEBOOKS = sorted((study.REPO / "notebooks").glob("*.ipynb"))
+
+
+def execute(name, output, **parameters):
+    return papermill.execute_notebook(str(study.REPO / "notebooks" / name), str(output), parameters=parameters,
+                                      kernel_name=study.KERNEL, progress_bar=False)
+
+
+# ---------------------------------------------------------------- the committed notebooks
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_committed_notebooks_are_clean_and_declare_their_parameters(path):
+    nb = nbformat.read(path, as_version=4)
+    nbformat.validate(nb)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert all(c.outputs == [] and c.execution_count is None for c in code), "clear the outputs before committing"
+    (cell,) = [c for c in code if "parameters" in c.metadata.get("tags", [])]
+    annotated = [n.target.id for n in ast.parse(cell.source).body if isinstance(n, ast.AnnAssign)]
+    inspected = papermill.inspect_notebook(str(path))
+    assert list(inspected) == annotated  # papermill --help-notebook lists every parameter
+    assert all(p["help"] for p in inspected.values()), "every parameter needs a comment"
+    assert code.index(cell) == 1 and "_before = set(globals())" in code[0].source
+    assert "study.notebook_parameters(globals(), _before)" in code[2].source
+
+
+# ---------------------------------------------------------------- source and transfer at smoke scale
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory):
+    """01_source on two tasks: the executed notebook and its run folder."""
+    folder = tmp_path_factory.mktemp("nb")
+    execute("01_source.ipynb", folder / "source.ipynb", tasks=["hopper", "invertedpendulum"], steps=400,
+            out=str(folder / "source"), overrides=FAST, progress=False)
+    return folder / "source"
+
+
+def test_source_notebook_writes_a_source_run(source):
+    params = yaml.safe_load((source / "params.yaml").read_text())
+    assert (params["kind"], params["tasks"], params["steps"]) == ("source", ["hopper", "invertedpendulum"], 400)
+    ev = pd.read_csv(source / "eval.csv")
+    assert set(ev["task"]) == {"hopper", "invertedpendulum"} and ev["step"].max() >= 400
+    assert (ev.groupby("task").size() == ev["step"].nunique()).all()  # every evaluation covers both tasks
+    assert (source / "done").exists()
+
+
+def test_transfer_notebook_from_the_source(source, tmp_path):
+    out = tmp_path / "transfer"
+    execute("02_transfer.ipynb", tmp_path / "transfer.ipynb", source=str(source), target="walker2d", omega=0.3,
+            profile="smoke", steps=400, out=str(out), overrides=FAST, progress=False)
+    params = yaml.safe_load((out / "params.yaml").read_text())
+    assert (params["kind"], params["omega"], params["source_tasks"]) == ("transfer", 0.3, ["hopper", "invertedpendulum"])
+    audit = pd.read_csv(out / "transfer.csv")
+    assert set(audit.loc[audit["treatment"] == "fractional", "omega"]) == {0.3}
+    ev = pd.read_csv(out / "eval.csv")
+    assert set(ev["task"]) == {"walker2d"} and ev["step"].max() >= 400 and (out / "done").exists()
+
+
+@pytest.mark.parametrize("notebook, parameters, message", [
+    ("02_transfer.ipynb", {"omega": 1.5}, "omega: must be a number in \\[0, 1\\]; got 1.5"),
+    ("01_source.ipynb", {"overrides": {"bogus_key": 1}}, "unknown config key 'bogus_key'"),
+    ("01_source.ipynb", {"ometa": 0.3}, "unknown notebook parameter.*ometa"),
+])
+def test_a_bad_parameter_fails_the_notebook_naming_it(source, tmp_path, notebook, parameters, message):
+    out = tmp_path / "run"
+    with pytest.raises(papermill.PapermillExecutionError, match=message):
+        execute(notebook, tmp_path / "bad.ipynb", **{"source": str(source), "out": str(out), "overrides": FAST,
+                                                      **parameters}
+                if notebook.startswith("02") else {"out": str(out), **parameters})
+    assert not out.exists()  # refused before anything was written
+
+
+# ---------------------------------------------------------------- report and ablation on known data
+
+STEPS = [200, 400, 600]
+BASELINE = [0, 0, 30]  # + 10 x seed; transfers add 100 (omega 0.2) or 50 (omega 0.0)
+GRID = {"smoke": {"targets": {"walker2d": [["halfcheetah", "hopper"]]}, "omegas": [0.2, 0.0], "seeds": [0, 1],
+                  "source_seed": 0, "source_steps": 600, "target_steps": 600, "baseline": True}}
+
+
+def write_synthetic_run(root, run, source_tasks):
+    """A complete run folder of `run`: evaluations a few steps past each boundary, 2 episodes at return ± 1."""
+    folder = root / run.out
+    folder.mkdir(parents=True)
+    params = {"kind": run.kind, "tasks": list(run.tasks), "seed": run.seed, "steps": run.steps, "omega": run.omega,
+              "plan": run.plan, "source": run.parameters.get("source"), "profile": "smoke", "eval_every": 200,
+              "source_tasks": source_tasks if run.kind == "transfer" else None}
+    (folder / "params.yaml").write_text(yaml.safe_dump(params))
+    shift = {None: 0, 0.2: 100, 0.0: 50}[run.omega] + 10 * run.seed
+    rows = [{"step": step + 7 * run.seed, "task": task, "episode": ep, "return": r + shift + 2 * ep - 1, "length": 9}
+            for task in run.tasks for step, r in zip(STEPS, BASELINE) for ep in (0, 1)]
+    pd.DataFrame(rows).to_csv(folder / "eval.csv", index=False)
+    (folder / "done").touch()
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    """The smoke grid's run folders with returns known by hand; the runs."""
+    root = tmp_path_factory.mktemp("synthetic")
+    runs = study.expand(GRID, "smoke")
+    for run in runs[:-1]:
+        write_synthetic_run(root, run, ["halfcheetah", "hopper"])
+    return root, runs
+
+
+def table(root, name, **where):
+    frame = pd.read_csv(root / "tables" / f"{name}.csv")
+    mask = np.logical_and.reduce([frame[k] == v for k, v in where.items()])
+    (row,) = frame[mask].to_dict("records")
+    return row
+
+
+def test_report_tables_are_known_by_hand(synthetic):
+    root, _ = synthetic
+    execute("04_report.ipynb", root / "report.ipynb", root=str(root), final_window=200, n_boot=200)
+    # baseline per seed: overall (0+0+30)/3 = 10 and 20, final (last 200 steps: the last evaluation) 30 and 40
+    base = table(root, "overall_omega0.2", target="walker2d", column="Baseline")
+    assert (base["mean"], base["n_seeds"]) == (15, 2) and base["std"] == pytest.approx(np.std([10, 20], ddof=1))
+    assert table(root, "overall_omega0.2", target="walker2d", column="2 Tasks")["mean"] == 115
+    assert table(root, "final_omega0.2", target="walker2d", column="2 Tasks")["mean"] == 135
+    assert table(root, "overall_omega0.0", target="walker2d", column="2 Tasks")["mean"] == 65
+    assert table(root, "final_omega0.0", target="walker2d", column="Baseline")["mean"] == 35
+    assert table(root, "sweep_walker2d_overall", omega=0.2, column="2 Tasks")["mean"] == 115
+    metrics = table(root, "transfer_metrics", label="transfer ω=0.2 (2 tasks)")
+    # jumpstart: first evaluations (100 + 110) / 2 minus the baseline's (0 + 10) / 2; AUC of seed 0:
+    # trapezoids over [200, 400, 600] of [100, 100, 130] / 400 = 107.5, seed 1: 117.5
+    assert (metrics["jumpstart"], metrics["auc"], metrics["final"]) == pytest.approx((100, 112.5, 135))
+    paper = table(root, "paper_overall_omega0.2", target="walker2d", column="2 Tasks")
+    assert (paper["ours_mean"], paper["paper_mean"]) == (115, 1009) and "budgets differ" in paper["note"]
+    assert (root / "figures" / "learning_curves.png").stat().st_size > 10_000
+
+
+def test_omega_ablation_collects_existing_runs(synthetic, tmp_path):
+    root, runs = synthetic
+    nb = execute("03_omega_ablation.ipynb", tmp_path / "ablation.ipynb", target="walker2d", run=False,
+                 source_sets=[["halfcheetah", "hopper"]], omegas=[0.2, 0.0], seeds=[0, 1],
+                 source_steps=600, target_steps=600, out=str(root), final_window=200)
+    text = "".join(o.get("text", "") + o.get("data", {}).get("text/plain", "")
+                   for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    assert f"0 of {len(runs) - 1} runs are not complete" in text
+    assert "115 ± 7" in text and "65 ± 7" in text
