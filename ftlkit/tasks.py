@@ -14,9 +14,10 @@ follows the robot: the agent gets only a 64x64 RGB uint8 image and the reward.
 
 Camera: pybullet's CPU tiny renderer in DIRECT mode, FOV 60, aspect 1, yaw 0
 (side view), rendered straight at image_size x image_size once per agent
-decision. It looks at the torso (locomotion) or the cart (pendulums), lowered
-by a per-task offset, from a per-task distance and pitch (see ``_TASKS`` and
-docs/tasks/README.md).
+decision. It follows the torso (locomotion), lowered by a per-task offset, from a
+per-task distance and pitch; for the pendulums it stays on the track's centre, so
+that the whole track and the cart's motion along it are in view (see ``_TASKS``
+and docs/tasks/README.md).
 
 Action repeat sums the rewards of the repeated environment steps and stops
 early on termination. The time limit counts environment steps; the locomotion
@@ -83,12 +84,13 @@ OBS_KINDS = ("pixels", "state")
 
 @dataclass(frozen=True)
 class Camera:
-    """A side-view camera that follows one body part of the robot."""
+    """A side-view camera that follows one body part of the robot (or, fixed, looks at the track's centre)."""
 
     part: str  # body part followed (its position is read every frame)
     distance: float  # metres from the look-at point
     pitch: float = 0.0  # degrees, negative looks down
     dz: float = 0.0  # look-at point = part position + (0, 0, dz)
+    follow_x: bool = True  # False: look at x = 0, so that the cart's motion along the track is visible
 
 
 @dataclass(frozen=True)
@@ -104,8 +106,8 @@ _TASKS: dict[str, _TaskInfo] = {
     "hopper": _TaskInfo("HopperBulletEnv-v0", 3, 15, Camera("torso", 1.9, -10.0, -0.55)),
     "walker2d": _TaskInfo("Walker2DBulletEnv-v0", 6, 22, Camera("torso", 1.9, -10.0, -0.55)),
     "ant": _TaskInfo("AntBulletEnv-v0", 8, 28, Camera("torso", 2.6, -25.0, -0.2)),
-    "invertedpendulum": _TaskInfo("InvertedPendulumSwingupBulletEnv-v0", 1, 5, Camera("cart", 1.4)),
-    "inverteddoublependulum": _TaskInfo("InvertedDoublePendulumBulletEnv-v0", 1, 9, Camera("cart", 2.5)),
+    "invertedpendulum": _TaskInfo("InvertedPendulumSwingupBulletEnv-v0", 1, 5, Camera("cart", 1.9, follow_x=False)),
+    "inverteddoublependulum": _TaskInfo("InvertedDoublePendulumBulletEnv-v0", 1, 9, Camera("cart", 2.6, follow_x=False)),
 }
 TASK_NAMES: tuple[str, ...] = tuple(_TASKS)
 
@@ -280,6 +282,7 @@ class Task:
         """The current camera image, uint8 [image_size, image_size, 3]."""
         cam = self.camera
         x, y, z = self.env.robot.parts[cam.part].current_position()
+        x = x if cam.follow_x else 0.0
         view = pybullet.computeViewMatrixFromYawPitchRoll(
             cameraTargetPosition=[x, y, z + cam.dz], distance=cam.distance,
             yaw=0.0, pitch=cam.pitch, roll=0.0, upAxisIndex=2)
