@@ -175,7 +175,8 @@ def omega_ablation(target: str, source_sets: list[list[str]] | None = None,
         source_sets = [list(PAPER_SOURCE_SETS[target][:n]) for n in (2, 3, 4)]
     steps = make_config(profile).steps
     section = {"targets": {target: source_sets}, "omegas": list(omegas), "seeds": list(seeds), "source_seed": 0,
-               "source_steps": source_steps or steps, "target_steps": target_steps or steps, "baseline": True,
+               "source_steps": steps if source_steps is None else source_steps,
+               "target_steps": steps if target_steps is None else target_steps, "baseline": True,
                "report": dict(report or {})}
     return expand({profile: section}, profile)
 
@@ -365,14 +366,15 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int = 1, 
                 tqdm.write(f"FAILED {run.name} after {retries + 1} attempt(s): folder {root / run.out}, "
                            f"log {root / run.log}\n{_tail(root / run.log)}")
             elif outcome == "blocked":
-                failed = [d for d in run.depends_on if status[d] in ("failed", "blocked")]
+                failed = [d for d in run.depends_on if status.get(d) in ("failed", "blocked")]
                 tqdm.write(f"BLOCKED {run.name}: it depends on {', '.join(failed)}")
-            else:
-                tqdm.write(f"{outcome} {run.name}")
+            elif outcome == "done":
+                tqdm.write(f"done {run.name}")
 
         while len(status) < len(order):
+            started = {r.name for r in running.values()}
             for run in order:
-                if run.name in status or run.name in {r.name for r in running.values()}:
+                if run.name in status or run.name in started:
                     continue
                 deps = [status.get(d) for d in run.depends_on]
                 if is_complete(run, root, by_name):

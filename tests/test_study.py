@@ -148,14 +148,16 @@ def test_order_skip_and_report(tmp_path, tiny):
 
 def test_a_failed_run_is_retried_reported_and_stops_only_its_dependents(tmp_path, tiny, capsys):
     root = tmp_path / "study"
-    runs = [tiny_run(tiny, "bad", fail=True), tiny_run(tiny, "after_bad", ["bad"]), tiny_run(tiny, "good")]
+    runs = [tiny_run(tiny, "bad", fail=True), tiny_run(tiny, "after_bad", ["bad"]), tiny_run(tiny, "good"),
+            tiny_run(tiny, "report", ["bad", "after_bad", "good"], "report")]
     status = study.run_study(runs, root, max_parallel=2, retries=1)
-    assert status == {"bad": "failed", "after_bad": "blocked", "good": "done"}
+    assert status == {"bad": "failed", "after_bad": "blocked", "good": "done", "report": "blocked"}
     log = (root / "bad" / "log.txt").read_text()
     assert log.count("== bad: attempt") == 2 and "planned failure" in log
     printed = capsys.readouterr()
     assert f"FAILED bad after 2 attempt(s): folder {root / 'bad'}, log {root / 'bad' / 'log.txt'}" in printed.out
     assert "BLOCKED after_bad: it depends on bad" in printed.out
+    assert "BLOCKED report: it depends on bad, after_bad" in printed.out
 
 
 def test_bad_studies_are_refused(tiny, tmp_path):
