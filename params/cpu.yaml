@@ -2,12 +2,12 @@
 # the same mechanism as the paper profile, smaller networks, batches and budget.
 profile: cpu
 obs: pixels
-steps: 30000
+steps: 50000
 precision: auto
 prefill: 2000
 train_every: 1000
 train_steps: 50
-eval_every: 2000
+eval_every: 5000
 eval_episodes: 1
 batch_size: 16
 batch_length: 32
