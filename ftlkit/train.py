@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from ftlkit.agent import Dreamer, NonFiniteError
 from ftlkit.collect import Episode, EnvPool, RandomPolicy, TaskSpec, run_episodes

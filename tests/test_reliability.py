@@ -20,7 +20,7 @@ from ftlkit.runs import safe_load
 from conftest import FAST
 
 CMD = [sys.executable, "-m", "ftlkit", "train", "--params", "smoke", "--tasks", "hopper,invertedpendulum",
-       "--seed", "5", "--no-progress", "--set", "parallel=false", "--set", "threads=1", "--set", "steps=900"]
+       "--seed", "5", "--no-progress", "--set", "parallel=false", "--set", "threads=1", "--set", "steps=1500"]
 
 
 def folder_state(path):
@@ -32,12 +32,16 @@ def test_sigkill_at_a_random_point_then_resume(tmp_path):
     subprocess.run([*CMD, "--out", str(full)], check=True, timeout=600)
 
     rng = random.Random(2024)  # the kill points are seeded
+    ckpt = killed / "checkpoint.pt"
     for _ in range(2):
+        before = ckpt.stat().st_mtime_ns if ckpt.exists() else None
         proc = subprocess.Popen([*CMD, "--out", str(killed)])
         deadline = time.time() + 300
-        while not (killed / "checkpoint.pt").exists() and proc.poll() is None and time.time() < deadline:
-            time.sleep(0.05)
-        time.sleep(rng.uniform(0.0, 4.0))
+        # Wait for a checkpoint written by this process, then kill it at a random moment.
+        while (not ckpt.exists() or ckpt.stat().st_mtime_ns == before) and proc.poll() is None \
+                and time.time() < deadline:
+            time.sleep(0.02)
+        time.sleep(rng.uniform(0.0, 1.0))
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         assert proc.returncode == -signal.SIGKILL and not (killed / "done").exists()  # killed mid-run
