@@ -15,6 +15,19 @@ from torch import Tensor, nn
 from torch.distributions import Independent, Normal, kl_divergence
 
 
+class GRUCell(nn.GRUCell):
+    """nn.GRUCell's parameters and equations, written with F.linear so that autocast runs it in
+    bf16 too (torch's fused CPU cell stays in float32 and casts its inputs at every step)."""
+
+    def forward(self, x: Tensor, h: Tensor) -> Tensor:
+        r_x, z_x, n_x = F.linear(x, self.weight_ih, self.bias_ih).chunk(3, -1)   # [B, D] each
+        r_h, z_h, n_h = F.linear(h, self.weight_hh, self.bias_hh).chunk(3, -1)
+        r = torch.sigmoid(r_x + r_h)
+        z = torch.sigmoid(z_x + z_h)
+        n = torch.tanh(n_x + r * n_h)
+        return (1 - z) * n + z * h
+
+
 @dataclass
 class State:
     """A model state, batched over any leading dimensions."""
@@ -54,7 +67,7 @@ class RSSM(nn.Module):
         self.deter_size, self.stoch_size, self.min_std = deter, stoch, min_std
         self.stoch_in = nn.Linear(stoch, hidden)
         self.action_in = nn.Linear(action_size, hidden, bias=False)
-        self.gru = nn.GRUCell(hidden, deter)
+        self.gru = GRUCell(hidden, deter)
         self.prior_hidden = nn.Linear(deter, hidden)
         self.prior_out = nn.Linear(hidden, 2 * stoch)
         self.post_hidden = nn.Linear(deter + embed_size, hidden)

@@ -127,3 +127,12 @@ def test_bf16_losses_track_float32_on_a_fixed_batch():
     for x, y in zip(a, b):
         assert abs(x["model_loss"] - y["model_loss"]) < 0.02 * (x["model_loss"] - floor) + 1.0
     assert b[-1]["model_loss"] < b[0]["model_loss"]  # bf16 learns as float32 does
+
+
+def test_gru_cell_equals_torch_gru_cell():
+    from ftlkit.rssm import GRUCell
+    torch.manual_seed(0)
+    ours, ref = GRUCell(7, 5), torch.nn.GRUCell(7, 5)
+    ours.load_state_dict(ref.state_dict())
+    x, h = torch.randn(4, 7), torch.randn(4, 5)
+    torch.testing.assert_close(ours(x, h), ref(x, h))
