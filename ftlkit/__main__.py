@@ -58,12 +58,22 @@ def main(argv: list[str] | None = None) -> int:
 
 def _study_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", required=True, help="grid section and run config (params/<profile>.yaml)")
-    p.add_argument("--out", default=None, help="the study folder (default outputs/<profile>)")
-    p.add_argument("--max-parallel", type=int, default=1, help="runs executed at the same time")
+    p.add_argument("--out", default=None, help="the study folder (default outputs/<profile>); on a Ray cluster "
+                                               "of several machines, a path on a filesystem that every node shares")
+    p.add_argument("--backend", default="local", choices=["local", "ray"],
+                   help="local: a process pool on this machine; ray: one Ray task per run, on the cluster at "
+                        "--address or on a local Ray instance")
+    p.add_argument("--address", default=None, metavar="ADDR",
+                   help="a running Ray cluster, e.g. auto or HOST:6379 (--backend ray); default: start a local one")
+    p.add_argument("--max-parallel", type=int, default=None, metavar="N",
+                   help="runs executed at the same time (local: default 1; ray: default as many as the "
+                        "cluster's resources hold)")
     p.add_argument("--retries", type=int, default=1, help="attempts after a failed one, per run")
-    p.add_argument("--backend", default="local", help="where runs execute: local")
     p.add_argument("--dry-run", action="store_true", help="print the runs, dependencies and compute; run nothing")
     p.add_argument("--json", default=None, metavar="FILE", help="write the list of runs to FILE as JSON")
+    p.add_argument("--bench", default=None, metavar="FILE",
+                   help="the JSON of python -m ftlkit.bench --json FILE: its hours per 1e6 environment steps "
+                        "price the --dry-run (default: a constant table per profile)")
 
 
 def _study(args: argparse.Namespace) -> int:
@@ -74,10 +84,10 @@ def _study(args: argparse.Namespace) -> int:
         if args.json:
             Path(args.json).write_text(json.dumps(study.runs_json(runs), indent=1))
         if args.dry_run:
-            print(study.describe(runs))
+            print(study.describe(runs, args.bench, args.max_parallel))
             return 0
         status = study.run_study(runs, args.out or f"outputs/{args.profile}", args.max_parallel, args.retries,
-                                 args.backend)
+                                 args.backend, args.address)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

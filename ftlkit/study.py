@@ -10,7 +10,15 @@ the omegas, the seeds and the budgets. `expand` turns it into runs:
     report    notebooks/04_report.ipynb over the whole study folder; depends on every run
 
 `run_study` executes each run as its notebook (01_source for sources and baselines,
-02_transfer for transfers, 04_report last) with the study folder as working directory:
+02_transfer for transfers, 04_report last) with the study folder as working directory, on a
+backend that only decides where and when `execute_run` happens:
+
+    local     a pool of max_parallel papermill processes on this machine
+    ray       one Ray task per run, asking for the run's resources (num_cpus, num_gpus: the grid's
+              `resources`); a task receives the ObjectRefs of the runs it depends on, so Ray
+              starts it once they are finished. Connects to a running cluster (address) or
+              starts a local instance. On several machines the study folder must be on a
+              filesystem that every node shares, and ftlkit installed at the same path on each.
 
     ROOT/<name>/          the run folder (ftlkit.runs), plus notebook.ipynb (executed) and log.txt
     ROOT/report.ipynb     the executed report, ROOT/report.html its rendering, ROOT/report.log
@@ -20,10 +28,16 @@ A run whose folder is complete (its `done` marker; for the report: report.html n
 every run's marker) is skipped, a partial one resumes from its checkpoint, a failed one is
 retried and reported with its folder and log; the runs that depend on it are blocked, the
 others go on. Notebooks check their parameters with `notebook_parameters`.
+
+`describe` (--dry-run) adds the compute: environment steps, gradient updates and hours, from the
+hours per 1e6 environment steps that `python -m ftlkit.bench --json FILE` projects, or else
+from the constant table HOURS_PER_1E6_STEPS.
 """
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
 import subprocess
 import sys
 import time
@@ -44,9 +58,22 @@ GRID = REPO / "params" / "grid.yaml"
 NOTEBOOKS = {"source": "notebooks/01_source.ipynb", "baseline": "notebooks/01_source.ipynb",
              "transfer": "notebooks/02_transfer.ipynb", "report": "notebooks/04_report.ipynb"}
 KINDS = tuple(NOTEBOOKS)
-BACKENDS = ("local",)
+BACKENDS = ("local", "ray")
 PAPER_OMEGAS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
-GRID_KEYS = ("targets", "omegas", "seeds", "source_seed", "source_steps", "target_steps", "baseline", "report")
+GRID_KEYS = ("targets", "omegas", "seeds", "source_seed", "source_steps", "target_steps", "baseline", "report",
+             "overrides", "resources")
+OPTIONAL_GRID_KEYS = ("report", "overrides", "resources")
+# What a run asks of Ray when its grid section has no `resources`; num_gpus 'auto': 1 where the
+# cluster has a GPU, else 0. The report always asks for 1 CPU.
+DEFAULT_RESOURCES = {"paper": {"num_cpus": 4, "num_gpus": "auto"}, "cpu": {"num_cpus": 2, "num_gpus": 0},
+                     "smoke": {"num_cpus": 1, "num_gpus": 0}}
+OTHER_RESOURCES = {"num_cpus": 1, "num_gpus": 0}
+REPORT_RESOURCES = {"num_cpus": 1, "num_gpus": 0}
+# Hours per 1e6 environment steps when no benchmark JSON is given (--bench). cpu and smoke:
+# `python -m ftlkit.bench --profile cpu|smoke` on this project's 2-core CPU machine, under load
+# (17.8 and 12.3). paper: not measured here; Hafner et al. (Dreamer, 2020) report about 3 hours
+# per 1e6 environment steps on one V100 GPU.
+HOURS_PER_1E6_STEPS = {"paper": 3.0, "cpu": 18.0, "smoke": 12.0}
 KERNEL = "python3"  # the kernelspec of the interpreter that runs papermill (the venv's)
 
 
@@ -63,6 +90,8 @@ class RunSpec:
     notebook: str                # the notebook that executes the run (relative to the repo)
     parameters: dict[str, Any]   # its papermill parameters; paths are relative to the study folder
     out: str                     # the run folder, relative to the study folder
+    resources: dict[str, Any] = dataclasses.field(default_factory=lambda: dict(OTHER_RESOURCES))
+    # what the run asks of Ray: num_cpus, num_gpus (a number, or 'auto')
 
     @property
     def executed(self) -> str:
@@ -87,7 +116,7 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
     unknown = sorted(set(section) - set(GRID_KEYS))
     if unknown:
         raise ValueError(f"grid {profile}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(GRID_KEYS)}")
-    missing = [k for k in GRID_KEYS if k not in section and k != "report"]
+    missing = [k for k in GRID_KEYS if k not in section and k not in OPTIONAL_GRID_KEYS]
     if missing:
         raise ValueError(f"grid {profile}: missing key(s) {', '.join(missing)}")
     targets = section["targets"]
@@ -104,7 +133,28 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
             raise ValueError(f"grid {profile}: {key} must be a non-empty list of {what}; got {values!r}")
     if not isinstance(section["baseline"], bool):
         raise ValueError(f"grid {profile}: baseline must be true or false")
+    for key in ("report", "overrides"):
+        if not isinstance(section.get(key, {}), Mapping):
+            raise ValueError(f"grid {profile}: {key} must be a mapping of names to values")
+    section["resources"] = check_resources(section.get("resources", DEFAULT_RESOURCES.get(profile, OTHER_RESOURCES)),
+                                           f"grid {profile}: resources")
     return section
+
+
+def check_resources(resources: Any, where: str = "resources") -> dict[str, Any]:
+    """{num_cpus: number > 0, num_gpus: number >= 0 or 'auto'}, missing keys from OTHER_RESOURCES."""
+    if not isinstance(resources, Mapping):
+        raise ValueError(f"{where} must be a mapping with num_cpus and num_gpus")
+    unknown = sorted(set(resources) - set(OTHER_RESOURCES))
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(OTHER_RESOURCES)}")
+    resources = {**OTHER_RESOURCES, **resources}
+    if not (_is_number(resources["num_cpus"]) and resources["num_cpus"] > 0):
+        raise ValueError(f"{where}: num_cpus must be a number > 0; got {resources['num_cpus']!r}")
+    gpus = resources["num_gpus"]
+    if not (gpus == "auto" or (_is_number(gpus) and gpus >= 0)):
+        raise ValueError(f"{where}: num_gpus must be a number >= 0 or 'auto'; got {gpus!r}")
+    return resources
 
 
 def _is_number(value: Any, integer: bool = False) -> bool:
@@ -116,15 +166,18 @@ def _source_name(tasks: Iterable[str], seed: int) -> str:
 
 
 def _run(name: str, kind: str, parameters: dict[str, Any], depends_on: Iterable[str] = (),
-         tasks: Iterable[str] = (), omega: float | None = None) -> RunSpec:
+         tasks: Iterable[str] = (), omega: float | None = None, overrides: Mapping[str, Any] | None = None,
+         resources: Mapping[str, Any] = OTHER_RESOURCES) -> RunSpec:
     """A run of `kind` whose notebook writes into the folder `name` (the report: the study folder)."""
     out = "." if kind == "report" else name
     parameters = {**parameters, "root" if kind == "report" else "out": out}
     if kind != "report":
         parameters["progress"] = False
+        if overrides:
+            parameters["overrides"] = dict(overrides)
     return RunSpec(name, kind, tuple(tasks), omega, "paper" if kind == "transfer" else None,
                    parameters.get("seed"), parameters.get("steps"), tuple(depends_on), NOTEBOOKS[kind],
-                   parameters, out)
+                   parameters, out, dict(REPORT_RESOURCES if kind == "report" else resources))
 
 
 def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
@@ -132,6 +185,7 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
     transfers, then the report. Every run's config and notebook parameters are checked here."""
     section = load_grid(grid, profile)
     common = {"profile": profile}
+    every = {"overrides": section.get("overrides"), "resources": section["resources"]}
     sources: dict[tuple[frozenset[str], int], RunSpec] = {}
     runs: list[RunSpec] = []
     seed = section["source_seed"]
@@ -141,17 +195,18 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
             if key not in sources:
                 sources[key] = _run(_source_name(tasks, seed), "source",
                                     {**common, "tasks": list(tasks), "steps": section["source_steps"], "seed": seed},
-                                    tasks=tasks)
+                                    tasks=tasks, **every)
         if section["baseline"]:
             runs += [_run(f"baseline_{target}_s{s}", "baseline",
-                          {**common, "tasks": [target], "steps": section["target_steps"], "seed": s}, tasks=[target])
+                          {**common, "tasks": [target], "steps": section["target_steps"], "seed": s},
+                          tasks=[target], **every)
                      for s in section["seeds"]]
         for tasks in sets:
             source = sources[(frozenset(tasks), seed)]
             runs += [_run(f"transfer_{target}_from_{'+'.join(source.tasks)}_w{omega:g}_s{s}", "transfer",
                           {**common, "source": source.out, "target": target, "omega": omega, "plan": "paper",
                            "steps": section["target_steps"], "seed": s},
-                          depends_on=[source.name], tasks=[target], omega=omega)
+                          depends_on=[source.name], tasks=[target], omega=omega, **every)
                      for omega in section["omegas"] for s in section["seeds"]]
     runs = list(sources.values()) + runs
     runs.append(_run("report", "report", section.get("report", {}), depends_on=[r.name for r in runs]))
@@ -203,10 +258,12 @@ def check_run(run: RunSpec) -> None:
                          f"allowed: {', '.join(allowed)}")
     p = run.parameters
     try:
+        check_resources(run.resources)
+        overrides = dict(p.get("overrides") or {})
         if run.kind in ("source", "baseline"):
-            make_config(p["profile"], {"tasks": p["tasks"], "steps": p["steps"], "seed": p["seed"]})
+            make_config(p["profile"], {**overrides, "tasks": p["tasks"], "steps": p["steps"], "seed": p["seed"]})
         elif run.kind == "transfer":
-            make_config(p["profile"], {"tasks": [p["target"]], "source": p["source"], "plan": p["plan"],
+            make_config(p["profile"], {**overrides, "tasks": [p["target"]], "source": p["source"], "plan": p["plan"],
                                        "omega": p["omega"], "steps": p["steps"], "seed": p["seed"]})
     except ValueError as err:
         raise ValueError(f"{run.name}: {err}") from None
@@ -338,57 +395,192 @@ def _tail(path: Path, lines: int = 15) -> str:
     return "\n".join(path.read_text(errors="replace").splitlines()[-lines:]) if path.exists() else ""
 
 
-def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int = 1, retries: int = 1,
-              backend: str = "local") -> dict[str, str]:
+class _Progress:
+    """Each run's outcome: a progress bar over the runs and a line per run that ran, failed or is blocked."""
+
+    def __init__(self, order: list[RunSpec], root: Path, retries: int):
+        self.root, self.retries, self.status = root, retries, {}
+        self.bar = tqdm(total=len(order), unit="run", desc="study")
+
+    def finish(self, run: RunSpec, outcome: str, error: str = "") -> None:
+        self.status[run.name] = outcome
+        self.bar.update(1)
+        self.bar.set_postfix({k: sum(v == k for v in self.status.values()) for k in ("done", "skipped", "failed")})
+        if outcome == "failed":
+            tqdm.write(f"FAILED {run.name} after {self.retries + 1} attempt(s): folder {self.root / run.out}, "
+                       f"log {self.root / run.log}\n{error or _tail(self.root / run.log)}")
+        elif outcome == "blocked":
+            failed = [d for d in run.depends_on if self.status.get(d) in ("failed", "blocked")]
+            tqdm.write(f"BLOCKED {run.name}: it depends on {', '.join(failed)}")
+        elif outcome == "done":
+            tqdm.write(f"done {run.name}")
+
+    def blocked(self, run: RunSpec) -> bool:
+        """Whether a run it depends on failed or is blocked."""
+        return any(self.status.get(d) in ("failed", "blocked") for d in run.depends_on)
+
+    def ready(self, run: RunSpec) -> bool:
+        """Whether every run it depends on is complete."""
+        return all(self.status.get(d) in ("done", "skipped") for d in run.depends_on)
+
+
+def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | None = None, retries: int = 1,
+              backend: str = "local", address: str | None = None) -> dict[str, str]:
     """Execute runs in dependency order into root; returns each run's status.
 
     Statuses: 'skipped' (complete before), 'done', 'failed' (after 1 + retries attempts) and
-    'blocked' (a run it depends on failed). Up to max_parallel runs at a time.
+    'blocked' (a run it depends on failed). Up to max_parallel runs at a time (local: default
+    1; ray: default as many as the cluster's resources hold). address: a running Ray cluster
+    (ray backend only); without it a local Ray instance is started and shut down at the end.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend: '{backend}' is not available; allowed: {', '.join(BACKENDS)}")
-    if max_parallel < 1:
+    if max_parallel is not None and max_parallel < 1:
         raise ValueError(f"max_parallel: must be at least 1; got {max_parallel}")
     if retries < 0:
         raise ValueError(f"retries: must be >= 0; got {retries}")
+    if address is not None and backend != "ray":
+        raise ValueError("address: only the ray backend connects to a cluster (--backend ray)")
     order = dependency_order(runs)
     by_name = {r.name: r for r in order}
     root = Path(root).resolve()
     root.mkdir(parents=True, exist_ok=True)
-    status: dict[str, str] = {}
-    running: dict[Future, RunSpec] = {}
-    with ThreadPoolExecutor(max_parallel) as pool, tqdm(total=len(order), unit="run", desc="study") as bar:
-        def finish(run: RunSpec, outcome: str) -> None:
-            status[run.name] = outcome
-            bar.update(1)
-            bar.set_postfix({k: sum(v == k for v in status.values()) for k in ("done", "skipped", "failed")})
-            if outcome == "failed":
-                tqdm.write(f"FAILED {run.name} after {retries + 1} attempt(s): folder {root / run.out}, "
-                           f"log {root / run.log}\n{_tail(root / run.log)}")
-            elif outcome == "blocked":
-                failed = [d for d in run.depends_on if status.get(d) in ("failed", "blocked")]
-                tqdm.write(f"BLOCKED {run.name}: it depends on {', '.join(failed)}")
-            elif outcome == "done":
-                tqdm.write(f"done {run.name}")
+    progress = _Progress(order, root, retries)
+    with progress.bar:
+        pending = []
+        for run in order:
+            if is_complete(run, root, by_name):
+                progress.finish(run, "skipped")
+            else:
+                pending.append(run)
+        if pending and backend == "local":
+            _run_local(pending, root, max_parallel or 1, retries, progress)
+        elif pending:
+            _run_ray(pending, root, max_parallel, retries, address, progress)
+    return progress.status
 
-        while len(status) < len(order):
-            started = {r.name for r in running.values()}
-            for run in order:
-                if run.name in status or run.name in started:
-                    continue
-                deps = [status.get(d) for d in run.depends_on]
-                if is_complete(run, root, by_name):
-                    finish(run, "skipped")
-                elif any(s in ("failed", "blocked") for s in deps):
-                    finish(run, "blocked")
-                elif all(s in ("done", "skipped") for s in deps) and len(running) < max_parallel:
+
+def _run_local(pending: list[RunSpec], root: Path, max_parallel: int, retries: int, progress: _Progress) -> None:
+    """The pending runs (in dependency order) in a pool of max_parallel papermill processes."""
+    running: dict[Future, RunSpec] = {}
+    with ThreadPoolExecutor(max_parallel) as pool:
+        while pending or running:
+            for run in list(pending):
+                if progress.blocked(run):
+                    pending.remove(run)
+                    progress.finish(run, "blocked")
+                elif progress.ready(run) and len(running) < max_parallel:
+                    pending.remove(run)
                     running[pool.submit(execute_run, run, root, retries)] = run
-            if running:
-                finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                for future in finished:
-                    run = running.pop(future)
-                    finish(run, "done" if future.result() else "failed")
-    return status
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                run = running.pop(future)
+                progress.finish(run, "done" if future.result() else "failed")
+
+
+# ---------------------------------------------------------------- the Ray backend
+
+
+def _ray_task(run: RunSpec, root: Path, retries: int, *dependencies: str) -> str:
+    """A run as a Ray task: Ray passes the outcomes of the runs it depends on once they are finished."""
+    if any(outcome != "done" for outcome in dependencies):
+        return "blocked"
+    return "done" if execute_run(run, root, retries) else "failed"
+
+
+def ray_options(resources: Mapping[str, Any], cluster: Mapping[str, float]) -> dict[str, Any]:
+    """The Ray task options of a run's resources; num_gpus 'auto' is 1 where the cluster has a GPU."""
+    gpus = resources["num_gpus"]
+    if gpus == "auto":
+        gpus = 1 if cluster.get("GPU", 0) > 0 else 0
+    return {"num_cpus": resources["num_cpus"], "num_gpus": gpus}
+
+
+def _ray_start(address: str | None, pending: list[RunSpec]) -> bool:
+    """Connect to the cluster at address, or start a local instance; True if this call started Ray."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing leaves the machine
+    if address is not None:
+        ray.init(address=address, log_to_driver=False)
+    else:  # every run must fit: a request above the node's CPUs would wait forever
+        cpus = max([os.cpu_count() or 1] + [r.resources["num_cpus"] for r in pending])
+        ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False)
+    return True
+
+
+def _check_feasible(options: Mapping[str, dict[str, Any]]) -> None:
+    """Refuse runs that no node of the cluster can hold (Ray would leave them waiting forever)."""
+    import ray
+
+    nodes = [n["Resources"] for n in ray.nodes() if n.get("Alive")]
+    for name, option in options.items():
+        need = {"CPU": option["num_cpus"], "GPU": option["num_gpus"]}
+        if not any(all(node.get(k, 0) >= v for k, v in need.items()) for node in nodes):
+            raise ValueError(f"{name}: asks for {need['CPU']} CPUs and {need['GPU']} GPUs, which no node of the "
+                             f"Ray cluster has (set the grid's resources)")
+
+
+def _run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retries: int, address: str | None,
+             progress: _Progress) -> None:
+    """The pending runs as Ray tasks, each given the ObjectRefs of the runs it depends on.
+
+    Without max_parallel every run is handed to Ray at once and Ray starts each when its
+    dependencies are finished and its resources are free. With it, at most max_parallel runs are
+    handed to Ray at a time, in dependency order, those whose dependencies are finished first.
+    A Ray task is retried by Ray only when its worker or node dies (max_retries); a failed
+    notebook is retried by execute_run, each attempt in the run's log.
+    """
+    import ray
+
+    started = _ray_start(address, pending)
+    try:
+        cluster = ray.cluster_resources()
+        options = {run.name: ray_options(run.resources, cluster) for run in pending}
+        _check_feasible(options)
+        task = ray.remote(_ray_task)
+        rank = {run.name: i for i, run in enumerate(pending)}
+        refs: dict[str, ray.ObjectRef] = {}
+        running: dict[ray.ObjectRef, RunSpec] = {}
+        while pending or running:
+            while pending and (max_parallel is None or len(running) < max_parallel):
+                run = _next_ray_run(pending, refs, progress)
+                if run is None:
+                    break
+                pending.remove(run)
+                if progress.blocked(run):
+                    progress.finish(run, "blocked")
+                    continue
+                dependencies = [refs[d] for d in run.depends_on if d in refs]
+                refs[run.name] = task.options(name=run.name, max_retries=retries, **options[run.name]).remote(
+                    run, root, retries, *dependencies)
+                running[refs[run.name]] = run
+            if not running:
+                continue
+            finished, _ = ray.wait(list(running), num_returns=1)
+            for ref in sorted(finished, key=lambda r: rank[running[r].name]):
+                run = running.pop(ref)
+                try:
+                    progress.finish(run, ray.get(ref))
+                except ray.exceptions.RayError as err:  # the task itself died, or a dependency's did
+                    progress.finish(run, "blocked" if progress.blocked(run) else "failed", f"Ray: {err}")
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _next_ray_run(pending: list[RunSpec], refs: Mapping[str, Any], progress: _Progress) -> RunSpec | None:
+    """The next run to hand to Ray: a blocked one, else the first whose dependencies are finished,
+    else the first whose dependencies are all handed to Ray already (it waits there)."""
+    for run in pending:
+        if progress.blocked(run) or progress.ready(run):
+            return run
+    for run in pending:
+        if all(d in refs or d in progress.status for d in run.depends_on):
+            return run
+    return None
 
 
 # ---------------------------------------------------------------- describing a study
@@ -413,35 +605,97 @@ def collect(runs: Iterable[RunSpec], root: str | Path):
     return evals
 
 
-def estimate(runs: Iterable[RunSpec]) -> list[dict[str, Any]]:
-    """Per kind: runs, environment steps and gradient updates (~ steps / train_every x train_steps)."""
+def hours_per_1e6_steps(profile: str, bench: str | Path | None = None) -> tuple[float | None, str]:
+    """The projected hours per 1e6 environment steps of a run of `profile`, and where the figure is from:
+    the JSON of `python -m ftlkit.bench --json FILE` (its hours_per_1e6_steps), else HOURS_PER_1E6_STEPS."""
+    if bench is not None:
+        path = Path(bench)
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise ValueError(f"bench: cannot read {path}: {err}") from None
+        rate = data.get("hours_per_1e6_steps") if isinstance(data, dict) else None
+        if not (_is_number(rate) and rate > 0):
+            raise ValueError(f"bench: {path} has no positive hours_per_1e6_steps; write it with "
+                             f"python -m ftlkit.bench --profile {profile} --json FILE")
+        note = f"measured: the benchmark {path}, profile {data.get('profile')} on {data.get('device', '?')}"
+        if data.get("profile") != profile:
+            note += f"; it measured profile {data.get('profile')}, not {profile}"
+        return float(rate), note
+    if profile in HOURS_PER_1E6_STEPS:
+        return HOURS_PER_1E6_STEPS[profile], (f"assumed: no --bench FILE given, the constant table "
+                                              f"study.HOURS_PER_1E6_STEPS; measure with python -m ftlkit.bench "
+                                              f"--profile {profile} --json FILE")
+    return None, f"no figure for profile {profile}: give --bench FILE (python -m ftlkit.bench --json FILE)"
+
+
+def _rates(runs: Iterable[RunSpec], bench: str | Path | None) -> dict[str, tuple[float | None, str]]:
+    profiles = dict.fromkeys(str(r.parameters["profile"]) for r in runs if r.kind != "report")
+    return {profile: hours_per_1e6_steps(profile, bench) for profile in profiles}
+
+
+def estimate(runs: Iterable[RunSpec], bench: str | Path | None = None) -> list[dict[str, Any]]:
+    """Per kind: runs, environment steps, gradient updates (~ steps / train_every x train_steps) and
+    hours (steps x the profile's hours per 1e6 environment steps; None where no figure is known)."""
+    runs = list(runs)
+    rates = _rates(runs, bench)
     rows: dict[str, dict[str, Any]] = {}
     for run in runs:
         if run.kind == "report":
             continue
-        cfg = make_config(run.parameters["profile"])
-        row = rows.setdefault(run.kind, {"kind": run.kind, "runs": 0, "env_steps": 0, "updates": 0})
+        profile = str(run.parameters["profile"])
+        cfg = make_config(profile, run.parameters.get("overrides") or {})
+        row = rows.setdefault(run.kind, {"kind": run.kind, "runs": 0, "env_steps": 0, "updates": 0, "hours": 0.0})
         row["runs"] += 1
         row["env_steps"] += run.steps
         row["updates"] += run.steps // cfg.train_every * cfg.train_steps
+        rate = rates[profile][0]
+        row["hours"] = None if rate is None or row["hours"] is None else row["hours"] + run.steps / 1e6 * rate
     return list(rows.values())
 
 
-def describe(runs: list[RunSpec]) -> str:
+def longest_chain(runs: Iterable[RunSpec]) -> int:
+    """The most environment steps along a chain of dependencies (a source, then a transfer), the report aside."""
+    chain: dict[str, int] = {}
+    for run in dependency_order(runs):
+        if run.kind != "report":
+            chain[run.name] = run.steps + max((chain[d] for d in run.depends_on), default=0)
+    return max(chain.values(), default=0)
+
+
+def describe(runs: list[RunSpec], bench: str | Path | None = None, max_parallel: int | None = None) -> str:
     """The runs, their dependencies and the compute they need, as text (--dry-run)."""
     lines = [f"{len(runs)} runs:"]
     for run in runs:
         after = f"  after {', '.join(run.depends_on)}" if run.depends_on and run.kind != "report" else ""
         budget = f"  {run.steps:,} env steps" if run.steps else "  after every run"
         lines.append(f"  {run.kind:8s} {run.name}{budget}{after}")
-    lines.append("compute (updates ~ env steps / train_every x train_steps):")
-    total = {"env_steps": 0, "updates": 0}
-    for row in estimate(runs):
+    rates = _rates(runs, bench)
+    lines.append("compute (updates ~ env steps / train_every x train_steps; run-hours = env steps x hours per 1e6):")
+    for profile, (rate, source) in rates.items():
+        lines.append(f"  profile {profile}: {'?' if rate is None else f'{rate:.3g}'} hours per 1e6 env steps ({source})")
+    total = {"runs": 0, "env_steps": 0, "updates": 0, "hours": 0.0}
+    for row in estimate(runs, bench):
         lines.append(f"  {row['kind']:8s} {row['runs']:4d} runs  {row['env_steps']:>14,} env steps  "
-                     f"{row['updates']:>12,} updates")
-        total = {k: total[k] + row[k] for k in total}
-    lines.append(f"  {'total':8s} {'':9s}  {total['env_steps']:>14,} env steps  {total['updates']:>12,} updates")
+                     f"{row['updates']:>12,} updates  {_hours(row['hours'])}")
+        total = {k: None if total[k] is None or row[k] is None else total[k] + row[k] for k in total}
+    lines.append(f"  {'total':8s} {total['runs']:4d} runs  {total['env_steps']:>14,} env steps  "
+                 f"{total['updates']:>12,} updates  {_hours(total['hours'])}")
+    rate = next(iter(rates.values()))[0] if len(rates) == 1 else None
+    if rate is not None:
+        chain = longest_chain(runs) / 1e6 * rate
+        lines.append(f"  the longest dependency chain: {chain:,.1f} hours, the least wall-clock time (every run "
+                     f"with its own slot)")
+        if max_parallel and total["hours"] is not None:
+            least = max(chain, total["hours"] / max_parallel)
+            lines.append(f"  with {max_parallel} runs at a time: at least {least:,.1f} hours ({least / 24:,.1f} days)")
     return "\n".join(lines)
+
+
+def _hours(hours: float | None) -> str:
+    if hours is None:
+        return "? run-hours"
+    return f"{hours:,.1f} run-hours" + (f" ({hours / 24:,.1f} days)" if hours >= 48 else "")
 
 
 def runs_json(runs: Iterable[RunSpec]) -> list[dict[str, Any]]:

@@ -9,6 +9,11 @@
 #   target_steps  budget of a transfer and of a from-scratch baseline run
 #   baseline      one from-scratch run per target and seed
 #   report        parameters of notebooks/04_report.ipynb
+#   overrides     (optional) config keys given to every run's notebook, e.g. {envs_per_task: 2}
+#   resources     (optional) what each run asks of Ray (--backend ray): num_cpus, and num_gpus
+#                 (a number, a fraction to share a GPU, or auto: 1 where the cluster has a GPU,
+#                 else 0); the report asks for 1 CPU. Default: paper {4, auto}, cpu {2, 0},
+#                 smoke {1, 0}
 #
 # A source set shared by two targets is trained once: sources are identified by their task
 # set (order aside), seed and profile. The paper's 18 source sets are 16 source runs:
@@ -49,6 +54,7 @@ paper:
   target_steps: 1000000
   baseline: true
   report: {omega: 0.2, final_window: 100000}
+  resources: {num_cpus: 4, num_gpus: auto}
 
 # A learning experiment on 2 CPU cores (about an hour a run): the paper's 2-task source set
 # of one target, omega 0.2 against 0.0 and the baseline, 3 seeds (1 source, 3 baselines,
@@ -64,6 +70,7 @@ cpu:
   target_steps: 50000
   baseline: true
   report: {omega: 0.2, final_window: 10000}
+  resources: {num_cpus: 2, num_gpus: 0}
 
 # The whole mechanism in minutes: 1 source, 2 baselines, 4 transfers and the report.
 smoke:
@@ -77,3 +84,4 @@ smoke:
   target_steps: 600
   baseline: true
   report: {omega: 0.2, final_window: 200}
+  resources: {num_cpus: 1, num_gpus: 0}

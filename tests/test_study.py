@@ -4,7 +4,9 @@ import os
 from collections import Counter
 
 import nbformat
+import pandas as pd
 import pytest
+import yaml
 
 from ftlkit import study
 from ftlkit.__main__ import main
@@ -72,8 +74,42 @@ def test_dry_run_and_json(tmp_path, capsys):
     assert [r["kind"] for r in rows].count("transfer") == 4
 
 
+def test_overrides_and_resources_reach_every_run():
+    runs = study.expand(smoke_section(overrides={"threads": 1}, resources={"num_cpus": 2, "num_gpus": 0.5}), "smoke")
+    assert all(r.parameters["overrides"] == {"threads": 1} for r in runs if r.kind != "report")
+    assert all(r.resources == {"num_cpus": 2, "num_gpus": 0.5} for r in runs if r.kind != "report")
+    assert runs[-1].resources == study.REPORT_RESOURCES and "overrides" not in runs[-1].parameters
+    paper = study.expand(study.GRID, "paper")
+    assert paper[0].resources == {"num_cpus": 4, "num_gpus": "auto"}
+    assert study.ray_options(paper[0].resources, {"CPU": 16, "GPU": 1}) == {"num_cpus": 4, "num_gpus": 1}
+    assert study.ray_options(paper[0].resources, {"CPU": 16}) == {"num_cpus": 4, "num_gpus": 0}
+    assert study.expand(smoke_section(), "smoke")[0].resources == study.DEFAULT_RESOURCES["smoke"]
+
+
+def test_dry_run_prices_the_runs_from_the_benchmark_or_the_table(tmp_path):
+    runs = study.expand(study.GRID, "paper")
+    text = study.describe(runs, max_parallel=8)
+    rate = study.HOURS_PER_1E6_STEPS["paper"]
+    assert "assumed: no --bench FILE given" in text and f"{374 * rate:,.1f} run-hours" in text
+    assert f"the longest dependency chain: {3 * rate:,.1f} hours" in text  # a 2e6 source, then a 1e6 transfer
+    assert "with 8 runs at a time: at least" in text
+    bench = tmp_path / "bench.json"
+    bench.write_text(json.dumps({"profile": "paper", "device": "NVIDIA H100", "hours_per_1e6_steps": 2.0}))
+    rows = {r["kind"]: r for r in study.estimate(runs, bench)}
+    assert (rows["source"]["hours"], rows["transfer"]["hours"]) == (64.0, 648.0)
+    text = study.describe(runs, bench)
+    assert f"measured: the benchmark {bench}, profile paper on NVIDIA H100" in text and "748.0 run-hours" in text
+    bench.write_text(json.dumps({"profile": "paper"}))
+    with pytest.raises(ValueError, match="bench: .* has no positive hours_per_1e6_steps"):
+        study.estimate(runs, bench)
+
+
 @pytest.mark.parametrize("changes, message", [
     ({"omegaz": [0.2]}, "unknown key.*omegaz"),
+    ({"resources": {"num_cpus": 0}}, "resources: num_cpus must be a number > 0"),
+    ({"resources": {"num_gpus": "all"}}, "resources: num_gpus must be a number >= 0 or 'auto'"),
+    ({"resources": {"memory": 4}}, "resources: unknown key.*memory"),
+    ({"overrides": {"batchsize": 3}}, "unknown config key 'batchsize'"),
     ({"omegas": [0.2, 1.5]}, "omegas"),
     ({"seeds": [0, -1]}, "seeds"),
     ({"targets": {"walker2d": [["halfcheetah", "hoper"]]}}, "hoper"),
@@ -160,10 +196,87 @@ def test_a_failed_run_is_retried_reported_and_stops_only_its_dependents(tmp_path
     assert "BLOCKED report: it depends on bad, after_bad" in printed.out
 
 
+def test_the_ray_backend_starts_a_local_instance_and_shuts_it_down(tmp_path, tiny, monkeypatch):
+    import ray
+
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    root = tmp_path / "study"
+    runs = [tiny_run(tiny, "b", ["a"]), tiny_run(tiny, "a"), tiny_run(tiny, "c", ["b"], fail=True),
+            tiny_run(tiny, "d", ["c"])]
+    assert study.run_study(runs, root, retries=0, backend="ray") == {"a": "done", "b": "done", "c": "failed",
+                                                                     "d": "blocked"}
+    assert (root / "order.txt").read_text().split() == ["a", "b", "c"] and not ray.is_initialized()
+
+
 def test_bad_studies_are_refused(tiny, tmp_path):
     with pytest.raises(ValueError, match="'nowhere', which is not in the study"):
         study.run_study([tiny_run(tiny, "a", ["nowhere"])], tmp_path)
     with pytest.raises(ValueError, match="cycle"):
         study.run_study([tiny_run(tiny, "a", ["b"]), tiny_run(tiny, "b", ["a"])], tmp_path)
-    with pytest.raises(ValueError, match="backend: 'ray' is not available; allowed: local"):
-        study.run_study([tiny_run(tiny, "a")], tmp_path, backend="ray")
+    with pytest.raises(ValueError, match="backend: 'spark' is not available; allowed: local, ray"):
+        study.run_study([tiny_run(tiny, "a")], tmp_path, backend="spark")
+    with pytest.raises(ValueError, match="address: only the ray backend"):
+        study.run_study([tiny_run(tiny, "a")], tmp_path, address="auto")
+    with pytest.raises(ValueError, match="max_parallel: must be at least 1"):
+        study.run_study([tiny_run(tiny, "a")], tmp_path, max_parallel=0)
+
+
+# ---------------------------------------------------------------- the report over a sweep's folder
+
+
+def write_sweep_run(root, run, by_name, offsets):
+    """A complete run folder as a sweep leaves it; return = target offset + 100 x sources + 1000 x omega
+    + 10 x seed + step / 10, at three evaluations."""
+    folder = root / run.out
+    folder.mkdir(parents=True)
+    source = by_name[run.depends_on[0]] if run.kind == "transfer" else None
+    params = {"kind": run.kind, "tasks": list(run.tasks), "seed": run.seed, "steps": run.steps, "omega": run.omega,
+              "plan": run.plan, "source": run.parameters.get("source"), "profile": "paper", "eval_every": 200,
+              "source_tasks": list(source.tasks) if source else None}
+    (folder / "params.yaml").write_text(yaml.safe_dump(params))
+    level = offsets.get(run.tasks[0], 0) + (100 * len(source.tasks) + 1000 * run.omega if source else 0)
+    rows = [{"step": step, "task": task, "episode": 0, "return": level + 10 * run.seed + step / 10, "length": 9}
+            for task in run.tasks for step in (200, 400, 600)]
+    pd.DataFrame(rows).to_csv(folder / "eval.csv", index=False)
+    for name in ("done", "notebook.ipynb", "log.txt"):
+        (folder / name).touch()
+
+
+def test_the_report_renders_the_paper_tables_from_a_sweep_folder(tmp_path):
+    section = {**study.load_grid(study.GRID, "paper"), "omegas": [0.0, 0.2, 0.4], "seeds": [0, 1],
+               "source_steps": 600, "target_steps": 600, "report": {"final_window": 200, "n_boot": 100}}
+    runs = study.expand({"paper": section}, "paper")
+    by_name = {r.name: r for r in runs}
+    offsets = {target: 10_000 * i for i, target in enumerate(PAPER_SOURCE_SETS)}
+    root = tmp_path / "sweep"
+    for run in runs[:-1]:
+        write_sweep_run(root, run, by_name, offsets)
+    report = runs[-1]
+    assert study.execute_run(report, root, retries=0) and study.is_complete(report, root, by_name)
+
+    def read(name):
+        return pd.read_csv(root / "tables" / f"{name}.csv")
+
+    columns = {"2 Tasks", "3 Tasks", "4 Tasks", "Baseline"}
+    for name in ("overall_omega0.2", "final_omega0.2", "overall_omega0.0", "final_omega0.0"):
+        table = read(name)
+        assert set(zip(table["target"], table["column"])) == {(t, c) for t in PAPER_SOURCE_SETS for c in columns}
+        assert (table["n_seeds"] == 2).all()
+    cell = read("overall_omega0.2").set_index(["target", "column"]).loc[("hopper", "3 Tasks")]
+    # 10,000 + 300 + 200 + mean over seeds 0, 1 (5) + mean over steps 200, 400, 600 (40)
+    assert cell["mean"] == pytest.approx(10_545)
+    final = read("final_omega0.0").set_index(["target", "column"]).loc[("ant", "Baseline")]
+    assert final["mean"] == pytest.approx(50_000 + 5 + 60)  # the last 200 steps: the evaluation at 600
+    for target in PAPER_SOURCE_SETS:
+        sweep = read(f"sweep_{target}_overall")
+        transfers = sweep[sweep["column"] != "Baseline"]
+        assert set(zip(transfers["omega"], transfers["column"])) == {
+            (w, c) for w in (0.0, 0.2, 0.4) for c in columns - {"Baseline"}}
+    for name in ("overall_omega0.2", "final_omega0.0", "sweep_halfcheetah", "sweep_hopper",
+                 "sweep_inverteddoublependulum"):
+        paper = read(f"paper_{name}")
+        ours = paper.dropna(subset=["ours_mean"])
+        assert len(ours) == (24 if name.startswith(("overall", "final")) else 3 * 3 + 1)
+        assert ours["paper_mean"].notna().all()
+    html = (root / "report.html").read_text()
+    assert all(text in html for text in ("4 Tasks", "inverteddoublependulum", "sweep_ant_overall"))
