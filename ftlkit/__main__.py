@@ -32,6 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plan", default="paper", help="paper | dynamics | full | scratch")
     p.add_argument("--params", default=None, help="profile or YAML (default: the source run's params)")
     _common(p)
+    p = sub.add_parser("evaluate", help="a run's checkpointed policy against a random policy")
+    p.add_argument("--run", required=True, help="the run folder")
+    p.add_argument("--episodes", type=int, default=10, help="episodes of each task and policy")
     p = sub.add_parser("study", help="a whole study of a grid section through papermill, the report last")
     p.add_argument("--grid", default=str(GRID), help="the grid YAML (default params/grid.yaml)")
     _study_options(p)
@@ -44,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from ftlkit import experiment  # after parsing: --help stays fast
     try:
+        if args.command == "evaluate":
+            return _evaluate(experiment.evaluate_run(args.run, args.episodes))
         overrides = parse_set(args.set)
         if args.command == "train":
             experiment.train_run(args.out, args.params, args.tasks, args.seed, overrides, not args.no_progress)
@@ -53,6 +58,14 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    return 0
+
+
+def _evaluate(rows: list[dict]) -> int:
+    import pandas as pd
+
+    table = pd.DataFrame(rows).groupby(["task", "policy"])["return"].agg(["mean", "std", "min", "max", "count"])
+    print(table.round(1).to_string())
     return 0
 
 

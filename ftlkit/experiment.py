@@ -54,3 +54,31 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
         transfer.transfer_into(build_agent(cfg), cfg, source_sd)
     return train(cfg, str(out), init=transfer.transfer_init(cfg, source_sd),
                  source_tasks=source_params["tasks"], progress=progress)
+
+
+def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = 10_000) -> list[dict[str, Any]]:
+    """A run's checkpointed policy (its mode, as in evaluation) against a uniform random policy:
+    `episodes` episodes of each of the run's tasks each, on the same reset seeds."""
+    import torch
+
+    from ftlkit.collect import EnvPool, RandomPolicy, run_episodes
+    from ftlkit.train import seed_for, task_specs
+
+    run = RunDir(run_dir)
+    if not run.has_checkpoint:
+        raise ValueError(f"run: {run_dir} has no checkpoint.pt to evaluate")
+    if episodes <= 0:
+        raise ValueError(f"episodes: must be a positive integer; got {episodes}")
+    cfg = run.config()
+    torch.manual_seed(seed)
+    agent = build_agent(cfg)
+    agent.load_state_dict(run.load_checkpoint()["agent"])
+    rows = []
+    with EnvPool(task_specs(cfg), parallel=cfg.parallel) as pool:
+        policies = {"dreamer": agent.policy(explore=False, seed=seed), "random": RandomPolicy(agent.action_size, seed)}
+        for name, policy in policies.items():
+            for k in range(episodes):
+                seeds = [seed_for(seed, k, i) for i in range(len(pool))]
+                for episode in run_episodes(pool, policy, seeds):
+                    rows.append({"task": episode.task, "policy": name, "episode": k, "return": episode.ret})
+    return rows

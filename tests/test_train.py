@@ -98,3 +98,13 @@ def test_cli_train_parallel(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "ftlkit", "train", "--tasks", "hoppr", "--out", str(tmp_path / "x")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "tasks" in bad.stderr and not (tmp_path / "x").exists()
+
+
+def test_evaluate_compares_with_random_policy(smoke_source):
+    from ftlkit.experiment import evaluate_run
+    rows = evaluate_run(smoke_source, episodes=2)
+    assert {(r["task"], r["policy"]) for r in rows} == {(t, p) for t in ("hopper", "invertedpendulum")
+                                                        for p in ("dreamer", "random")}
+    assert len(rows) == 8
+    with pytest.raises(ValueError, match="episodes"):
+        evaluate_run(smoke_source, episodes=0)
