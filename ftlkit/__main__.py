@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--target", required=True, help="target task short name")
     p.add_argument("--omega", type=float, default=0.2, help="fraction omega in [0, 1]")
     p.add_argument("--plan", default="paper", help="paper | dynamics | full | scratch")
-    p.add_argument("--params", default=None, help="profile or YAML (default: the source run's params)")
+    p.add_argument("--params", default=None, help="profile or YAML (default: the source run's profile, with its model sizes)")
     _common(p)
     p = sub.add_parser("evaluate", help="a run's checkpointed policy against a random policy")
     p.add_argument("--run", required=True, help="the run folder")

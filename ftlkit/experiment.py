@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from ftlkit.config import make_config
+from ftlkit.config import MODEL_KEYS, make_config
 from ftlkit.runs import RunDir, read_params
 from ftlkit.train import build_agent, train
 from ftlkit import transfer
@@ -33,21 +33,22 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
                  overrides: dict[str, Any] | None = None, progress: bool = True) -> RunDir:
     """A target run on `target`, initialised from the finished source run by the transfer plan.
 
-    profile None takes the source run's own params as the base (its model sizes, schedule).
+    profile None: the source run's profile (its schedule and budget defaults) with the source's
+    model sizes; a source trained from a custom YAML needs `profile` given.
     """
     source = Path(source)
     if not (source / "params.yaml").exists():
         raise ValueError(f"source: {source} is not a run folder (no params.yaml)")
     values = {"tasks": [target], "source": str(source.resolve()), "plan": plan,
-              "omega": omega if plan in ("paper", "dynamics") else None, **(overrides or {})}
+              "omega": omega if plan in ("paper", "dynamics") else None}
+    if profile is None:
+        source_params = read_params(source)
+        profile = source_params.get("profile", "paper")
+        values.update({k: source_params[k] for k in MODEL_KEYS})
+    values.update(overrides or {})
     if seed is not None:
         values["seed"] = seed
-    if profile is None:
-        base = {k: v for k, v in read_params(source).items() if k not in ("kind", "source_tasks")}
-        base.update(source=None, plan=None, omega=None, omega_dynamics=None)
-        cfg = make_config(base.get("profile", "paper"), values, base=base)
-    else:
-        cfg = make_config(profile, values)
+    cfg = make_config(profile, values)
     source_params = transfer.check_source(source, cfg)
     source_sd = transfer.source_state(source)
     if not RunDir(out).has_checkpoint:  # the plan must fit before anything is written

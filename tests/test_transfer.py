@@ -164,3 +164,11 @@ def test_missing_unfinished_or_incompatible_source(smoke_source, tmp_path):
     with pytest.raises(ValueError, match="has not finished"):
         transfer_run(tmp_path / "t", unfinished, "walker2d", profile="smoke", overrides=FAST, progress=False)
     assert not (tmp_path / "t").exists()
+
+
+def test_transfer_without_profile_takes_the_source_profile_and_sizes(smoke_source, tmp_path):
+    out = tmp_path / "target"
+    transfer_run(out, smoke_source, "hopper", omega=0.1, seed=1, overrides={**FAST, "steps": 200}, progress=False)
+    params = yaml.safe_load((out / "params.yaml").read_text())
+    assert params["profile"] == "smoke" and params["steps"] == 200 and params["deter_size"] == 16
+    assert params["batch_size"] == 4  # the smoke profile's schedule, not the source run's budget
