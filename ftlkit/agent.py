@@ -123,6 +123,9 @@ class Dreamer(nn.Module):
         metrics = self._update_step(batch)
         out = dict(zip(metrics, torch.stack([v.float() for v in metrics.values()]).tolist()))
         for name, value in out.items():
+            # With float16 loss scaling an inf gradient norm is expected: the scaler skips that step.
+            if self.scaler.is_enabled() and name.endswith("grad_norm"):
+                continue
             if not np.isfinite(value):
                 raise NonFiniteError(f"{name} is {value}")
         return out
@@ -160,6 +163,7 @@ class Dreamer(nn.Module):
             value_pred = self.value(imag.feat.detach()[:-1]).squeeze(-1)            # [H-1, N]
         val_loss = losses.value_loss(value_pred, returns, weights)
         value_norm = self._step(self.value_opt, val_loss, self.value.parameters())
+        self.scaler.update()
 
         # Components before totals: a non-finite value is reported by the first term that shows it.
         return {"image_ll": image_ll.detach(), "reward_ll": reward_ll.detach(), "kl": kl_value.detach(),
@@ -178,7 +182,6 @@ class Dreamer(nn.Module):
         self.scaler.unscale_(opt)
         norm = nn.utils.clip_grad_norm_(params, self.cfg.grad_clip, foreach=True)
         self.scaler.step(opt)
-        self.scaler.update()
         return norm.detach()
 
 

@@ -341,11 +341,3 @@ def throughput(specs: list[TaskSpec], steps: int, parallel: bool) -> float:
                 pool.reset(ended, list(range(episodes, episodes + len(ended))))
                 episodes += len(ended)
         return decisions / (time.perf_counter() - start)
-
-
-
-def random_returns(spec: TaskSpec, episodes: int, seed: int = 0) -> list[float]:
-    """Returns of a uniform random policy on one task: the floor a learning curve must clear."""
-    with EnvPool([spec], parallel=False) as pool:
-        policy = RandomPolicy(pool.action_sizes[0], seed)
-        return [run_episodes(pool, policy, [seed * 100_003 + i])[0].ret for i in range(episodes)]

@@ -19,11 +19,11 @@ from typing import Any
 
 import yaml
 
+from ftlkit.tasks import OBS_KINDS as OBS_MODES
 from ftlkit.tasks import TASK_NAMES, check_tasks
 
 PARAMS_DIR = Path(__file__).resolve().parent.parent / "params"
 
-OBS_MODES = ("pixels", "state")
 PRECISIONS = ("float32", "bfloat16", "float16", "auto")
 DEVICES = ("auto", "cpu", "cuda")
 PLANS = ("paper", "dynamics", "full", "scratch")
@@ -177,8 +177,9 @@ def validate(cfg: Config) -> Config:
     for key in ("prefill", "threads", "seed"):
         if getattr(cfg, key) < 0:
             raise ValueError(f"{key}: must be >= 0; got {getattr(cfg, key)}")
-    if cfg.batch_length < 2:
-        raise ValueError(f"batch_length: must be at least 2; got {cfg.batch_length}")
+    for key in ("batch_length", "horizon"):
+        if getattr(cfg, key) < 2:
+            raise ValueError(f"{key}: must be at least 2; got {getattr(cfg, key)}")
     for key in ("discount", "return_lambda"):
         if not 0.0 <= getattr(cfg, key) <= 1.0:
             raise ValueError(f"{key}: must be in [0, 1]; got {getattr(cfg, key)}")
@@ -207,6 +208,8 @@ def _validate_transfer(cfg: Config) -> None:
             raise ValueError(f"{key}: must be a number in [0, 1]; got {value}")
     if cfg.plan in ("paper", "dynamics") and cfg.omega is None:
         raise ValueError(f"omega: plan '{cfg.plan}' needs omega, a number in [0, 1]")
+    if cfg.plan not in ("paper", "dynamics") and cfg.omega is not None:
+        raise ValueError(f"omega: plan '{cfg.plan}' takes no omega (only plans paper and dynamics do)")
     if cfg.plan == "dynamics" and cfg.omega_dynamics is None:
         raise ValueError("omega_dynamics: plan 'dynamics' needs omega_dynamics, a number in [0, 1]")
     if cfg.plan != "dynamics" and cfg.omega_dynamics is not None:

@@ -70,7 +70,7 @@ def discount_weights(horizon: int, n: int, discount: float, device=None) -> Tens
 
 
 def actor_loss(returns: Tensor, weights: Tensor) -> Tensor:
-    """Action model loss (Dreamer eq. 7): -E[sum_t gamma^t V_lambda(s_t)], through the dynamics."""
+    """Action model loss (Dreamer eq. 7): -mean_t,n(gamma^t V_lambda(s_t)), gradients through the dynamics."""
     return -(weights * returns).mean()
 
 

@@ -9,12 +9,12 @@ episodes (random hopper and walker2d episodes end after ~10 environment steps) s
 from __future__ import annotations
 
 import io
-import os
 from pathlib import Path
 
 import numpy as np
 
 from ftlkit.collect import Episode
+from ftlkit.runs import atomic_write_bytes
 
 
 def episode_name(index: int, episode: Episode) -> str:
@@ -26,12 +26,7 @@ def save_episode(path: Path, episode: Episode) -> None:
     buffer = io.BytesIO()
     np.savez_compressed(buffer, obs=episode.obs, action=episode.action, reward=episode.reward,
                         task=np.array(episode.task), env_steps=np.array(episode.env_steps))
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "wb") as f:
-        f.write(buffer.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_episode(path: Path) -> Episode:

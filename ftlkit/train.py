@@ -36,8 +36,8 @@ class Counters:
 
 def task_specs(cfg: Config) -> list[TaskSpec]:
     """One environment spec per (task, copy): actions padded to the set's largest action size."""
-    pad_action = max(action_dim(t) for t in cfg.tasks)
-    pad_state = max(state_dim(t) for t in cfg.tasks) if cfg.obs == "state" else None
+    obs_shape, pad_action = agent_shapes(cfg)
+    pad_state = obs_shape[0] if cfg.obs == "state" else None
     return [TaskSpec(t, cfg.obs, cfg.image_size, cfg.action_repeat, cfg.time_limit, pad_action, pad_state)
             for t in cfg.tasks for _ in range(cfg.envs_per_task)]
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from ftlkit import config
 from ftlkit.config import MODEL_KEYS, Config
 from ftlkit.runs import RunDir, read_params, safe_load
 
@@ -65,6 +66,9 @@ PLANS: dict[str, list[Rule]] = {
 }
 
 
+assert tuple(PLANS) == config.PLANS, "config.PLANS must name the plans defined here"
+
+
 def match_rules(names: list[str], rules: list[Rule]) -> dict[str, Rule]:
     """The one rule of each parameter name; unmatched or doubly matched names are an error."""
     out, unmatched, double = {}, [], []
@@ -103,7 +107,7 @@ def apply_plan(target: dict[str, Tensor], source: dict[str, Tensor], rules: list
             new = source[name].clone()
         elif treatment == "fractional":
             omega = omegas[rule.omega_key]
-            new = w_t + omega * source[name].to(w_t.dtype)
+            new = w_t + omega * source[name].to(w_t)  # on the target's device and dtype
         else:
             new = w_t.clone()
         out[name] = new
@@ -143,8 +147,8 @@ def transfer_into(agent: torch.nn.Module, cfg: Config, source_sd: dict[str, Tens
 
 def write_audit(run: RunDir, init: dict[str, Tensor], transferred: dict[str, Tensor], rows: list[dict]) -> None:
     """transfer.csv, init.pt (the target's own initialisation) and transferred.pt (before training)."""
-    torch.save(init, run.path / "init.pt")
-    torch.save(transferred, run.path / "transferred.pt")
+    torch.save({k: v.cpu() for k, v in init.items()}, run.path / "init.pt")
+    torch.save({k: v.cpu() for k, v in transferred.items()}, run.path / "transferred.pt")
     with open(run.path / "transfer.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["name", "shape", "treatment", "omega"])
         writer.writeheader()

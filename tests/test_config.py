@@ -72,3 +72,10 @@ def test_transfer_keys_validated():
     with pytest.raises(ValueError, match="omega"):
         make_config("smoke", {"omega": 0.2})  # not a transfer run
     assert make_config("smoke", {**base, "omega": 0.0}).kind == "transfer"
+
+
+def test_horizon_and_plan_omega_checks():
+    with pytest.raises(ValueError, match="horizon: must be at least 2"):
+        make_config("smoke", {"horizon": 1})
+    with pytest.raises(ValueError, match="omega: plan 'full' takes no omega"):
+        make_config("smoke", {"tasks": ["walker2d"], "source": "/s", "plan": "full", "omega": 0.2})
