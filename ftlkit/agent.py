@@ -143,9 +143,9 @@ class Dreamer(nn.Module):
         reward_ll = losses.reward_log_likelihood(reward_pred, batch.reward, batch.mask)
         kl_term, kl_value = losses.kl_free_nats(kl(post, prior), batch.mask, cfg.free_nats)
         model_loss = losses.world_model_loss(image_ll, reward_ll, kl_term, cfg.kl_scale)
-        model_norm = self._step(self.model_opt, model_loss, _params(self.model_modules))
+        model_norm = self._gradients(self.model_opt, model_loss, _params(self.model_modules))
 
-        # 2. Imagine ahead from every real posterior state, with the current actor.
+        # 2. Imagine ahead from every real posterior state, with the current actor and world model.
         start = post.detach().map(lambda x: x[batch.mask.bool()])                   # [N, ...]
         with self.autocast():
             imag = self.rssm.imagine(start, lambda feat: self.actor.dist(feat).rsample(), cfg.horizon)  # [H, N, ...]
@@ -156,13 +156,17 @@ class Dreamer(nn.Module):
 
         # 3. Actor: maximise the lambda-returns through the learned dynamics.
         act_loss = losses.actor_loss(returns, weights)
-        actor_norm = self._step(self.actor_opt, act_loss, self.actor.parameters())
+        actor_norm = self._gradients(self.actor_opt, act_loss, self.actor.parameters())
 
         # 4. Value: regress v(s_t) onto the lambda-returns.
         with self.autocast():
             value_pred = self.value(imag.feat.detach()[:-1]).squeeze(-1)            # [H-1, N]
         val_loss = losses.value_loss(value_pred, returns, weights)
-        value_norm = self._step(self.value_opt, val_loss, self.value.parameters())
+        value_norm = self._gradients(self.value_opt, val_loss, self.value.parameters())
+
+        # 5. All three steps together: every loss above saw the same weights (as in Dreamer v1).
+        for opt in (self.model_opt, self.actor_opt, self.value_opt):
+            self.scaler.step(opt)
         self.scaler.update()
 
         # Components before totals: a non-finite value is reported by the first term that shows it.
@@ -171,8 +175,8 @@ class Dreamer(nn.Module):
                 "imagined_return": returns.mean().detach(), "actor_loss": act_loss.detach(),
                 "actor_grad_norm": actor_norm, "value_loss": val_loss.detach(), "value_grad_norm": value_norm}
 
-    def _step(self, opt: torch.optim.Optimizer, loss: Tensor, params) -> Tensor:
-        """Backward, clip the gradient norm to grad_clip, Adam step. Returns the norm before clipping."""
+    def _gradients(self, opt: torch.optim.Optimizer, loss: Tensor, params) -> Tensor:
+        """The gradients of opt's parameters, clipped to norm grad_clip. Returns the norm before clipping."""
         params = list(params)
         # autograd.grad computes only these parameters' gradients (the actor's loss also
         # flows through the dynamics, whose weight gradients would be wasted work).
@@ -181,7 +185,6 @@ class Dreamer(nn.Module):
             p.grad = g
         self.scaler.unscale_(opt)
         norm = nn.utils.clip_grad_norm_(params, self.cfg.grad_clip, foreach=True)
-        self.scaler.step(opt)
         return norm.detach()
 
 

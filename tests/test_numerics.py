@@ -48,7 +48,7 @@ def decode_reference(agent, feat):
 
 
 def reference_update(agent, batch):
-    """The straightforward Dreamer v1 update: obs_step per time step, distributions, full backward."""
+    """The straightforward Dreamer v1 update: obs_step per time step, torch distributions, a Python lambda-return."""
     cfg, m = agent.cfg, batch.mask
     embed = agent.encoder(batch.obs)
     state = agent.rssm.initial(batch.obs.shape[0])
@@ -67,10 +67,7 @@ def reference_update(agent, batch):
     kl_value = (kl * m).sum() / m.sum()
     model_loss = cfg.kl_scale * torch.clamp(kl_value, min=cfg.free_nats) - image_ll - reward_ll
     model_params = [p for mod in agent.model_modules for p in mod.parameters()]
-    agent.model_opt.zero_grad()
-    model_loss.backward()
-    torch.nn.utils.clip_grad_norm_(model_params, cfg.grad_clip)
-    agent.model_opt.step()
+    grads = {"model": (model_params, torch.autograd.grad(model_loss, model_params))}
 
     # Imagination starts from every real posterior state.
     states = [post.detach() for post in posts]
@@ -91,16 +88,19 @@ def reference_update(agent, batch):
     returns = torch.stack(returns, 0)
     weights = (cfg.discount ** torch.arange(H, dtype=torch.float32))[:, None]
     actor_loss = -(weights * returns).mean()
-    agent.actor_opt.zero_grad()
-    actor_loss.backward()
-    torch.nn.utils.clip_grad_norm_(agent.actor.parameters(), cfg.grad_clip)
-    agent.actor_opt.step()
+    actor_params = list(agent.actor.parameters())
+    grads["actor"] = (actor_params, torch.autograd.grad(actor_loss, actor_params))
     value_pred = agent.value(feats.detach()[:-1]).squeeze(-1)
     value_loss = -(weights * Normal(value_pred, 1.0).log_prob(returns.detach())).mean()
-    agent.value_opt.zero_grad()
-    value_loss.backward()
-    torch.nn.utils.clip_grad_norm_(agent.value.parameters(), cfg.grad_clip)
-    agent.value_opt.step()
+    value_params = list(agent.value.parameters())
+    grads["value"] = (value_params, torch.autograd.grad(value_loss, value_params))
+    # Dreamer v1: all three losses on the same weights, then the three Adam steps.
+    for name, opt in (("model", agent.model_opt), ("actor", agent.actor_opt), ("value", agent.value_opt)):
+        params, g = grads[name]
+        for p, gp in zip(params, g):
+            p.grad = gp
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        opt.step()
     return {"image_ll": image_ll.item(), "reward_ll": reward_ll.item(), "kl": kl_value.item(),
             "model_loss": model_loss.item(), "actor_loss": actor_loss.item(), "value_loss": value_loss.item()}
 
