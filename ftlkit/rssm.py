@@ -16,16 +16,19 @@ from torch.distributions import Independent, Normal, kl_divergence
 
 
 class GRUCell(nn.GRUCell):
-    """nn.GRUCell's parameters and equations, written with F.linear so that autocast runs it in
-    bf16 too (torch's fused CPU cell stays in float32 and casts its inputs at every step)."""
+    """nn.GRUCell's parameters and equations, always in float32 (as torch's own cell runs under
+    autocast): the deterministic state h_t carries information over the whole sequence, and
+    bf16 gates would round it at every step."""
 
     def forward(self, x: Tensor, h: Tensor) -> Tensor:
-        r_x, z_x, n_x = F.linear(x, self.weight_ih, self.bias_ih).chunk(3, -1)   # [B, D] each
-        r_h, z_h, n_h = F.linear(h, self.weight_hh, self.bias_hh).chunk(3, -1)
-        r = torch.sigmoid(r_x + r_h)
-        z = torch.sigmoid(z_x + z_h)
-        n = torch.tanh(n_x + r * n_h)
-        return (1 - z) * n + z * h
+        with torch.autocast(x.device.type, enabled=False):
+            x, h = x.float(), h.float()
+            r_x, z_x, n_x = F.linear(x, self.weight_ih, self.bias_ih).chunk(3, -1)   # [B, D] each
+            r_h, z_h, n_h = F.linear(h, self.weight_hh, self.bias_hh).chunk(3, -1)
+            r = torch.sigmoid(r_x + r_h)
+            z = torch.sigmoid(z_x + z_h)
+            n = torch.tanh(n_x + r * n_h)
+            return (1 - z) * n + z * h
 
 
 @dataclass
