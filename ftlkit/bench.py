@@ -88,17 +88,32 @@ def policy_timing(agent, n_envs: int, steps: int = 50) -> float:
     return (time.perf_counter() - start) / steps
 
 
-def matmul_peak(dtype: torch.dtype, device: torch.device, n: int = 2048, repeats: int = 10) -> float:
-    """FLOP/s of a large dense matmul: the ceiling the update's FLOP/s is compared with."""
-    a = torch.randn(n, n, device=device, dtype=dtype)
-    b = torch.randn(n, n, device=device, dtype=dtype)
-    for _ in range(3):
+def matmul_peak(dtype: torch.dtype, device: torch.device, n_max: int = 2048, seconds: float = 1.0) -> float:
+    """FLOP/s of a large dense matmul: the ceiling the update's FLOP/s is compared with.
+
+    The size doubles from 256 up to n_max while one product takes under a tenth of `seconds`,
+    then products repeat for about `seconds`: a precision the hardware only emulates (bf16 on a
+    CPU without AMX or AVX-512-BF16) is measured on a smaller matrix and still ends in seconds."""
+    def product_s(n: int) -> tuple[torch.Tensor, torch.Tensor, float]:
+        a = torch.randn(n, n, device=device, dtype=dtype)
+        b = torch.randn(n, n, device=device, dtype=dtype)
+        a @ b  # warm-up
+        _sync(device)
+        start = time.perf_counter()
         a @ b
-    _sync(device)
-    start = time.perf_counter()
-    for _ in range(repeats):
+        _sync(device)
+        return a, b, time.perf_counter() - start
+
+    n = 256
+    a, b, once = product_s(n)
+    while n < n_max and once < seconds / 10:
+        n *= 2
+        a, b, once = product_s(n)
+    repeats, start = 0, time.perf_counter()
+    while repeats == 0 or time.perf_counter() - start < seconds:
         a @ b
-    _sync(device)
+        _sync(device)
+        repeats += 1
     return 2 * n ** 3 * repeats / (time.perf_counter() - start)
 
 

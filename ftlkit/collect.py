@@ -1,8 +1,11 @@
-"""Stepping tasks in lockstep, one worker process per env.
+"""Stepping tasks in lockstep, each env in its own process.
 
-The main process runs the policy batched over all envs; each env steps in its
-own worker process (multiprocessing 'spawn' context, pipes), built there from a
-picklable ``TaskSpec``. With ``parallel=False`` the same envs run in-process and
+The main process runs the policy batched over all envs. With ``parallel=True``
+every env but the last steps in its own worker process (multiprocessing 'spawn'
+context, pipes), built there from a picklable ``TaskSpec``, and the last env
+steps in the main process while the workers step theirs: n envs, n processes,
+and one pipe round trip fewer on the path of each round. With
+``parallel=False`` all envs run in the main process, one after the other; both
 give exactly the same episodes.
 
 An ``Episode`` holds T agent decisions:
@@ -170,7 +173,8 @@ def _error_text(spec: TaskSpec, detail: str) -> str:
 
 
 class EnvPool:
-    """One env per spec; a worker process per env when ``parallel``."""
+    """One env per spec; when ``parallel``, a worker process per env but the last, which steps in
+    this process while the workers step."""
 
     def __init__(self, specs: list[TaskSpec], parallel: bool = True):
         if len(specs) == 0:
@@ -181,8 +185,9 @@ class EnvPool:
         try:
             if parallel:
                 ctx = mp.get_context("spawn")
-                self._envs = [_RemoteEnv(spec, ctx) for spec in self.specs]
-                for env in self._envs:  # the workers build their tasks at the same time
+                self._envs = [_RemoteEnv(spec, ctx) for spec in self.specs[:-1]]
+                self._envs.append(_LocalEnv(self.specs[-1]))  # built while the workers build theirs
+                for env in self._envs[:-1]:
                     env.ready()
             else:
                 for spec in self.specs:
@@ -197,17 +202,29 @@ class EnvPool:
     def __len__(self) -> int:
         return len(self._envs)
 
+    def run(self, commands: list[tuple[int, str, Any]]) -> list[Any]:
+        """Run every (env, cmd, data) at the same time (a mix of steps and resets, say): the
+        workers' commands are sent first, then the in-process env runs its own, then every
+        result is received (all of them, so that no answer is left in a pipe when one raises)."""
+        for i, cmd, data in sorted(commands, key=lambda c: isinstance(self._envs[c[0]], _LocalEnv)):
+            self._envs[i].send(cmd, data)
+        results, errors = [], []
+        for i, _, _ in commands:
+            try:
+                results.append(self._envs[i].receive())
+            except WorkerError as err:
+                errors.append(err)
+        if errors:
+            raise errors[0]
+        return results
+
     def reset(self, envs: list[int], seeds: list[int]) -> list[np.ndarray]:
         """Reset the chosen envs (in parallel) and return their observations."""
-        for i, seed in zip(envs, seeds, strict=True):
-            self._envs[i].send("reset", int(seed))
-        return [self._envs[i].receive() for i in envs]
+        return self.run([(i, "reset", int(seed)) for i, seed in zip(envs, seeds, strict=True)])
 
     def step(self, envs: list[int], actions: list[np.ndarray]) -> list[tuple[np.ndarray, float, bool, dict]]:
-        """Step the chosen envs: send all actions first, then receive, so workers step in parallel."""
-        for i, action in zip(envs, actions, strict=True):
-            self._envs[i].send("step", action)
-        return [self._envs[i].receive() for i in envs]
+        """Step the chosen envs (in parallel)."""
+        return self.run([(i, "step", action) for i, action in zip(envs, actions, strict=True)])
 
     def close(self) -> None:
         for env in self._envs:
@@ -323,21 +340,27 @@ def run_episodes(pool: EnvPool, policy: Policy, seeds: list[int],
 def throughput(specs: list[TaskSpec], steps: int, parallel: bool) -> float:
     """Agent decisions per second (all envs together), rendering, random actions.
 
-    Steps every env in lockstep until ``steps`` decisions in total are taken,
-    resetting envs whose episode ends; pool start-up is not timed.
+    Every round steps each env once, or resets it where its episode ended in the round before
+    (in the same round, so that one env's reset overlaps the others' steps), until ``steps``
+    decisions in total are taken; pool start-up and the first resets are not timed.
     """
     with EnvPool(specs, parallel=parallel) as pool:
         everyone = list(range(len(pool)))
         pool.reset(everyone, everyone)
         rng = np.random.default_rng(0)
+        ended = [False] * len(pool)
         decisions, episodes = 0, len(pool)
         start = time.perf_counter()
         while decisions < steps:
-            actions = [rng.uniform(-1, 1, size).astype(np.float32) for size in pool.action_sizes]
-            results = pool.step(everyone, actions)
-            decisions += len(pool)
-            ended = [i for i, (_, _, done, _) in zip(everyone, results) if done]
-            if ended:
-                pool.reset(ended, list(range(episodes, episodes + len(ended))))
-                episodes += len(ended)
+            commands = []
+            for i, size in enumerate(pool.action_sizes):
+                if ended[i]:
+                    commands.append((i, "reset", episodes))
+                    episodes += 1
+                else:
+                    commands.append((i, "step", rng.uniform(-1, 1, size).astype(np.float32)))
+            results = pool.run(commands)
+            for i, (_, cmd, _), result in zip(everyone, commands, results):
+                ended[i] = cmd == "step" and result[2]
+                decisions += cmd == "step"
         return decisions / (time.perf_counter() - start)

@@ -50,7 +50,7 @@ class Config:
     action_repeat: int = 2
     time_limit: int = 1000
     envs_per_task: int = 1
-    parallel: bool = True  # step each environment in its own worker process
+    parallel: bool = True  # step each environment in its own process (workers; the last in this one)
     # schedule
     prefill: int = 5000
     train_every: int = 1000

@@ -88,3 +88,19 @@ def test_errors_name_the_task_and_carry_the_traceback():
         with EnvPool([TaskSpec("hopper"), TaskSpec("ant")], parallel=False) as pool:
             run_episodes(pool, RandomPolicy(3, seed=0), seeds=[0, 1])
     assert pickle.loads(pickle.dumps(SPECS[0])) == SPECS[0]
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_a_round_mixes_resets_and_steps(parallel):
+    """pool.run: one env resets while the other steps, with the results of separate calls."""
+    action = np.full(3, 0.5, np.float32)
+    with EnvPool(SPECS, parallel=False) as pool:
+        pool.reset([0, 1], [5, 6])
+        apart = [pool.reset([0], [7])[0], pool.step([1], [action])[0]]
+    with EnvPool(SPECS, parallel=parallel) as pool:
+        pool.reset([0, 1], [5, 6])
+        mixed = pool.run([(0, "reset", 7), (1, "step", action)])
+    assert np.array_equal(apart[0], mixed[0])
+    (obs_a, reward_a, done_a, _), (obs_b, reward_b, done_b, _) = apart[1], mixed[1]
+    assert np.array_equal(obs_a, obs_b) and reward_a == reward_b and done_a == done_b
+
