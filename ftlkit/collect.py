@@ -360,7 +360,7 @@ def throughput(specs: list[TaskSpec], steps: int, parallel: bool) -> float:
                 else:
                     commands.append((i, "step", rng.uniform(-1, 1, size).astype(np.float32)))
             results = pool.run(commands)
-            for i, (_, cmd, _), result in zip(everyone, commands, results):
+            for (i, cmd, _), result in zip(commands, results):
                 ended[i] = cmd == "step" and result[2]
                 decisions += cmd == "step"
         return decisions / (time.perf_counter() - start)

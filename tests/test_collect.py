@@ -103,4 +103,3 @@ def test_a_round_mixes_resets_and_steps(parallel):
     assert np.array_equal(apart[0], mixed[0])
     (obs_a, reward_a, done_a, _), (obs_b, reward_b, done_b, _) = apart[1], mixed[1]
     assert np.array_equal(obs_a, obs_b) and reward_a == reward_b and done_a == done_b
-
