@@ -32,9 +32,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plan", default="paper", help="paper | dynamics | full | scratch")
     p.add_argument("--params", default=None, help="profile or YAML (default: the source run's profile, with its model sizes)")
     _common(p)
-    p = sub.add_parser("evaluate", help="a run's checkpointed policy against a random policy")
-    p.add_argument("--run", required=True, help="the run folder")
+    p = sub.add_parser("evaluate", help="runs' checkpointed policies against a random policy")
+    p.add_argument("--run", required=True, action="append", help="a run folder (repeat for several runs)")
     p.add_argument("--episodes", type=int, default=10, help="episodes of each task and policy")
+    p.add_argument("--plot", default=None, metavar="FILE",
+                   help="also draw each run's evaluation curve beside its final and a random policy (PNG, SVG, PDF)")
     p = sub.add_parser("study", help="a whole study of a grid section through papermill, the report last")
     p.add_argument("--grid", default=str(GRID), help="the grid YAML (default params/grid.yaml)")
     _study_options(p)
@@ -48,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     from ftlkit import experiment  # after parsing: --help stays fast
     try:
         if args.command == "evaluate":
-            return _evaluate(experiment.evaluate_run(args.run, args.episodes))
+            return _evaluate(args.run, args.episodes, args.plot)
         overrides = parse_set(args.set)
         if args.command == "train":
             experiment.train_run(args.out, args.params, args.tasks, args.seed, overrides, not args.no_progress)
@@ -61,11 +63,28 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _evaluate(rows: list[dict]) -> int:
+def _evaluate(runs: list[str], episodes: int, plot: str | None) -> int:
     import pandas as pd
 
-    table = pd.DataFrame(rows).groupby(["task", "policy"])["return"].agg(["mean", "std", "min", "max", "count"])
+    from ftlkit.experiment import evaluate_run
+
+    if plot is not None and Path(plot).suffix.lower() not in (".png", ".svg", ".pdf"):
+        raise ValueError(f"plot: {plot} must end in .png, .svg or .pdf")
+    names = [Path(run).name for run in runs]
+    if len(set(names)) < len(names):
+        raise ValueError(f"run: the folders' names must differ, they label the runs; got {names}")
+    for run in runs:  # every run is checked before any is evaluated
+        if not (Path(run) / "checkpoint.pt").exists():
+            raise ValueError(f"run: {run} has no checkpoint.pt to evaluate")
+    final = pd.concat([pd.DataFrame(evaluate_run(run, episodes)).assign(run=name) for run, name in zip(runs, names)])
+    table = final.groupby(["run", "task", "policy"], sort=False)["return"].agg(["mean", "std", "min", "max", "count"])
     print(table.round(1).to_string())
+    if plot is not None:
+        from ftlkit.analysis import plot_policy_evaluation
+
+        curves = pd.concat([pd.read_csv(Path(run) / "eval.csv").assign(run=name) for run, name in zip(runs, names)])
+        plot_policy_evaluation(curves, final).savefig(plot, dpi=80)
+        print(f"plot: {plot}")
     return 0
 
 

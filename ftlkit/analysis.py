@@ -27,6 +27,7 @@ The paper's tables
 Curves and interval estimates
     learning_curves(evals)                     per (condition, step): mean and std across seeds
     plot_learning_curves(evals, ...)           one panel per target, mean ± 1 std band
+    plot_policy_evaluation(curves, final)      runs' eval curves beside their final and a random policy
     bootstrap_ci(values, ...)                  percentile bootstrap interval over seeds
     iqm(values)                                interquartile mean
     transfer_metrics_table(evals, ...)         per condition: jumpstart, AUC, final (and time to
@@ -624,6 +625,45 @@ def plot_learning_curves(
         ax.legend(fontsize="small")
     for ax in axes.flat[len(targets):]:
         fig.delaxes(ax)
+    fig.tight_layout()
+    return fig
+
+
+def plot_policy_evaluation(curves: pd.DataFrame, final: pd.DataFrame) -> Figure:
+    """Figure with one panel per task: each run's evaluation curve, its final policy and a random policy.
+
+    curves: eval.csv rows with a `run` column (run, task, step, return); final: the rows of
+    ftlkit.experiment.evaluate_run with a `run` column (run, task, policy, episode, return).
+    The final policy is drawn as mean ± 1 std right of the curve's end, the random policy as a
+    mean ± 1 std band.
+    """
+    import matplotlib.pyplot as plt
+
+    missing = {"run", "task", "step", "return"} - set(curves.columns) | (
+        {"run", "task", "policy", "return"} - set(final.columns))
+    if missing:
+        raise ValueError(f"curves and final need the columns {sorted(missing)}")
+    tasks = _ordered_targets(final["task"])
+    if not tasks:
+        raise ValueError("final holds no evaluation rows to plot")
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.4), squeeze=False)
+    for ax, task in zip(axes.flat, tasks):
+        runs = final.loc[final["task"] == task, "run"].unique()
+        end = curves.loc[curves["task"] == task, "step"].max()
+        for k, run in enumerate(runs):
+            curve = curves[(curves["run"] == run) & (curves["task"] == task)].groupby("step")["return"].mean()
+            ours = final[(final["run"] == run) & (final["task"] == task) & (final["policy"] == "dreamer")]["return"]
+            color = f"C{k}"
+            ax.plot(curve.index, curve.to_numpy(), "o-", color=color, markersize=3, label=f"{run} (evaluations)")
+            ax.errorbar([end * (1.03 + 0.03 * k)], [ours.mean()], [ours.std()], fmt="s", color=color, capsize=3,
+                        label=f"final policy ({len(ours)} episodes, ±1 std)" if k == 0 else None)
+        rand = final[(final["task"] == task) & (final["policy"] == "random")]["return"]
+        ax.axhline(rand.mean(), color="red", label=f"random policy ({rand.mean():.0f} ± {rand.std():.0f})")
+        ax.axhspan(rand.mean() - rand.std(), rand.mean() + rand.std(), color="red", alpha=0.2, linewidth=0)
+        ax.set_title(TASK_TITLES.get(task, task))
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("episode return")
+        ax.legend(fontsize="x-small")
     fig.tight_layout()
     return fig
 

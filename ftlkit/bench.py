@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import resource
 import statistics
@@ -20,6 +19,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from ftlkit import cpu
 from ftlkit.collect import throughput
 from ftlkit.config import Config, make_config
 from ftlkit.train import agent_shapes, build_agent, task_specs
@@ -136,8 +136,7 @@ def projected_hours(cfg: Config, update_s: float, decisions_per_s: float, policy
 
 def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides: dict) -> dict:
     cfg = make_config(profile, {"tasks": tasks, **overrides})
-    torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
-    result: dict = {"profile": profile, "tasks": tasks, "threads": torch.get_num_threads(),
+    result: dict = {"profile": profile, "tasks": tasks, **cpu.configure(cfg.threads, cfg.malloc_keep),
                     "cpu": platform.processor() or platform.machine(), "torch": torch.__version__}
     result.update(env_rates(cfg, decisions))
     result["parallel_speedup"] = result["decisions_per_s_parallel"] / result["decisions_per_s_serial"]
@@ -161,6 +160,7 @@ def report(result: dict) -> str:
     g = 1e9
     lines = [
         f"device {result['device']}, precision {result['precision']}, threads {result['threads']}, "
+        f"malloc {'keeps freed memory' if result['malloc_keep'] else 'as the system has it'}, "
         f"profile {result['profile']}, tasks {'+'.join(result['tasks'])}",
         *[f"  env {k.removeprefix('decisions_per_s_')}: {v:.0f} decisions/s" for k, v in result.items()
           if k.startswith("decisions_per_s_") and k not in ("decisions_per_s_serial", "decisions_per_s_parallel")],

@@ -45,6 +45,7 @@ class Config:
     precision: str = "float32"
     compile: bool = False
     threads: int = 0  # CPU threads for torch; 0 = number of cores
+    malloc_keep: bool = True  # glibc keeps freed memory for reuse (no page faults; more resident memory)
     # environment
     image_size: int = 64
     action_repeat: int = 2

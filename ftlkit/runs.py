@@ -24,7 +24,7 @@ from ftlkit.config import Config, config_from_dict
 
 EVAL_COLUMNS = ("step", "task", "episode", "return", "length")
 # Keys that may differ when a run is resumed: they change where and how fast, not what, is computed.
-RUNTIME_KEYS = ("device", "parallel", "threads", "compile")
+RUNTIME_KEYS = ("device", "parallel", "threads", "malloc_keep", "compile")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

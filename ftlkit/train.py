@@ -7,7 +7,6 @@ and the transfer happen once, before the first checkpoint.
 """
 from __future__ import annotations
 
-import os
 import random
 import time
 from collections.abc import Callable
@@ -17,6 +16,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ftlkit import cpu
 from ftlkit.agent import Dreamer, NonFiniteError
 from ftlkit.collect import Episode, EnvPool, RandomPolicy, TaskSpec, run_episodes
 from ftlkit.config import Config
@@ -72,7 +72,7 @@ def train(cfg: Config, out: str, init: Callable[[Dreamer, RunDir], None] | None 
     if run.complete:
         print(f"{run.path}: complete ({cfg.steps} environment steps); nothing to do.")
         return run
-    torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
+    cpu.configure(cfg.threads, cfg.malloc_keep)
     seed_everything(cfg.seed)
     agent = build_agent(cfg)
     rng = np.random.default_rng(seed_for(cfg.seed, 3))

@@ -412,3 +412,18 @@ def test_style_table():
     html = A.style_table(table, decimals=1).to_html()
     cells = [td.split(">", 1)[1] for td in html.split("<td ")[1:]]
     assert [c.split("<", 1)[0] for c in cells] == ["0.0", "3", "1.2", "a", "", "", "2.0", ""]
+
+
+def test_plot_policy_evaluation_one_panel_per_task_and_named_columns():
+    curves = pd.DataFrame({"run": ["a", "a", "b", "b"], "task": ["hopper"] * 4, "step": [10, 20, 10, 20],
+                           "return": [1.0, 2.0, 1.5, 2.5]})
+    final = pd.DataFrame({"run": ["a", "a", "b", "b", "a", "a"], "task": ["hopper"] * 6,
+                          "policy": ["dreamer"] * 4 + ["random"] * 2, "return": [3.0, 4.0, 2.0, 2.2, 0.0, 1.0]})
+    fig = A.plot_policy_evaluation(curves, final)
+    (ax,) = fig.axes
+    assert ax.get_title() == "Hopper"
+    labels = {text.get_text() for text in ax.get_legend().get_texts()}
+    assert labels == {"a (evaluations)", "b (evaluations)", "final policy (2 episodes, ±1 std)",
+                      "random policy (0 ± 1)"}
+    with pytest.raises(ValueError, match="policy"):
+        A.plot_policy_evaluation(curves, final.drop(columns="policy"))

@@ -129,6 +129,28 @@ def test_bf16_losses_track_float32_on_a_fixed_batch():
     assert b[-1]["model_loss"] < b[0]["model_loss"]  # bf16 learns as float32 does
 
 
+def test_bf16_training_run_tracks_float32(tmp_path):
+    """A short run (collect, train, evaluate) in both precisions from the same seed: the
+    world model's loss follows the float32 run's, and both learn."""
+    import pandas as pd
+
+    from ftlkit.experiment import train_run
+
+    logs = {}
+    for precision in ("float32", "bfloat16"):
+        run = train_run(tmp_path / precision, "smoke", ["hopper"], seed=0, progress=False,
+                        overrides={"parallel": False, "threads": 1, "precision": precision, "steps": 2000})
+        logs[precision] = pd.read_csv(run.train_file)
+    fp32, bf16 = logs["float32"], logs["bfloat16"]
+    n = min(len(fp32), len(bf16))
+    assert n >= 15
+    floor = 64 * 64 * 3 * 0.5 * np.log(2 * np.pi)  # the image loss of a perfect decoder
+    a, b = fp32.model_loss.to_numpy()[:n], bf16.model_loss.to_numpy()[:n]
+    assert np.all(np.abs(a - b) < 0.05 * (a - floor))
+    assert a[0] - a[-1] > 300 and b[0] - b[-1] > 300
+    assert abs((a[0] - a[-1]) - (b[0] - b[-1])) < 0.1 * (a[0] - a[-1])
+
+
 def test_gru_cell_equals_torch_gru_cell():
     from ftlkit.rssm import GRUCell
     torch.manual_seed(0)

@@ -108,3 +108,17 @@ def test_evaluate_compares_with_random_policy(smoke_source):
     assert len(rows) == 8
     with pytest.raises(ValueError, match="episodes"):
         evaluate_run(smoke_source, episodes=0)
+
+
+def test_cli_evaluate_tables_and_plots_runs(smoke_source, tmp_path, capsys):
+    from ftlkit.__main__ import main
+    plot = tmp_path / "evaluation.png"
+    assert main(["evaluate", "--run", str(smoke_source), "--episodes", "1", "--plot", str(plot)]) == 0
+    out = capsys.readouterr().out
+    assert "random" in out and "dreamer" in out and f"plot: {plot}" in out
+    assert plot.read_bytes().startswith(b"\x89PNG")
+    assert main(["evaluate", "--run", str(smoke_source), "--plot", str(tmp_path / "x.jpg")]) == 2
+    assert "plot:" in capsys.readouterr().err and not (tmp_path / "x.jpg").exists()
+    assert main(["evaluate", "--run", str(smoke_source), "--run", str(tmp_path / "missing")]) == 2
+    captured = capsys.readouterr()
+    assert "missing has no checkpoint.pt" in captured.err and "dreamer" not in captured.out

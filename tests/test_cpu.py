@@ -1,0 +1,48 @@
+"""glibc keeps freed memory for reuse once ftlkit.cpu.keep_freed_memory has run."""
+import json
+import platform
+import subprocess
+import sys
+
+import pytest
+
+# Six forward/backward rounds of a small conv net whose activations are tens of MB each.
+PROBE = """
+import json, resource, sys, torch
+from ftlkit import cpu
+kept = cpu.keep_freed_memory() if sys.argv[1] == "keep" else False
+torch.manual_seed(0)
+torch.set_num_threads(1)
+net = torch.nn.Sequential(torch.nn.Conv2d(3, 16, 3), torch.nn.ReLU(), torch.nn.Conv2d(16, 3, 3))
+x = torch.randn(128, 3, 64, 64)
+faults = []
+for _ in range(6):
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    net(x).square().mean().backward()
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+print(json.dumps({"kept": kept, "faults": faults}))
+"""
+
+
+def probe(mode: str) -> dict:
+    out = subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
+def test_repeated_rounds_reuse_freed_memory_without_page_faults():
+    default, kept = probe("default"), probe("keep")
+    assert kept["kept"] is True and default["kept"] is False
+    assert max(kept["faults"][-2:]) < 100           # steady state: every block is one freed before
+    assert min(default["faults"][-2:]) > 1000       # without it, each round's big blocks fault again
+
+
+def test_configure_sets_threads_and_reports_the_allocator():
+    import torch
+
+    from ftlkit import cpu
+    threads = torch.get_num_threads()
+    try:
+        assert cpu.configure(1, keep_memory=False) == {"threads": 1, "malloc_keep": False}
+    finally:
+        torch.set_num_threads(threads)
