@@ -1,10 +1,10 @@
-"""The benchmark: `python -m ftlkit.bench [--profile paper|cpu|smoke] [--json FILE]`.
+"""The benchmark: `python -m ftlkit.bench [--profile paper|cpu|smoke] [--real-run STEPS] [--json FILE]`.
 
 Measures, in one run on one device: environment throughput (serial and in worker processes),
 one full training update at the profile's sizes and precision (seconds, FLOPs counted from the
 model's operations, FLOP/s), the peak dense-matmul FLOP/s in float32 and bfloat16, the policy's
 cost per decision, peak memory, and the projected hours per 1e6 environment steps at the
-profile's schedule.
+profile's schedule; with --real-run, a short real training run that checks the projection.
 """
 from __future__ import annotations
 
@@ -13,18 +13,23 @@ import json
 import platform
 import resource
 import statistics
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from ftlkit import cpu
 from ftlkit.collect import throughput
 from ftlkit.config import Config, make_config
-from ftlkit.train import agent_shapes, build_agent, task_specs
+from ftlkit.train import agent_shapes, build_agent, task_specs, train
 
 BENCH_TASKS = ["hopper", "walker2d"]  # a two-task set: two worker processes on two cores
+REAL_RUN_TASK = "halfcheetah"  # its episodes always last the time limit: each round is train_every steps
 
 
 def env_rates(cfg: Config, decisions: int) -> dict[str, float]:
@@ -134,8 +139,31 @@ def projected_hours(cfg: Config, update_s: float, decisions_per_s: float, policy
     return (updates * update_s + collect_s) / 3600
 
 
-def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides: dict) -> dict:
+def real_run(cfg: Config, decisions: int) -> dict[str, float]:
+    """A real training run of REAL_RUN_TASK (cfg's profile and budget): its measured hours per 1e6
+    environment steps, timed from its first to its last training round (train.csv's wall_s), so
+    that start-up and prefill are left out; beside it, the projection for the same task."""
+    with tempfile.TemporaryDirectory() as out:
+        train(cfg, out, progress=False)
+        log = pd.read_csv(Path(out) / "train.csv")
+    seconds, steps = log["wall_s"].iloc[-1] - log["wall_s"].iloc[0], log["step"].iloc[-1] - log["step"].iloc[0]
+    update_s = float(log["update_s"].iloc[1:].median())  # the first round includes warm-up
+    agent = build_agent(cfg)
+    projected = projected_hours(cfg, update_s, throughput(task_specs(cfg), decisions, parallel=False),
+                                policy_timing(agent, 1))
+    return {"real_run_task": cfg.tasks[0], "real_run_steps": int(steps), "real_run_update_s": update_s,
+            "real_run_hours_per_1e6_steps": seconds / steps * 1e6 / 3600, "real_run_projected_hours": projected}
+
+
+def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides: dict,
+        real_run_steps: int = 0) -> dict:
     cfg = make_config(profile, {"tasks": tasks, **overrides})
+    run_cfg = None
+    if real_run_steps:
+        if real_run_steps < 2 * cfg.train_every:
+            raise ValueError(f"real-run: at least 2 x train_every = {2 * cfg.train_every} environment steps "
+                             f"(two training rounds to time between); got {real_run_steps}")
+        run_cfg = make_config(profile, {**overrides, "tasks": [REAL_RUN_TASK], "steps": cfg.prefill + real_run_steps})
     result: dict = {"profile": profile, "tasks": tasks, **cpu.configure(cfg.threads, cfg.malloc_keep),
                     "cpu": platform.processor() or platform.machine(), "torch": torch.__version__}
     result.update(env_rates(cfg, decisions))
@@ -153,6 +181,8 @@ def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides:
     result["peak_memory_mb"] = peak_memory_mb(device)
     result["hours_per_1e6_steps"] = projected_hours(cfg, result["update_s"], result["decisions_per_s_parallel"],
                                                     result["policy_s_per_step"])
+    if run_cfg is not None:
+        result.update(real_run(run_cfg, decisions))
     return result
 
 
@@ -173,6 +203,11 @@ def report(result: dict) -> str:
         f"  policy step: {1000 * result['policy_s_per_step']:.2f} ms; peak memory {result['peak_memory_mb']:.0f} MB",
         f"  projected: {result['hours_per_1e6_steps']:.2f} hours per 1e6 environment steps",
     ]
+    if "real_run_task" in result:
+        lines.append(f"  real run ({result['real_run_task']}, {result['real_run_steps']} steps after prefill): "
+                     f"{result['real_run_hours_per_1e6_steps']:.2f} hours per 1e6 environment steps "
+                     f"(projected for it: {result['real_run_projected_hours']:.2f}; "
+                     f"{result['real_run_update_s']:.3f} s per update)")
     return "\n".join(lines)
 
 
@@ -184,9 +219,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--decisions", type=int, default=2000, help="decisions per env-throughput measurement")
     parser.add_argument("--repeats", type=int, default=5, help="timed updates (median reported)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    parser.add_argument("--real-run", type=int, default=0, metavar="STEPS",
+                        help=f"also train {REAL_RUN_TASK} for STEPS environment steps after prefill and "
+                             "time it (at least 2 x train_every)")
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
-    result = run(args.profile, args.tasks.split(","), args.decisions, args.repeats, parse_set(args.set))
+    try:
+        result = run(args.profile, args.tasks.split(","), args.decisions, args.repeats, parse_set(args.set),
+                     args.real_run)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
     print(report(result))
     if args.json:
         with open(args.json, "w") as f:

@@ -88,6 +88,7 @@ def train(cfg: Config, out: str, init: Callable[[Dreamer, RunDir], None] | None 
             init(agent, run)
 
     multi_task = len(cfg.tasks) > 1
+    started = time.perf_counter()
     with EnvPool(task_specs(cfg), parallel=cfg.parallel) as pool, \
             tqdm(total=cfg.steps, initial=min(counters.step, cfg.steps), unit="step", desc=run.path.name,
                  disable=not progress, dynamic_ncols=True) as bar:
@@ -98,7 +99,7 @@ def train(cfg: Config, out: str, init: Callable[[Dreamer, RunDir], None] | None 
             checkpoint(run, agent, replay, rng, counters)
 
         while counters.step < cfg.steps:
-            train_agent(agent, replay, rng, cfg, counters, run)
+            train_agent(agent, replay, rng, cfg, counters, run, started)
             policy = agent.policy(explore=True, seed=seed_for(cfg.seed, 2, counters.episodes))
             collect(pool, policy, 0 if multi_task else cfg.train_every, replay, counters, cfg, bar)
             if counters.step // cfg.eval_every > counters.evals or counters.step >= cfg.steps:
@@ -125,8 +126,11 @@ def collect(pool: EnvPool, policy, min_steps: int, replay: Replay, counters: Cou
 
 
 def train_agent(agent: Dreamer, replay: Replay, rng: np.random.Generator, cfg: Config,
-                counters: Counters, run: RunDir) -> None:
-    """train_steps updates on uniformly sampled windows; log their mean metrics to train.csv."""
+                counters: Counters, run: RunDir, started: float) -> None:
+    """train_steps updates on uniformly sampled windows; log their mean metrics to train.csv.
+
+    Timing columns: update_s, seconds per update; wall_s, seconds since this process started
+    the run (or its resumption), so that consecutive rows time one whole training round."""
     start, history = time.perf_counter(), []
     for _ in range(cfg.train_steps):
         batch = agent.to_batch(replay.sample(cfg.batch_size, cfg.batch_length, rng))
@@ -139,6 +143,7 @@ def train_agent(agent: Dreamer, replay: Replay, rng: np.random.Generator, cfg: C
     row = {"step": counters.step, "updates": counters.updates}
     row.update({k: float(np.mean([h[k] for h in history])) for k in history[0]})
     row["update_s"] = (time.perf_counter() - start) / cfg.train_steps
+    row["wall_s"] = time.perf_counter() - started
     run.append_rows(run.train_file, [row])
 
 

@@ -23,3 +23,22 @@ def test_bench_writes_consistent_figures(tmp_path, capsys):
     assert result["utilization"] == pytest.approx(result["achieved_flops"] / peak)
     assert result["hours_per_1e6_steps"] > 0
     assert "hours per 1e6 environment steps" in capsys.readouterr().out
+
+
+def test_real_run_times_whole_training_rounds(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    bench.main(["--profile", "smoke", "--decisions", "20", "--repeats", "2", "--real-run", "300",
+                "--json", str(out)])
+    result = json.loads(out.read_text())
+    assert result["real_run_task"] == bench.REAL_RUN_TASK
+    assert result["real_run_steps"] == 200  # rows at 100, 200 and 300 steps: two whole rounds between them
+    assert result["real_run_hours_per_1e6_steps"] > 0 and result["real_run_projected_hours"] > 0
+    assert "real run (halfcheetah, 200 steps after prefill)" in capsys.readouterr().out
+
+
+def test_real_run_shorter_than_two_rounds_is_refused_before_any_compute(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        bench.main(["--profile", "smoke", "--real-run", "150"])
+    assert exit_info.value.code == 2
+    captured = capsys.readouterr()
+    assert "real-run: at least 2 x train_every = 200" in captured.err and "decisions/s" not in captured.out

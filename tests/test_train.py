@@ -27,7 +27,9 @@ def test_smoke_run_writes_the_run_folder(smoke_source):
     assert set(ev.task) == {"hopper", "invertedpendulum"} and ev.step.is_monotonic_increasing
     assert ev.step.max() >= 400
     tr = pd.read_csv(run.train_file)
-    assert {"step", "model_loss", "kl", "actor_loss", "value_loss", "model_grad_norm"} <= set(tr.columns)
+    assert {"step", "model_loss", "kl", "actor_loss", "value_loss", "model_grad_norm", "update_s",
+            "wall_s"} <= set(tr.columns)
+    assert tr.wall_s.is_monotonic_increasing and (tr.wall_s > 0).all()
     ckpt = torch.load(run.checkpoint_file, weights_only=True)
     assert {"agent", "optimizers", "counters", "rng", "episodes"} <= set(ckpt)
     assert "rssm.action_in.weight" in ckpt["agent"]
