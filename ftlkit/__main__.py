@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
 def _evaluate(runs: list[str], episodes: int, plot: str | None) -> int:
     import pandas as pd
 
-    from ftlkit.experiment import evaluate_run
+    from ftlkit.experiment import check_evaluable, evaluate_run
 
     if plot is not None and Path(plot).suffix.lower() not in (".png", ".svg", ".pdf"):
         raise ValueError(f"plot: {plot} must end in .png, .svg or .pdf")
@@ -74,8 +74,7 @@ def _evaluate(runs: list[str], episodes: int, plot: str | None) -> int:
     if len(set(names)) < len(names):
         raise ValueError(f"run: the folders' names must differ, they label the runs; got {names}")
     for run in runs:  # every run is checked before any is evaluated
-        if not (Path(run) / "checkpoint.pt").exists():
-            raise ValueError(f"run: {run} has no checkpoint.pt to evaluate")
+        check_evaluable(run, episodes)
     final = pd.concat([pd.DataFrame(evaluate_run(run, episodes)).assign(run=name) for run, name in zip(runs, names)])
     table = final.groupby(["run", "task", "policy"], sort=False)["return"].agg(["mean", "std", "min", "max", "count"])
     print(table.round(1).to_string())

@@ -57,6 +57,16 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
                  source_tasks=source_params["tasks"], progress=progress)
 
 
+def check_evaluable(run_dir: str | Path, episodes: int) -> RunDir:
+    """The run folder, if it has a checkpoint to evaluate and episodes is positive; else a ValueError."""
+    run = RunDir(run_dir)
+    if not run.has_checkpoint:
+        raise ValueError(f"run: {run_dir} has no checkpoint.pt to evaluate")
+    if episodes <= 0:
+        raise ValueError(f"episodes: must be a positive integer; got {episodes}")
+    return run
+
+
 def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = 10_000) -> list[dict[str, Any]]:
     """A run's checkpointed policy (its mode, as in evaluation) against a uniform random policy:
     `episodes` episodes of each of the run's tasks each, on the same reset seeds."""
@@ -65,11 +75,7 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = 10_000) ->
     from ftlkit.collect import EnvPool, RandomPolicy, run_episodes
     from ftlkit.train import seed_for, task_specs
 
-    run = RunDir(run_dir)
-    if not run.has_checkpoint:
-        raise ValueError(f"run: {run_dir} has no checkpoint.pt to evaluate")
-    if episodes <= 0:
-        raise ValueError(f"episodes: must be a positive integer; got {episodes}")
+    run = check_evaluable(run_dir, episodes)
     cfg = run.config()
     torch.manual_seed(seed)
     agent = build_agent(cfg)
