@@ -167,8 +167,8 @@ def _study_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", default=None, metavar="ADDR",
                    help="a running Ray cluster, e.g. auto or HOST:6379 (--backend ray); default: start a local one")
     p.add_argument("--max-parallel", type=int, default=None, metavar="N",
-                   help="runs executed at the same time (local: default 1; ray: default as many as the "
-                        "cluster's resources hold)")
+                   help="runs executed at the same time (local: default the grid section's max_parallel, "
+                        "else 1; ray: default as many as the cluster's resources hold)")
     p.add_argument("--retries", type=int, default=1, help="attempts after a failed one, per run")
     p.add_argument("--results", default=None, metavar="DIR",
                    help="the published study (default: the grid section's `results`, if any): runs complete "
@@ -187,11 +187,13 @@ def _study(args: argparse.Namespace) -> int:
         runs = study.expand(args.grid, args.profile)
         if args.json:
             Path(args.json).write_text(json.dumps(study.runs_json(runs), indent=1))
+        section = study.load_grid(args.grid, args.profile)
+        max_parallel = args.max_parallel or (section.get("max_parallel") if args.backend == "local" else None)
         if args.dry_run:
-            print(study.describe(runs, args.bench, args.max_parallel))
+            print(study.describe(runs, args.bench, max_parallel))
             return 0
-        results = args.results or study.load_grid(args.grid, args.profile).get("results")
-        status = study.run_study(runs, args.out or f"outputs/{args.profile}", args.max_parallel, args.retries,
+        results = args.results or section.get("results")
+        status = study.run_study(runs, args.out or f"outputs/{args.profile}", max_parallel, args.retries,
                                  args.backend, args.address, None if results is None else project_path(results))
     except ConfigError as err:
         return _fault(err, EXIT_CODES[ConfigError], None)

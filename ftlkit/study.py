@@ -67,8 +67,8 @@ KINDS = tuple(NOTEBOOKS)
 BACKENDS = ("local", "ray")
 PAPER_OMEGAS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
 GRID_KEYS = ("targets", "omegas", "seeds", "source_seed", "source_steps", "target_steps", "baseline", "report",
-             "overrides", "resources", "results")
-OPTIONAL_GRID_KEYS = ("report", "overrides", "resources", "results")
+             "overrides", "resources", "results", "max_parallel")
+OPTIONAL_GRID_KEYS = ("report", "overrides", "resources", "results", "max_parallel")
 # What a run asks of Ray when its grid section has no `resources`; num_gpus 'auto': 1 where the
 # cluster has a GPU, else 0. The report always asks for 1 CPU.
 DEFAULT_RESOURCES = {"paper": {"num_cpus": 4, "num_gpus": "auto"}, "cpu": {"num_cpus": 2, "num_gpus": 0},
@@ -147,6 +147,9 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
         raise ConfigError(f"grid {profile}: baseline must be true or false")
     if not isinstance(section.get("results", ""), str):
         raise ConfigError(f"grid {profile}: results must be a folder path (relative to the project root)")
+    max_parallel = section.get("max_parallel", 1)
+    if not (_is_number(max_parallel, integer=True) and max_parallel >= 1):
+        raise ConfigError(f"grid {profile}: max_parallel must be an integer >= 1; got {max_parallel!r}")
     for key in ("report", "overrides"):
         if not isinstance(section.get(key, {}), Mapping):
             raise ConfigError(f"grid {profile}: {key} must be a mapping of names to values")

@@ -12,6 +12,8 @@
 #   overrides     (optional) config keys given to every run's notebook, e.g. {envs_per_task: 2}
 #   results       (optional) the published study in the repository (ftlkit.publish): runs complete
 #                 there are skipped, runs that complete are published there, the report is made there
+#   max_parallel  (optional) runs at a time on this machine (--backend local) unless --max-parallel
+#                 says otherwise; default 1
 #   resources     (optional) what each run asks of Ray (--backend ray): num_cpus, and num_gpus
 #                 (a number, a fraction to share a GPU, or auto: 1 where the cluster has a GPU,
 #                 else 0); the report asks for 1 CPU. Default: paper {4, auto}, cpu {2, 0},
@@ -71,7 +73,10 @@ cpu:
   target_steps: 50000
   baseline: true
   report: {omega: 0.2, final_window: 10000}
-  resources: {num_cpus: 2, num_gpus: 0}
+  # Two 1-thread runs at a time do 1.3x the updates per hour of one 2-thread run (docs/performance.md).
+  overrides: {threads: 1}
+  max_parallel: 2
+  resources: {num_cpus: 1, num_gpus: 0}
   results: results/cpu
 
 # The whole mechanism in minutes: 1 source, 2 baselines, 4 transfers and the report.

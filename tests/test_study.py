@@ -87,6 +87,19 @@ def test_overrides_and_resources_reach_every_run():
     assert study.expand(smoke_section(), "smoke")[0].resources == study.DEFAULT_RESOURCES["smoke"]
 
 
+def test_the_grid_sets_how_many_local_runs_go_at_a_time(tmp_path, monkeypatch, capsys):
+    grid = tmp_path / "grid.yaml"
+    grid.write_text(yaml.safe_dump({"smoke": smoke_section(max_parallel=3)["smoke"]}))
+    seen = []
+    monkeypatch.setattr(study, "run_study", lambda runs, root, max_parallel, *rest: seen.append(max_parallel) or {})
+    assert main(["sweep", str(grid), "--profile", "smoke", "--out", str(tmp_path / "s")]) == 0
+    assert main(["sweep", str(grid), "--profile", "smoke", "--out", str(tmp_path / "s"), "--max-parallel", "1"]) == 0
+    assert main(["sweep", str(grid), "--profile", "smoke", "--out", str(tmp_path / "s"), "--backend", "ray"]) == 0
+    assert seen == [3, 1, None]
+    assert main(["sweep", str(grid), "--profile", "smoke", "--dry-run"]) == 0
+    assert "with 3 runs at a time" in capsys.readouterr().out
+
+
 def test_dry_run_prices_the_runs_from_the_benchmark_or_the_table(tmp_path):
     runs = study.expand(study.GRID, "paper")
     text = study.describe(runs, max_parallel=8)
@@ -115,6 +128,7 @@ def test_dry_run_prices_the_runs_from_the_benchmark_or_the_table(tmp_path):
     ({"seeds": [0, -1]}, "seeds"),
     ({"targets": {"walker2d": [["halfcheetah", "hoper"]]}}, "hoper"),
     ({"source_steps": 0}, "steps"),
+    ({"max_parallel": 0}, "max_parallel must be an integer >= 1"),
 ])
 def test_bad_grids_are_refused_naming_the_key(changes, message):
     with pytest.raises(ValueError, match=message):
