@@ -244,7 +244,7 @@ def _params(modules: list[nn.Module]) -> list[nn.Parameter]:
 def _obs_target(obs: Tensor) -> Tensor:
     """The decoder's target: images as [B, T, 3, 64, 64] in [-0.5, 0.5]; state vectors as they are."""
     if obs.dtype == torch.uint8:
-        return obs.permute(0, 1, 4, 2, 3).float() / 255.0 - 0.5
+        return obs.permute(0, 1, 4, 2, 3).float().div_(255.0).sub_(0.5)
     return obs.float()
 
 

@@ -1,10 +1,11 @@
-"""The benchmark: `python -m ftlkit.bench [--profile paper|cpu|smoke] [--real-run STEPS] [--json FILE]`.
+"""The benchmark: `python -m ftlkit.bench [--profile paper|cpu|smoke] [--real-run STEPS] [--ops] [--json FILE]`.
 
 Measures, in one run on one device: environment throughput (serial and in worker processes),
 one full training update at the profile's sizes and precision (seconds, FLOPs counted from the
 model's operations, FLOP/s), the peak dense-matmul FLOP/s in float32 and bfloat16, the policy's
 cost per decision, peak memory, and the projected hours per 1e6 environment steps at the
 profile's schedule; with --real-run, a short real training run that checks the projection.
+With --ops, only one update, part by part and operator by operator (ftlkit.opsprofile).
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import statistics
 import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -127,6 +129,36 @@ def random_episodes(cfg: Config, count: int) -> list[Episode]:
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize()
+
+
+def operator_profile(cfg: Config, repeats: int = 3, warmup: int = 2) -> dict:
+    """--ops: one eager update by part and operator (ftlkit.opsprofile) beside the median seconds
+    of `repeats` uninstrumented ones, and on a CPU the oneDNN kernels that ran."""
+    from ftlkit import opsprofile
+    torch.manual_seed(0)
+    agent = build_agent(dataclasses.replace(cfg, compile=False))
+    rng = np.random.default_rng(0)
+    with tempfile.TemporaryDirectory() as folder:
+        replay = Replay(folder)
+        for episode in random_episodes(cfg, REPLAY_EPISODES):
+            replay.add(episode)
+        batches = [agent.to_batch(replay.sample(cfg.batch_size, cfg.batch_length, rng, cfg.replay_sampling))
+                   for _ in range(warmup + repeats + 2)]
+    for batch in batches[:warmup]:
+        agent.update(batch)
+    times = []
+    for batch in batches[warmup:warmup + repeats]:
+        _sync(agent.device)
+        start = time.perf_counter()
+        agent.update(batch)
+        _sync(agent.device)
+        times.append(time.perf_counter() - start)
+    profile = opsprofile.profile_update(agent, batches[-2])
+    kernels = opsprofile.onednn_kernels(agent, batches[-1]) if agent.device.type == "cpu" else None
+    return {"update_s": statistics.median(times), "parts": opsprofile.part_table(profile),
+            "operators": opsprofile.operator_table(profile),
+            "onednn": None if kernels is None else [[*k, n] for k, n in sorted(kernels.items())],
+            "precision": str(agent.dtype).replace("torch.", ""), "device": str(agent.device)}
 
 
 def update_timing(cfg: Config, repeats: int = 5, warmup: int = 2) -> dict[str, float]:
@@ -351,7 +383,11 @@ def main(argv: list[str] | None = None) -> None:
                         help=f"also train {REAL_RUN_TASK} for STEPS environment steps after prefill and "
                              "time it (at least 2 x train_every)")
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    parser.add_argument("--ops", action="store_true",
+                        help="only time one update by part and operator (and list its oneDNN kernels on a CPU)")
     args = parser.parse_args(argv)
+    if args.ops:
+        return _ops_main(args)
     try:
         result = run(args.profile, args.tasks.split(","), args.decisions, args.repeats, parse_set(args.set),
                      args.real_run)
@@ -359,6 +395,26 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
     print(report(result))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+
+
+def _ops_main(args: argparse.Namespace) -> None:
+    from ftlkit import opsprofile
+    from ftlkit.config import parse_set
+    try:
+        cfg = make_config(args.profile, {"tasks": args.tasks.split(","), **parse_set(args.set)})
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    result = {"profile": args.profile, **cpu.configure(cfg.threads, cfg.malloc_keep, resolve_device(cfg.device)),
+              "cpu": platform.processor() or platform.machine(), "torch": torch.__version__}
+    result.update(operator_profile(cfg))
+    print(f"device {result['device']} ({result['cpu']}), precision {result['precision']}, threads {result['threads']}, "
+          f"profile {args.profile}, torch {result['torch']}")
+    kernels = None if result["onednn"] is None else Counter({tuple(r[:3]): r[3] for r in result["onednn"]})
+    print(opsprofile.report(result["parts"], result["operators"], result["update_s"], kernels))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 _LOG_2PI = math.log(2 * math.pi)
@@ -19,9 +20,14 @@ def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
 
 
 def unit_normal_log_prob(x: Tensor, mean: Tensor, event_dims: int) -> Tensor:
-    """log N(x; mean, 1), summed over the last `event_dims` dims."""
-    lp = -0.5 * (x.float() - mean.float()) ** 2 - 0.5 * _LOG_2PI
-    return lp.sum(dim=tuple(range(-event_dims, 0))) if event_dims else lp
+    """log N(x; mean, 1) = -(x - mean)^2 / 2 - ln(2 pi) / 2, summed over the last `event_dims` dims.
+
+    The squared error is one fused operator (forward and backward), in float32."""
+    squared = F.mse_loss(mean.float(), x.float(), reduction="none")
+    if not event_dims:
+        return -0.5 * squared - 0.5 * _LOG_2PI
+    dims = tuple(range(-event_dims, 0))
+    return -0.5 * squared.sum(dims) - 0.5 * _LOG_2PI * math.prod(x.shape[-event_dims:])
 
 
 def image_log_likelihood(pred: Tensor, target: Tensor, mask: Tensor, event_dims: int = 3) -> Tensor:

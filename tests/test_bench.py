@@ -9,11 +9,11 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from ftlkit import bench
+from ftlkit import bench, opsprofile
 from ftlkit.config import make_config
 from ftlkit.experiment import train_run
 from ftlkit.networks import ConvEncoder
-from ftlkit.replay import load_episode
+from ftlkit.replay import Replay, load_episode
 
 KEYS = ("decisions_per_s_serial", "decisions_per_s_parallel", "update_s", "precision", "flops_per_update",
         "achieved_flops", "peak_flops_fp32", "peak_flops_bf16", "utilization", "peak_memory_mb",
@@ -76,3 +76,36 @@ def test_real_run_shorter_than_two_rounds_is_refused_before_any_compute(capsys):
     assert exit_info.value.code == 2
     captured = capsys.readouterr()
     assert "real-run: at least 2 x train_every = 200" in captured.err and "decisions/s" not in captured.out
+
+
+
+def test_operator_profile_charges_every_operator_to_its_part(tmp_path, capsys):
+    """--ops: the parts' FLOPs add up to FlopCounterMode's count of the same update; the
+    convolutions' forward and backward land in the encoder and the decoder; oneDNN's kernels are listed."""
+    out = tmp_path / "ops.json"
+    bench.main(["--profile", "smoke", "--ops", "--json", str(out)])
+    assert "top operators" in capsys.readouterr().out
+    result = json.loads(out.read_text())
+    parts = {r["part"]: r for r in result["parts"]}
+    assert list(parts) == list(opsprofile.PARTS)
+    for part in ("encoder", "decoder"):  # a convolution's backward: about twice its forward's FLOPs
+        assert parts[part]["backward_gflop"] > 1.5 * parts[part]["forward_gflop"] > 0
+    assert parts["optimiser"]["forward_ms"] > 0
+    assert parts["other"]["backward_ms"] < sum(r["backward_ms"] for r in result["parts"]) / 10
+    if torch.backends.mkldnn.is_available():
+        assert any(primitive == "convolution" for primitive, *_ in result["onednn"])
+
+    cfg = make_config("smoke", {"tasks": ["hopper", "walker2d"]})
+    torch.manual_seed(0)
+    agent = bench.build_agent(cfg)
+    replay = Replay(str(tmp_path / "replay"))
+    for episode in bench.random_episodes(cfg, bench.REPLAY_EPISODES):
+        replay.add(episode)
+    rng = np.random.default_rng(0)
+    batch = agent.to_batch(replay.sample(cfg.batch_size, cfg.batch_length, rng, cfg.replay_sampling))
+    counter = FlopCounterMode(display=False)
+    with counter:
+        agent.update(batch)
+    profile = opsprofile.profile_update(agent, batch)
+    assert sum(profile.flops.values()) == pytest.approx(counter.get_total_flops(), rel=1e-9)
+    assert {part for part, _, op in profile.calls if op.startswith("aten::convolution")} == {"encoder", "decoder"}
