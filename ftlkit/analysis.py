@@ -1,9 +1,8 @@
 """Tables, learning curves and transfer metrics from a study's run folders (torch-free).
 
-Reads the run-folder contract of the training code: DIR/params.yaml (flat mapping),
-DIR/eval.csv (columns step,task,episode,return,length; one row per evaluation
-episode, `step` in environment steps) and the empty marker DIR/done of a
-complete run. Runs may be nested anywhere below a root folder.
+Reads the run-folder contract of the training code (ftlkit.runfolder): DIR/params.yaml,
+DIR/eval.csv (one row per evaluation episode, `step` in environment steps) and the
+marker DIR/done of a complete run. Runs may be nested anywhere below a root folder.
 
 Loading
     load_runs(root, complete_only=True)        one row per run (RUN_COLUMNS)
@@ -67,15 +66,17 @@ from typing import TYPE_CHECKING, Callable, Iterable, Sequence
 
 import numpy as np
 import pandas as pd
-import yaml
 from scipy import stats
 
+from ftlkit import paper
 from ftlkit.errors import ConfigError
+from ftlkit.runfolder import EVAL_COLUMNS, EVAL_FILE, PARAMS_FILE, is_complete, read_params
+from ftlkit.paper import RESULTS as PAPER_RESULTS, SEEDS as PAPER_SEEDS, SOURCE_SETS as PAPER_SOURCE_SETS, \
+    TABLES as PAPER_TABLES, TARGET_STEPS as PAPER_STEPS, TARGETS as PAPER_TARGETS  # noqa: F401 - the names of before
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-PAPER_TARGETS = ("halfcheetah", "hopper", "walker2d", "invertedpendulum", "inverteddoublependulum", "ant")
 TASK_TITLES = {
     "halfcheetah": "HalfCheetah",
     "hopper": "Hopper",
@@ -84,27 +85,6 @@ TASK_TITLES = {
     "inverteddoublependulum": "InvertedDoublePendulum",
     "ant": "Ant",
 }
-# Appendix "Experiment setup details": the n-task source set of a target is the first n of these.
-PAPER_SOURCE_SETS = {
-    "halfcheetah": ("hopper", "ant", "walker2d", "invertedpendulum"),
-    "hopper": ("halfcheetah", "walker2d", "ant", "invertedpendulum"),
-    "walker2d": ("halfcheetah", "hopper", "ant", "invertedpendulum"),
-    "invertedpendulum": ("halfcheetah", "inverteddoublependulum", "hopper", "ant"),
-    "inverteddoublependulum": ("hopper", "invertedpendulum", "walker2d", "ant"),
-    "ant": ("halfcheetah", "walker2d", "hopper", "invertedpendulum"),
-}
-PAPER_STEPS = 1_000_000  # target budget in the paper
-PAPER_SEEDS = 3
-PAPER_TABLES = (
-    "overall_omega0.2",
-    "final_omega0.2",
-    "overall_omega0.0",
-    "final_omega0.0",
-    "sweep_halfcheetah",
-    "sweep_hopper",
-    "sweep_inverteddoublependulum",
-)
-PAPER_RESULTS = Path(__file__).with_name("paper_results.csv")
 IDP_NOTE = "our swing-up reward differs from the authors' unpublished one: scores are not comparable"
 
 KINDS = ("source", "baseline", "transfer")
@@ -113,7 +93,6 @@ RUN_COLUMNS = [
     "run", "kind", "target", "tasks", "n_sources", "source_tasks",
     "omega", "omega_dynamics", "plan", "seed", "steps", "profile", "source", "eval_every",
 ]
-EVAL_COLUMNS = ("step", "task", "episode", "return", "length")
 CONDITION_COLUMNS = [
     "target", "task", "kind", "plan", "omega", "omega_dynamics", "n_sources", "source_tasks", "steps", "profile",
 ]
@@ -131,14 +110,14 @@ def _run_folders(root: Path, complete_only: bool) -> list[Path]:
     """Folders below root with params.yaml next to eval.csv (and a done marker if complete_only)."""
     if not root.is_dir():
         raise ConfigError(f"root {str(root)!r} is not a directory")
-    folders = sorted(p.parent for p in root.rglob("params.yaml") if (p.parent / "eval.csv").is_file())
-    return [f for f in folders if not complete_only or (f / "done").exists()]
+    folders = sorted(p.parent for p in root.rglob(PARAMS_FILE) if (p.parent / EVAL_FILE).is_file())
+    return [f for f in folders if not complete_only or is_complete(f)]
 
 
-def _read_params(folder: Path) -> dict:
+def _run_row(folder: Path) -> dict:
     """One load_runs row from a run folder's params.yaml."""
-    path = folder / "params.yaml"
-    params = yaml.safe_load(path.read_text()) or {}
+    path = folder / PARAMS_FILE
+    params = read_params(folder)
     for key in ("kind", "tasks", "seed", "steps"):
         if params.get(key) is None:
             raise ConfigError(f"{path}: missing {key!r}")
@@ -171,13 +150,13 @@ def _read_params(folder: Path) -> dict:
 
 def load_runs(root: str | os.PathLike, complete_only: bool = True) -> pd.DataFrame:
     """One row per run below root; tasks and source_tasks are '+'-joined, omega is NaN when unset."""
-    rows = [_read_params(f) for f in _run_folders(Path(root), complete_only)]
+    rows = [_run_row(f) for f in _run_folders(Path(root), complete_only)]
     return pd.DataFrame(rows, columns=RUN_COLUMNS)
 
 
 def _read_evals(folder: Path) -> pd.DataFrame:
     """A run's eval.csv averaged over evaluation episodes: one row per (task, step)."""
-    path = folder / "eval.csv"
+    path = folder / EVAL_FILE
     episodes = pd.read_csv(path)
     missing = sorted(set(EVAL_COLUMNS) - set(episodes.columns))
     if missing:
@@ -322,7 +301,7 @@ def _column_label(kind: str, n_sources: int) -> str:
 
 def _target_rank(target: str) -> int:
     """Position of a target in the paper's tables (unknown targets last)."""
-    return PAPER_TARGETS.index(target) if target in PAPER_TARGETS else len(PAPER_TARGETS)
+    return paper.TARGETS.index(target) if target in paper.TARGETS else len(paper.TARGETS)
 
 
 def _ordered_targets(targets: Iterable[str]) -> list[str]:
@@ -492,11 +471,11 @@ def omega_table(
 
 
 def paper_reference(table: str | None = None) -> pd.DataFrame:
-    """The paper's numbers (all tables, or one of PAPER_TABLES): mean ± its pooled std, with a 'column' label
+    """The paper's numbers (all tables, or one of paper.TABLES): mean ± its pooled std, with a 'column' label
     and 'std_doubt', why that std is doubtful (blank if it is not)."""
-    if table is not None and table not in PAPER_TABLES:
-        raise ConfigError(f"table must be one of {PAPER_TABLES}, got {table!r}")
-    ref = pd.read_csv(PAPER_RESULTS, dtype={"sources": str, "mean": float, "std": float})
+    if table is not None and table not in paper.TABLES:
+        raise ConfigError(f"table must be one of {paper.TABLES}, got {table!r}")
+    ref = pd.read_csv(paper.RESULTS, dtype={"sources": str, "mean": float, "std": float})
     ref = ref.assign(std_doubt=_paper_std_doubts(ref))
     if table is not None:
         ref = ref[ref["table"] == table]
@@ -525,13 +504,13 @@ def _comparison_note(row: pd.Series) -> str:
         return "; ".join(notes + ["no runs of ours"])
     if pd.isna(row["paper_mean"]):
         notes.append("not in the paper")
-    if row["steps"] != PAPER_STEPS:
-        notes.append(f"budgets differ: ours {int(row['steps']):,} env steps, the paper's {PAPER_STEPS:,}")
+    if row["steps"] != paper.TARGET_STEPS:
+        notes.append(f"budgets differ: ours {int(row['steps']):,} env steps, the paper's {paper.TARGET_STEPS:,}")
     if isinstance(row.get("paper_std_doubt"), str) and row["paper_std_doubt"]:
         notes.append(f"the paper's std is doubtful: {row['paper_std_doubt']}")
-    if row["n_seeds"] != PAPER_SEEDS:
-        notes.append(f"ours {int(row['n_seeds'])} seeds, the paper's {PAPER_SEEDS}")
-    paper_sources = PAPER_SOURCE_SETS.get(row["target"], ())[: int(row["n_sources"])]
+    if row["n_seeds"] != paper.SEEDS:
+        notes.append(f"ours {int(row['n_seeds'])} seeds, the paper's {paper.SEEDS}")
+    paper_sources = paper.SOURCE_SETS.get(row["target"], ())[: int(row["n_sources"])]
     if row["column"] != "Baseline" and set(row["source_tasks"].split("+")) != set(paper_sources):
         notes.append(f"source tasks differ: ours {row['source_tasks']}, the paper's {'+'.join(paper_sources)}")
     return "; ".join(notes)
@@ -556,9 +535,9 @@ def comparison_table(ours_numeric: pd.DataFrame, table: str) -> pd.DataFrame:
     ours = ours[key + ["mean", "std", "pooled_std", "n_seeds", "steps", "n_sources", "source_tasks"]].rename(
         columns={"mean": "ours_mean", "std": "ours_std", "pooled_std": "ours_pooled_std"}
     )
-    paper = ref[key + ["mean", "std", "std_doubt"]].rename(
+    theirs = ref[key + ["mean", "std", "std_doubt"]].rename(
         columns={"mean": "paper_mean", "std": "paper_std", "std_doubt": "paper_std_doubt"})
-    merged = paper.merge(ours, on=key, how="outer")
+    merged = theirs.merge(ours, on=key, how="outer")
     merged = merged.assign(omega=merged["_omega"].where(merged["_omega"] >= 0))
     merged = merged.assign(note=merged.apply(_comparison_note, axis=1))
     merged = merged.assign(_t=merged["target"].map(_target_rank), _b=merged["column"] == "Baseline")
@@ -1051,7 +1030,7 @@ def report_tables(
             evals, window=window, n_boot=n_boot, seed=seed, statistic=statistic)
         tables["aggregate_metrics"] = aggregate_metrics(evals, window, n_boot, seed)
         tables["performance_profile"] = performance_profile(evals, window, n_boot=n_boot, seed=seed)
-    for name in PAPER_TABLES:
+    for name in paper.TABLES:
         ref = paper_reference(name)
         ours = tables.get(name) if not name.startswith("sweep_") else tables.get(f"{name}_overall")
         if ours is None:
@@ -1071,12 +1050,12 @@ def scale_note(runs: pd.DataFrame) -> str:
     profiles = ", ".join(sorted(map(str, set(runs["profile"]))))
     budgets = ", ".join(f"{b:,}" for b in sorted(set(targets["steps"]))) or "none"
     seeds = sorted(set(targets["seed"]))
-    note = (f"Profile {profiles}: target runs of {budgets} environment steps (the paper: {PAPER_STEPS:,}), "
+    note = (f"Profile {profiles}: target runs of {budgets} environment steps (the paper: {paper.TARGET_STEPS:,}), "
             f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))}; the paper: "
-            f"{PAPER_SEEDS})")
+            f"{paper.SEEDS})")
     if len(sources):
         note += f", source runs of {', '.join(f'{b:,}' for b in sorted(set(sources['steps'])))} steps"
-    if set(targets["steps"]) != {PAPER_STEPS} or len(seeds) < PAPER_SEEDS:
+    if set(targets["steps"]) != {paper.TARGET_STEPS} or len(seeds) < paper.SEEDS:
         return note + ". This is not the paper's scale: its numbers do not compare with the paper's."
     return note + "."
 

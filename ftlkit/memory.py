@@ -8,11 +8,9 @@ written. Activations of the update are not counted (they depend on the device).
 """
 from __future__ import annotations
 
-from functools import cache
-
 import psutil
 
-from ftlkit.config import MODEL_KEYS, Config, agent_shapes
+from ftlkit.config import Config, agent_shapes
 from ftlkit.errors import ConfigError
 
 FLOAT_BYTES = 4  # float32: actions, rewards, state observations and the model's weights
@@ -33,17 +31,50 @@ def replay_bytes(cfg: Config) -> int:
 
 def model_bytes(cfg: Config) -> int:
     """The model state's memory: its parameters times MODEL_COPIES."""
-    return _parameters(*(getattr(cfg, k) for k in MODEL_KEYS), *agent_shapes(cfg)) * FLOAT_BYTES * MODEL_COPIES
+    return parameters(cfg) * FLOAT_BYTES * MODEL_COPIES
 
 
-@cache
-def _parameters(*key) -> int:
-    """The number of parameters of an agent of the model keys and shapes in key (built once on the CPU)."""
-    from ftlkit.agent import Dreamer  # torch: only where a model's size is asked for
+# The hidden layers of ftlkit.agent's heads (its REWARD_LAYERS, VALUE_LAYERS, ACTOR_LAYERS) and
+# the embedding of the state encoder (networks.StateEncoder); tests/test_memory.py checks both.
+REWARD_LAYERS, VALUE_LAYERS, ACTOR_LAYERS = 2, 3, 4
+STATE_EMBED_SIZE = 256
 
-    *values, obs_shape, action_size = key
-    cfg = Config(**dict(zip(MODEL_KEYS, values)), device="cpu", precision="float32")
-    return sum(p.numel() for p in Dreamer(cfg, obs_shape, action_size).parameters())
+
+def _linear(n_in: int, n_out: int, bias: bool = True) -> int:
+    return n_in * n_out + (n_out if bias else 0)
+
+
+def _conv(c_in: int, c_out: int, kernel: int) -> int:
+    return c_in * c_out * kernel ** 2 + c_out
+
+
+def _mlp(n_in: int, n_out: int, layers: int, units: int) -> int:
+    """networks.MLP: `layers` hidden layers of `units`, then the output layer."""
+    sizes = [n_in] + [units] * layers
+    return sum(_linear(a, b) for a, b in zip(sizes, sizes[1:])) + _linear(sizes[-1], n_out)
+
+
+def parameters(cfg: Config) -> int:
+    """The number of parameters of a run's Dreamer agent (ftlkit.agent), counted from its sizes."""
+    obs_shape, action_size = agent_shapes(cfg)
+    d, deter, stoch, hidden = cfg.cnn_depth, cfg.deter_size, cfg.stoch_size, cfg.hidden_size
+    feat = deter + stoch
+    if cfg.obs == "pixels":  # networks.ConvEncoder and ConvDecoder
+        embed = 32 * d
+        encoder = sum(_conv(a, b, 4) for a, b in ((3, d), (d, 2 * d), (2 * d, 4 * d), (4 * d, 8 * d)))
+        decoder = _linear(feat, 32 * d) + sum(_conv(a, b, k) for a, b, k in
+                                              ((32 * d, 4 * d, 5), (4 * d, 2 * d, 5), (2 * d, d, 6), (d, 3, 6)))
+    else:  # networks.StateEncoder and StateDecoder
+        embed = STATE_EMBED_SIZE
+        encoder = _mlp(obs_shape[0], embed, 2, cfg.units)
+        decoder = _mlp(feat, obs_shape[0], 2, cfg.units)
+    rssm = (_linear(stoch, hidden) + _linear(action_size, hidden, bias=False)
+            + 3 * deter * (hidden + deter + 2)  # the GRU cell: input and hidden weights, two biases
+            + _linear(deter, hidden) + _linear(hidden, 2 * stoch) + _linear(deter + embed, hidden)
+            + _linear(hidden, 2 * stoch))
+    heads = (_mlp(feat, 1, REWARD_LAYERS, cfg.units) + _mlp(feat, 1, VALUE_LAYERS, cfg.units)
+             + _mlp(feat, 2 * action_size, ACTOR_LAYERS, cfg.units))
+    return encoder + decoder + rssm + heads
 
 
 def run_bytes(cfg: Config) -> int:

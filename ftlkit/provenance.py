@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 
 from ftlkit.paths import REPO
+from ftlkit.runfolder import SESSIONS_FILE
 from ftlkit.runs import RunDir, atomic_write_bytes
 
 SESSION_COLUMNS = ["started", "host", "cpu", "cores", "threads", "device", "precision", "torch", "code",
@@ -52,7 +53,7 @@ class Session:
     """This process's row of sessions.csv."""
 
     def __init__(self, run: RunDir, device: torch.device, dtype: torch.dtype, start_step: int):
-        self.file = run.path / "sessions.csv"
+        self.file = run.path / SESSIONS_FILE
         self.previous = [r for r in self._read() if int(r["end_step"]) <= start_step]
         self.t0 = time.perf_counter()
         self.row = {

@@ -16,28 +16,28 @@ import shutil
 from pathlib import Path
 
 from ftlkit.errors import ConfigError
+from ftlkit.runfolder import (DONE_FILE, EVAL_FILE, PARAMS_FILE, SESSIONS_FILE, TRAIN_FILE, TRANSFER_FILE,
+                              WEIGHTS_FILE, is_complete, read_params)
 
-LIGHT_FILES = ("params.yaml", "eval.csv", "train.csv", "transfer.csv", "sessions.csv")
+LIGHT_FILES = (PARAMS_FILE, EVAL_FILE, TRAIN_FILE, TRANSFER_FILE, SESSIONS_FILE)
 NOTEBOOK_LIMIT = 2 * 2**20   # bytes: an executed run notebook is published below this size
 WEIGHTS_LIMIT = 20 * 2**20   # bytes: a source's weights are published below this size
-WEIGHTS_FILE = "weights.pt"
 
 
 def is_published(folder: str | Path) -> bool:
     """A complete published run: its done marker beside its params.yaml."""
-    folder = Path(folder)
-    return (folder / "done").exists() and (folder / "params.yaml").exists()
+    return is_complete(folder) and (Path(folder) / PARAMS_FILE).exists()
 
 
 def publish_run(run_dir: str | Path, dest: str | Path) -> Path:
     """Copy a complete run's light files (and a source's weights) into dest; the done marker last."""
-    from ftlkit.runs import RunDir, atomic_write_bytes, read_params  # torch: only where a run is published
+    from ftlkit.runs import RunDir, atomic_write_bytes  # torch: only where a run is published
 
     run, dest = RunDir(run_dir), Path(dest)
     if not run.complete:
         raise ConfigError(f"run: {run.path} is not complete (no 'done' marker); only complete runs are published")
     dest.mkdir(parents=True, exist_ok=True)
-    (dest / "done").unlink(missing_ok=True)  # an interrupted publish leaves no complete-looking folder
+    (dest / DONE_FILE).unlink(missing_ok=True)  # an interrupted publish leaves no complete-looking folder
     for name in LIGHT_FILES:
         if (run.path / name).exists():
             shutil.copyfile(run.path / name, dest / name)
@@ -46,7 +46,7 @@ def publish_run(run_dir: str | Path, dest: str | Path) -> Path:
         shutil.copyfile(notebook, dest / notebook.name)
     if read_params(run.path)["kind"] == "source":
         _publish_weights(run, dest / WEIGHTS_FILE)
-    atomic_write_bytes(dest / "done", b"")
+    atomic_write_bytes(dest / DONE_FILE, b"")
     return dest
 
 
@@ -71,7 +71,7 @@ def publish_study(study_dir: str | Path, results: str | Path) -> list[str]:
     if not study_dir.is_dir():
         raise ConfigError(f"study: {study_dir} is not a folder")
     done = []
-    for run in sorted(p for p in study_dir.iterdir() if (p / "done").exists()):
+    for run in sorted(p for p in study_dir.iterdir() if is_complete(p)):
         if not is_published(results / run.name):
             publish_run(run, results / run.name)
             done.append(run.name)

@@ -1,15 +1,6 @@
-"""The run folder, a contract that the analysis, the notebooks and the sweep rely on.
+"""The run folder's one writer (RunDir): its params, logs, checkpoints, lock and done marker.
 
-    DIR/params.yaml      the fully resolved config (plus derived `kind`, `source_tasks`, `source_kind`)
-    DIR/eval.csv         step,task,episode,return,length  (one row per evaluation episode)
-    DIR/train.csv        step and the mean of every loss and gradient norm since the last row
-    DIR/checkpoint.pt    agent state_dict, optimiser states, counters, RNG states, episode list
-    DIR/checkpoint.prev.pt  the checkpoint before it (a resume falls back to it if the latest is corrupt)
-    DIR/lock             held (an OS lock) by the one process that writes the folder: its PID and host
-    DIR/episodes/        the replay, one compressed .npz per episode
-    DIR/sessions.csv     the processes that trained it: machine, precision, code, steps, wall time
-    DIR/done             written when the run has reached its budget
-Transfer runs add transfer.csv, init.pt and transferred.pt (ftlkit.transfer).
+What the folder holds, and the names and columns its readers rely on: ftlkit.runfolder.
 """
 from __future__ import annotations
 
@@ -30,14 +21,10 @@ import torch
 import yaml
 
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunWarning
-from ftlkit.config import Config, config_from_dict, read_yaml
+from ftlkit.config import Config, config_from_dict
 from ftlkit.locks import exclusive_lock
-
-EVAL_COLUMNS = ("step", "task", "episode", "return", "length")
-# Keys that may differ when a run is resumed: they change where and how fast, not what, is computed.
-RUNTIME_KEYS = ("device", "parallel", "threads", "malloc_keep", "compile")
-# Derived keys added after runs were written: a params.yaml without them still resumes.
-NEWER_KEYS = ("source_kind",)
+from ftlkit import runfolder
+from ftlkit.runfolder import NEWER_KEYS, RUNTIME_KEYS, read_params
 
 
 def temporary_path(path: Path) -> Path:
@@ -87,40 +74,23 @@ def safe_load(path: Path) -> Any:
         raise CorruptFileError(f"{path}: corrupt checkpoint, it cannot be read ({err})") from None
 
 
-def resolved_params(cfg: Config, source_tasks: list[str] | None = None,
-                    source_kind: str | None = None) -> dict[str, Any]:
-    params = cfg.to_dict()
-    params["kind"] = cfg.kind
-    params["source_tasks"] = source_tasks
-    params["source_kind"] = source_kind
-    return params
-
-
-# What a params.yaml written before a key existed implies for it: the behaviour of that time.
-LEGACY_VALUES = {"init": "torch", "replay_sampling": "step"}
-
-
-def read_params(directory: str | Path) -> dict[str, Any]:
-    return {**LEGACY_VALUES, **read_yaml(Path(directory) / "params.yaml")}
-
-
 class RunDir:
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        self.params_file = self.path / "params.yaml"
-        self.eval_file = self.path / "eval.csv"
-        self.train_file = self.path / "train.csv"
-        self.checkpoint_file = self.path / "checkpoint.pt"
-        self.weights_file = self.path / "weights.pt"  # a published source's weights (ftlkit.publish)
-        self.previous_checkpoint_file = self.path / "checkpoint.prev.pt"
-        self.lock_file = self.path / "lock"
-        self.episodes_dir = self.path / "episodes"
-        self.done_file = self.path / "done"
+        self.params_file = self.path / runfolder.PARAMS_FILE
+        self.eval_file = self.path / runfolder.EVAL_FILE
+        self.train_file = self.path / runfolder.TRAIN_FILE
+        self.checkpoint_file = self.path / runfolder.CHECKPOINT_FILE
+        self.weights_file = self.path / runfolder.WEIGHTS_FILE  # a published source's weights (ftlkit.publish)
+        self.previous_checkpoint_file = self.path / runfolder.PREVIOUS_CHECKPOINT_FILE
+        self.lock_file = self.path / runfolder.LOCK_FILE
+        self.episodes_dir = self.path / runfolder.EPISODES_DIR
+        self.done_file = self.path / runfolder.DONE_FILE
         self.checkpoint_step: int | None = None  # environment step of the latest checkpoint known intact
 
     @property
     def complete(self) -> bool:
-        return self.done_file.exists()
+        return runfolder.is_complete(self.path)
 
     @property
     def has_checkpoint(self) -> bool:

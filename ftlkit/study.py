@@ -54,7 +54,7 @@ from typing import Any
 import yaml
 from tqdm import tqdm
 
-from ftlkit import publish
+from ftlkit import paper, publish, runfolder
 from ftlkit.config import PROFILE_SUFFIXES, Config, coerce, make_config, read_yaml
 from ftlkit.errors import ConfigError, RunLockedError
 from ftlkit.locks import exclusive_lock
@@ -65,7 +65,7 @@ NOTEBOOKS = {"source": "notebooks/01_source.ipynb", "baseline": "notebooks/01_so
              "transfer": "notebooks/02_transfer.ipynb", "report": "notebooks/04_report.ipynb"}
 KINDS = tuple(NOTEBOOKS)
 BACKENDS = ("local", "ray")
-PAPER_OMEGAS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+PAPER_OMEGAS = paper.OMEGAS  # the name of before
 GRID_KEYS = ("targets", "omegas", "seeds", "source_seed", "source_steps", "target_steps", "baseline", "report",
              "overrides", "resources", "results", "max_parallel")
 OPTIONAL_GRID_KEYS = ("report", "overrides", "resources", "results", "max_parallel")
@@ -233,18 +233,16 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
 
 
 def omega_ablation(target: str, source_sets: list[list[str]] | None = None,
-                   omegas: Iterable[float] = PAPER_OMEGAS, seeds: Iterable[int] = (0, 1, 2),
+                   omegas: Iterable[float] = paper.OMEGAS, seeds: Iterable[int] = (0, 1, 2),
                    profile: str = "smoke", source_steps: int | None = None, target_steps: int | None = None,
                    report: Mapping[str, Any] | None = None) -> list[RunSpec]:
     """The runs of an omega sweep of one target: its source sets (default: the paper's 2, 3 and
     4-task sets), each omega and seed, the baseline; budgets default to the profile's steps."""
-    from ftlkit.analysis import PAPER_SOURCE_SETS
-
     if source_sets is None:
-        if target not in PAPER_SOURCE_SETS:
-            raise ConfigError(f"target: '{target}' has no paper source sets; allowed: {', '.join(PAPER_SOURCE_SETS)} "
+        if target not in paper.SOURCE_SETS:
+            raise ConfigError(f"target: '{target}' has no paper source sets; allowed: {', '.join(paper.SOURCE_SETS)} "
                               f"or give source_sets")
-        source_sets = [list(PAPER_SOURCE_SETS[target][:n]) for n in (2, 3, 4)]
+        source_sets = paper.source_sets(target)
     steps = make_config(profile).steps
     section = {"targets": {target: source_sets}, "omegas": list(omegas), "seeds": list(seeds), "source_seed": 0,
                "source_steps": steps if source_steps is None else source_steps,
@@ -371,9 +369,9 @@ def project_profile(profile: str) -> str:
 def is_complete(run: RunSpec, root: Path, runs: Mapping[str, RunSpec]) -> bool:
     """A run: its done marker exists. The report: report.html is newer than every dependency's marker."""
     if run.kind != "report":
-        return (root / run.out / "done").exists()
+        return runfolder.is_complete(root / run.out)
     html = root / "report.html"
-    markers = [root / runs[d].out / "done" for d in run.depends_on]
+    markers = [root / runs[d].out / runfolder.DONE_FILE for d in run.depends_on]
     return html.exists() and all(m.exists() and m.stat().st_mtime <= html.stat().st_mtime for m in markers)
 
 
@@ -566,7 +564,7 @@ def _from_published(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, resul
     if run.kind != "transfer":
         return run
     source = runs[run.depends_on[0]]
-    if (root / source.out / "done").exists() or not publish.is_published(results / source.out):
+    if runfolder.is_complete(root / source.out) or not publish.is_published(results / source.out):
         return run
     return dataclasses.replace(run, parameters={**run.parameters, "source": str(results / source.out)})
 

@@ -24,7 +24,8 @@ from ftlkit.config import Config, agent_shapes
 from ftlkit.prefetch import Prefetcher
 from ftlkit.provenance import Session
 from ftlkit.replay import Replay
-from ftlkit.runs import RunDir, resolved_params
+from ftlkit.runfolder import resolved_params
+from ftlkit.runs import RunDir
 
 
 @dataclass

@@ -16,10 +16,8 @@ from torch import Tensor
 from ftlkit.config import MODEL_KEYS, Config
 from ftlkit.errors import ConfigError
 from ftlkit.plans import PLANS, Rule
-from ftlkit.runs import RunDir, read_params, safe_load
-
-
-
+from ftlkit.runfolder import TRANSFER_FILE, read_params
+from ftlkit.runs import RunDir, safe_load
 
 # transfer.csv: one row per tensor; for a fractional one the norms of W_T and of omega * W_S
 AUDIT_COLUMNS = ["name", "shape", "treatment", "omega", "target_norm", "omega_source_norm"]
@@ -123,7 +121,7 @@ def write_audit(run: RunDir, init: dict[str, Tensor], transferred: dict[str, Ten
     """transfer.csv, init.pt (the target's own initialisation) and transferred.pt (before training)."""
     torch.save({k: v.cpu() for k, v in init.items()}, run.path / "init.pt")
     torch.save({k: v.cpu() for k, v in transferred.items()}, run.path / "transferred.pt")
-    with open(run.path / "transfer.csv", "w", newline="") as f:
+    with open(run.path / TRANSFER_FILE, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=AUDIT_COLUMNS)
         writer.writeheader()
         writer.writerows(rows)

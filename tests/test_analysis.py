@@ -1,6 +1,8 @@
 """Tests of ftlkit.analysis on hand-made run folders whose answers are known by hand."""
 
 import math
+import subprocess
+import sys
 
 import matplotlib
 
@@ -434,13 +436,9 @@ def test_format_intervals_and_scale_note(evals):
 
 
 def test_analysis_does_not_import_torch():
-    import ast
-    import inspect
-
-    nodes = list(ast.walk(ast.parse(inspect.getsource(A))))
-    imported = {alias.name.split(".")[0] for n in nodes if isinstance(n, ast.Import) for alias in n.names}
-    imported |= {n.module.split(".")[0] for n in nodes if isinstance(n, ast.ImportFrom) and n.module}
-    assert "numpy" in imported and "torch" not in imported
+    code = "import sys, ftlkit.analysis; print(sorted({'torch', 'pybullet'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
 
 
 # ---------------------------------------------------------------- the study report

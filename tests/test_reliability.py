@@ -22,7 +22,8 @@ from ftlkit.errors import CorruptFileError, DiskFullError, RunLockedError, RunWa
 from ftlkit.experiment import train_run, transfer_run
 from ftlkit.agent import NonFiniteError
 from ftlkit.replay import load_episode
-from ftlkit.runs import RunDir, exclusive_lock, read_params, resolved_params, safe_load
+from ftlkit.runfolder import read_params, resolved_params
+from ftlkit.runs import RunDir, exclusive_lock, safe_load
 
 from conftest import FAST
 

@@ -1,15 +1,17 @@
 """Tests of ftlkit.study: grids into runs, dependency order, skipping and failures (tiny notebooks)."""
 import json
 import os
+import subprocess
+import sys
 from collections import Counter
 
 import pandas as pd
 import pytest
 import yaml
 
-from ftlkit import study
+from ftlkit import paper, study
 from ftlkit.__main__ import main
-from ftlkit.analysis import PAPER_SOURCE_SETS
+from ftlkit.config import read_yaml
 
 from conftest import tiny_notebook
 
@@ -23,16 +25,21 @@ def smoke_section(**changes):
 # ---------------------------------------------------------------- grids
 
 
+def test_the_grids_paper_section_holds_the_papers_facts():
+    section = read_yaml(study.GRID, "grid")["paper"]
+    assert {k: section[k] for k in paper.grid_section()} == paper.grid_section()
+
+
 def test_paper_grid_is_the_appendix():
     runs = study.expand(study.GRID, "paper")
     assert Counter(r.kind for r in runs) == {"source": 16, "baseline": 18, "transfer": 324, "report": 1}
     by_name = {r.name: r for r in runs}
-    for target, order in PAPER_SOURCE_SETS.items():
+    for target, order in paper.SOURCE_SETS.items():
         transfers = [r for r in runs if r.kind == "transfer" and r.tasks == (target,)]
         assert len(transfers) == 3 * 6 * 3
         assert {frozenset(by_name[r.depends_on[0]].tasks) for r in transfers} == {
             frozenset(order[:n]) for n in (2, 3, 4)}
-        assert {r.omega for r in transfers} == set(study.PAPER_OMEGAS)
+        assert {r.omega for r in transfers} == set(paper.OMEGAS)
         assert {(r.seed, r.steps, r.plan) for r in transfers} == {(s, 1_000_000, "paper") for s in (0, 1, 2)}
         baselines = [r for r in runs if r.kind == "baseline" and r.tasks == (target,)]
         assert {(r.seed, r.steps) for r in baselines} == {(s, 1_000_000) for s in (0, 1, 2)}
@@ -98,6 +105,13 @@ def test_the_grid_sets_how_many_local_runs_go_at_a_time(tmp_path, monkeypatch, c
     assert seen == [3, 1, None]
     assert main(["sweep", str(grid), "--profile", "smoke", "--dry-run"]) == 0
     assert "with 3 runs at a time" in capsys.readouterr().out
+
+
+def test_the_dry_run_imports_neither_torch_nor_pybullet():
+    code = ("import sys; from ftlkit.__main__ import main; code = main(['study', '--profile', 'smoke', '--dry-run']); "
+            "print(code, sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'pybullet'}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.splitlines()[-1] == "0 []"
 
 
 def test_dry_run_prices_the_runs_from_the_benchmark_or_the_table(tmp_path):
@@ -295,7 +309,7 @@ def test_the_report_renders_the_paper_tables_from_a_sweep_folder(tmp_path):
                "source_steps": 600, "target_steps": 600, "report": {"final_window": 200, "n_boot": 100}}
     runs = study.expand({"paper": section}, "paper")
     by_name = {r.name: r for r in runs}
-    offsets = {target: 10_000 * i for i, target in enumerate(PAPER_SOURCE_SETS)}
+    offsets = {target: 10_000 * i for i, target in enumerate(paper.SOURCE_SETS)}
     root = tmp_path / "sweep"
     for run in runs[:-1]:
         write_sweep_run(root, run, by_name, offsets)
@@ -308,14 +322,14 @@ def test_the_report_renders_the_paper_tables_from_a_sweep_folder(tmp_path):
     columns = {"2 Tasks", "3 Tasks", "4 Tasks", "Baseline"}
     for name in ("overall_omega0.2", "final_omega0.2", "overall_omega0.0", "final_omega0.0"):
         table = read(name)
-        assert set(zip(table["target"], table["column"])) == {(t, c) for t in PAPER_SOURCE_SETS for c in columns}
+        assert set(zip(table["target"], table["column"])) == {(t, c) for t in paper.SOURCE_SETS for c in columns}
         assert (table["n_seeds"] == 2).all()
     cell = read("overall_omega0.2").set_index(["target", "column"]).loc[("hopper", "3 Tasks")]
     # 10,000 + 300 + 200 + mean over seeds 0, 1 (5) + mean over steps 200, 400, 600 (40)
     assert cell["mean"] == pytest.approx(10_545)
     final = read("final_omega0.0").set_index(["target", "column"]).loc[("ant", "Baseline")]
     assert final["mean"] == pytest.approx(50_000 + 5 + 60)  # the last 200 steps: the evaluation at 600
-    for target in PAPER_SOURCE_SETS:
+    for target in paper.SOURCE_SETS:
         sweep = read(f"sweep_{target}_overall")
         transfers = sweep[sweep["column"] != "Baseline"]
         assert set(zip(transfers["omega"], transfers["column"])) == {

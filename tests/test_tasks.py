@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ftlkit.analysis import PAPER_RESULTS
+from ftlkit.paper import RESULTS as PAPER_RESULTS
 from ftlkit.registry import TASK_NAMES, action_dim, check_tasks, state_dim
 from ftlkit.study import GRID, load_grid
 from ftlkit.tasks import make_task, swingup_reward
