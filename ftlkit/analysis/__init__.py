@@ -1,0 +1,75 @@
+"""Tables, learning curves and transfer metrics from a study's run folders (torch-free), along the
+pipeline of the report; every name below is importable from ftlkit.analysis itself.
+
+load           loading the run folders (ftlkit.runfolder) below a root
+    load_runs(root, complete_only=True)        one row per run (RUN_COLUMNS)
+    load_evals(root, complete_only=True)       one row per (run, task, step); return averaged over episodes
+metrics        per-run metrics: one row per (run, task), with the run columns
+    overall_performance(evals)                 mean of all evaluation returns (paper: "average episode return")
+    final_performance(evals, window=100_000)   mean of the evaluations in the last `window` steps (boundaries)
+    jumpstart(evals, first_k=1)                mean of the first k evaluations, and its excess over the baseline's
+    area_under_curve(evals)                    trapezoid area over steps / step span (return units)
+    time_to_threshold(evals, threshold)        first step with return >= threshold (NaN if never)
+conditions     condition_label(kind, omega, n_sources, ...) and the paper's order of conditions
+tables         the paper's tables
+    condition_summary(evals, metric, window)   per condition: across-seed mean, std, pooled std, n_seeds
+    pooled_std(evals, metric, window)          the authors' std, pooled over seeds and time points
+    paper_table_numeric(evals, omega, ...)     long table behind the omega = 0.2 / 0.0 tables
+    paper_table(evals, omega, ...)             the same as 'mean ± std' strings, targets x sources
+    omega_table_numeric(evals, target, ...)    long table behind an omega-sweep table
+    omega_table(evals, target, ...)            the same as strings, omegas x sources plus a Baseline row
+    format_table(numeric, rows, std, decimals) wide 'mean ± std' strings from a long table
+comparison     the paper's own numbers (ftlkit.paper, paper_results.csv)
+    paper_reference(table=None)                the paper's tables
+    comparison_table(ours_numeric, table)      ours beside the paper's, with a note per row
+curves         seed_curves(evals), learning_curves(evals): per seed, and mean and std across seeds
+intervals      interval(samples, statistic, ...)   seeded percentile bootstrap (scipy.stats.bootstrap),
+                                                   stratified over several samples
+               iqm(values), probability_of_improvement(x, y)
+transfer_metrics   transfer metrics (Taylor and Stone, 2009) and aggregates (Agarwal et al., 2021)
+    per_run_metrics(evals, first_k, window)    per run: jumpstart, auc, auc_raw, final
+    transfer_metrics_table(evals, ...)         per condition over seeds, with intervals: jumpstart, AUC,
+                                               final, transfer ratio, probabilities of improvement,
+                                               time to threshold, negative-transfer flags
+    aggregate_metrics(evals, ...)              per condition across targets: IQM of the baseline-
+                                               normalised final, probabilities of improvement
+    performance_profile(evals, ...)            fraction of runs above each tau, with bands
+plots          figures (matplotlib)
+    plot_learning_curves(evals, ...)           one panel per target, mean ± 1 std band and each seed
+    plot_policy_evaluation(curves, final)      runs' eval curves beside their final and a random policy
+    plot_performance_profile(profile), plot_omega_sweep(numeric)
+report         the study report (notebooks/04_report.ipynb)
+    report_tables(evals, omega, window, ...)   every table of the report by name, numeric
+    scale_note(runs)                           the report's first line: profiles, budgets and seeds
+    format_intervals(table, metrics)           'value [low, high]' strings for display
+    style_table(table, decimals)               a table for display (rounded, blanks for NaN, no index)
+
+A condition is the set of runs that differ only in their seed (CONDITION_COLUMNS: target,
+task, kind, transfer plan, omega, omega_dynamics, source set, budget, profile). The paper's
+tables use transfer plan 'paper'; the table functions take plan= for the others.
+Two standard deviations are reported, and every table says which one it shows:
+  std         sample std (ddof=1) across seeds of the per-run metric (this study's choice);
+  pooled_std  np.std (ddof=0) of all evaluation returns entering the metric, pooled over
+              seeds and time points, as the authors' plotting script computed it
+              (plotting-multi-fractransf.py); the paper's tables show this one.
+"""
+from ftlkit import paper
+from ftlkit.analysis.comparison import IDP_NOTE, comparison_table, paper_reference
+from ftlkit.analysis.conditions import CONDITION_COLUMNS, condition_label
+from ftlkit.analysis.curves import learning_curves, seed_curves
+from ftlkit.analysis.intervals import CI, STATISTICS, interval, iqm, probability_of_improvement
+from ftlkit.analysis.load import KINDS, RUN_COLUMNS, load_evals, load_runs
+from ftlkit.analysis.metrics import (METRICS, area_under_curve, final_performance, jumpstart, overall_performance,
+                                     time_to_threshold)
+from ftlkit.analysis.plots import (TASK_TITLES, plot_learning_curves, plot_omega_sweep, plot_performance_profile,
+                                   plot_policy_evaluation)
+from ftlkit.analysis.report import format_intervals, report_tables, scale_note, style_table
+from ftlkit.analysis.tables import (TABLE_COLUMNS, condition_summary, format_cell, format_table, omega_table,
+                                    omega_table_numeric, paper_table, paper_table_numeric, pooled_std)
+from ftlkit.analysis.transfer_metrics import (GROUP_COLUMNS, aggregate_metrics, normalised_final,
+                                              per_run_metrics, performance_profile, transfer_metrics_table)
+from ftlkit.runfolder import EVAL_COLUMNS
+
+# The paper's facts under the names this module gave them before ftlkit.paper held them.
+PAPER_TARGETS, PAPER_SOURCE_SETS, PAPER_TABLES = paper.TARGETS, paper.SOURCE_SETS, paper.TABLES
+PAPER_RESULTS, PAPER_STEPS, PAPER_SEEDS = paper.RESULTS, paper.TARGET_STEPS, paper.SEEDS

@@ -1,0 +1,80 @@
+"""Interval estimates (scipy.stats.bootstrap) and the aggregate statistics of Agarwal et al. (2021).
+
+rliable (Agarwal et al., 2021) is the reference for these estimates, but it does not install
+cleanly here: it requires arch < 8, and arch 7 fails to import with pandas 3. scipy.stats.bootstrap
+does the same job: given several samples it resamples each on its own, which is rliable's
+stratified bootstrap (runs resampled within each task, or within each condition).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy import stats
+
+from ftlkit.errors import ConfigError
+
+CI = 0.95  # confidence level of every interval
+
+
+def iqm(values: Sequence[float] | np.ndarray, axis: int | None = None):
+    """Interquartile mean: the mean of the middle 50% (scipy.stats.trim_mean(values, 0.25))."""
+    return stats.trim_mean(np.asarray(values, dtype=float), 0.25, axis=axis)
+
+
+def _mean(values: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.mean(values, axis=axis)
+
+
+STATISTICS = {"mean": _mean, "iqm": iqm}  # across-seed statistics of transfer_metrics_table, by name
+
+
+def interval(samples: Sequence[Sequence[float]], statistic: Callable, n_boot: int = 10_000, seed: int = 0,
+             ci: float = CI) -> tuple[np.ndarray, np.ndarray]:
+    """Percentile bootstrap interval of statistic(*samples, axis=-1), each sample resampled on its own (stratified).
+
+    Seeded: the same samples give the same interval. A sample of fewer than two values has
+    no interval (NaN). statistic may return several values (then low and high are arrays).
+    """
+    if n_boot < 1:
+        raise ConfigError(f"n_boot must be >= 1, got {n_boot}")
+    if not 0 < ci < 1:
+        raise ConfigError(f"ci must be in (0, 1), got {ci}")
+    samples = tuple(np.asarray(s, dtype=float) for s in samples)
+    if not samples or any(s.ndim != 1 for s in samples):
+        raise ConfigError("samples must be one or more 1-D sequences")
+    if min(s.size for s in samples) < 2:
+        shape = np.shape(statistic(*samples, axis=-1))
+        return np.full(shape, np.nan), np.full(shape, np.nan)
+    result = stats.bootstrap(samples, statistic, n_resamples=n_boot, confidence_level=ci, method="percentile",
+                             vectorized=True, rng=np.random.default_rng(seed))
+    return result.confidence_interval.low, result.confidence_interval.high
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+    """P(X > Y) + P(X = Y) / 2 over all pairs of a run of X and a run of Y (rliable's definition)."""
+    x, y = np.moveaxis(x, axis, -1)[..., :, None], np.moveaxis(y, axis, -1)[..., None, :]  # [..., n, 1], [..., 1, m]
+    return ((x > y) + 0.5 * (x == y)).mean(axis=(-2, -1))
+
+
+def _mean_poi(*pairs: np.ndarray, axis: int = -1) -> np.ndarray:
+    """The mean over tasks of probability_of_improvement; pairs = x_1, y_1, x_2, y_2, ..."""
+    return np.mean([probability_of_improvement(x, y, axis) for x, y in zip(pairs[::2], pairs[1::2])], axis=0)
+
+
+def _ratio_of_means(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.mean(x, axis=axis) / np.mean(y, axis=axis)
+
+
+def _pooled_iqm(*samples: np.ndarray, axis: int = -1) -> np.ndarray:
+    """IQM of all runs of all tasks together."""
+    return iqm(np.concatenate([np.moveaxis(s, axis, -1) for s in samples], axis=-1), axis=-1)
+
+
+def _fraction_above(taus: np.ndarray):
+    """statistic(*samples): per tau, the fraction of all runs with a score above it -> [len(taus), ...]."""
+    def statistic(*samples: np.ndarray, axis: int = -1) -> np.ndarray:
+        scores = np.concatenate([np.moveaxis(s, axis, -1) for s in samples], axis=-1)  # [..., runs]
+        return np.stack([(scores > tau).mean(axis=-1) for tau in taus])
+    return statistic

@@ -1,0 +1,95 @@
+"""Loading a study: its run folders below a root (ftlkit.runfolder), one row per run and per evaluation."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import pandas as pd
+
+from ftlkit.errors import ConfigError
+from ftlkit.runfolder import EVAL_COLUMNS, EVAL_FILE, PARAMS_FILE, is_complete, read_params
+
+KINDS = ("source", "baseline", "transfer")
+RUN_COLUMNS = [
+    "run", "kind", "target", "tasks", "n_sources", "source_tasks",
+    "omega", "omega_dynamics", "plan", "seed", "steps", "profile", "source", "eval_every",
+]
+
+
+def _run_folders(root: Path, complete_only: bool) -> list[Path]:
+    """Folders below root with params.yaml next to eval.csv (and a done marker if complete_only)."""
+    if not root.is_dir():
+        raise ConfigError(f"root {str(root)!r} is not a directory")
+    folders = sorted(p.parent for p in root.rglob(PARAMS_FILE) if (p.parent / EVAL_FILE).is_file())
+    return [f for f in folders if not complete_only or is_complete(f)]
+
+
+def _run_row(folder: Path) -> dict:
+    """One load_runs row from a run folder's params.yaml."""
+    path = folder / PARAMS_FILE
+    params = read_params(folder)
+    for key in ("kind", "tasks", "seed", "steps"):
+        if params.get(key) is None:
+            raise ConfigError(f"{path}: missing {key!r}")
+    kind, tasks = params["kind"], params["tasks"]
+    if not isinstance(tasks, list) or not tasks:
+        raise ConfigError(f"{path}: tasks must be a non-empty list, got {tasks!r}")
+    if kind not in KINDS:
+        raise ConfigError(f"{path}: kind must be one of {KINDS}, got {kind!r}")
+    if kind != "source" and len(tasks) != 1:
+        raise ConfigError(f"{path}: a {kind} run needs exactly one task, got {tasks}")
+    sources = list(params.get("source_tasks") or [])
+    omega, omega_dynamics = params.get("omega"), params.get("omega_dynamics")
+    return {
+        "run": str(folder),
+        "kind": kind,
+        "target": "+".join(tasks),
+        "tasks": "+".join(tasks),
+        "n_sources": len(sources),
+        "source_tasks": "+".join(sources),
+        "omega": math.nan if omega is None else float(omega),
+        "omega_dynamics": math.nan if omega_dynamics is None else float(omega_dynamics),
+        "plan": params.get("plan"),
+        "seed": int(params["seed"]),
+        "steps": int(params["steps"]),
+        "profile": params.get("profile"),
+        "source": params.get("source"),
+        "eval_every": math.nan if params.get("eval_every") is None else int(params["eval_every"]),
+    }
+
+
+def load_runs(root: str | os.PathLike, complete_only: bool = True) -> pd.DataFrame:
+    """One row per run below root; tasks and source_tasks are '+'-joined, omega is NaN when unset."""
+    rows = [_run_row(f) for f in _run_folders(Path(root), complete_only)]
+    return pd.DataFrame(rows, columns=RUN_COLUMNS)
+
+
+def _read_evals(folder: Path) -> pd.DataFrame:
+    """A run's eval.csv averaged over evaluation episodes: one row per (task, step)."""
+    path = folder / EVAL_FILE
+    episodes = pd.read_csv(path)
+    missing = sorted(set(EVAL_COLUMNS) - set(episodes.columns))
+    if missing:
+        raise ConfigError(f"{path}: missing columns {missing}")
+    per_step = episodes.groupby(["task", "step"], as_index=False).agg(
+        **{"return": ("return", "mean"), "length": ("length", "mean"), "episodes": ("episode", "size")}
+    )
+    return per_step.assign(run=str(folder))
+
+
+def load_evals(root: str | os.PathLike, complete_only: bool = True) -> pd.DataFrame:
+    """Evaluations joined with the run columns: one row per (run, task, step), return averaged over episodes."""
+    runs = load_runs(root, complete_only)
+    columns = ["run", "task", "step", "return", "length", "episodes"]
+    frames = [_read_evals(Path(run))[columns] for run in runs["run"]]
+    evals = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
+    return runs.merge(evals, on="run").sort_values(["run", "task", "step"]).reset_index(drop=True)
+
+
+def _check_evals(evals: pd.DataFrame) -> None:
+    """Raise if evals lacks the columns that load_evals writes."""
+    missing = sorted(set(RUN_COLUMNS + ["task", "step", "return"]) - set(evals.columns))
+    if missing:
+        raise ConfigError(f"evals is missing columns {missing}; build it with load_evals")

@@ -1,0 +1,182 @@
+"""Figures (matplotlib, imported where a figure is drawn: the tables never need a plotting backend)."""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence, TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+from ftlkit.analysis.conditions import CONDITION_COLUMNS, _ordered_targets
+from ftlkit.analysis.curves import _same, learning_curves, seed_curves
+from ftlkit.errors import ConfigError
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+TASK_TITLES = {
+    "halfcheetah": "HalfCheetah",
+    "hopper": "Hopper",
+    "walker2d": "Walker2D",
+    "invertedpendulum": "InvertedPendulum",
+    "inverteddoublependulum": "InvertedDoublePendulum",
+    "ant": "Ant",
+}
+
+
+def _curve_style(kind: str, omega: float, n_sources: int, omegas: Sequence[float]) -> tuple[str, str]:
+    """(colour, linestyle): baseline green, omega=0 orange, other omegas blue first; style by source count."""
+    linestyle = {1: "-.", 2: "-", 3: "--", 4: ":"}.get(n_sources, "-")
+    if kind == "baseline":
+        return "tab:green", "-"
+    if omega == 0:
+        return "tab:orange", linestyle
+    palette = ("tab:blue", "tab:purple", "tab:red", "tab:brown", "tab:pink", "tab:cyan")
+    others = [o for o in omegas if o != 0]
+    return palette[others.index(omega) % len(palette)], linestyle
+
+
+def plot_learning_curves(
+    evals: pd.DataFrame,
+    targets: Sequence[str] | None = None,
+    omegas: Sequence[float] | None = None,
+    n_sources: Sequence[int] | None = None,
+    ncols: int = 3,
+    per_seed: bool = True,
+) -> Figure:
+    """Figure with one panel per target: each condition's mean over seeds with a ±1 std band, vs environment steps,
+    and (per_seed) each seed's own curve as a thin line of the same style.
+
+    omegas / n_sources select the transfer conditions (default all); the
+    from-scratch baseline is always drawn. Returns a matplotlib Figure.
+    """
+    import matplotlib.pyplot as plt  # imported here so the tables never need a plotting backend
+
+    if ncols < 1:
+        raise ConfigError(f"ncols must be >= 1, got {ncols}")
+    evals = evals[evals["kind"].isin(["baseline", "transfer"])]
+    curves, seeds = learning_curves(evals), seed_curves(evals)
+    transfer = curves["kind"] == "transfer"
+    if omegas is not None:
+        picked = np.isclose(curves["omega"].to_numpy(float)[:, None], np.asarray(omegas, float)[None, :]).any(axis=1)
+        curves = curves[~transfer | picked]
+        transfer = curves["kind"] == "transfer"
+    if n_sources is not None:
+        curves = curves[~transfer | curves["n_sources"].isin(n_sources)]
+    available = _ordered_targets(curves["target"])
+    targets = available if targets is None else list(targets)
+    if not targets:
+        raise ConfigError("evals holds no baseline or transfer runs to plot")
+    unknown = sorted(set(targets) - set(available))
+    if unknown:
+        raise ConfigError(f"targets {unknown} have no runs to plot")
+    all_omegas = sorted(set(curves["omega"].dropna()))
+    ncols = min(ncols, len(targets))
+    nrows = math.ceil(len(targets) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.5 * ncols, 3.8 * nrows), squeeze=False)
+    for ax, target in zip(axes.flat, targets):
+        for key, curve in curves[curves["target"] == target].groupby(CONDITION_COLUMNS, dropna=False, sort=False):
+            condition = dict(zip(CONDITION_COLUMNS, key))
+            color, linestyle = _curve_style(condition["kind"], condition["omega"], condition["n_sources"], all_omegas)
+            low, high = curve["mean"] - curve["std"], curve["mean"] + curve["std"]
+            ax.plot(curve["step"], curve["mean"], color=color, linestyle=linestyle, label=curve["group"].iloc[0])
+            ax.fill_between(curve["step"], low, high, color=color, alpha=0.2, linewidth=0)
+            if per_seed:
+                runs = seeds[np.logical_and.reduce([_same(seeds[c], condition[c]) for c in CONDITION_COLUMNS])]
+                for _, run in runs.groupby("run", sort=True):
+                    ax.plot(run["step"], run["return"], color=color, linestyle=linestyle, linewidth=0.6, alpha=0.5)
+        ax.set_title(TASK_TITLES.get(target, target))
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("episode return")
+        ax.legend(fontsize="small")
+    for ax in axes.flat[len(targets):]:
+        fig.delaxes(ax)
+    fig.tight_layout()
+    return fig
+
+
+def plot_policy_evaluation(curves: pd.DataFrame, final: pd.DataFrame) -> Figure:
+    """Figure with one panel per task: each run's evaluation curve, its final policy and a random policy.
+
+    curves: eval.csv rows with a `run` column (run, task, step, return); final: the rows of
+    ftlkit.experiment.evaluate_run with a `run` column (run, task, policy, episode, return).
+    The final policy is drawn as mean ± 1 std right of the curve's end, the random policy as a
+    mean ± 1 std band.
+    """
+    import matplotlib.pyplot as plt
+
+    missing = {"run", "task", "step", "return"} - set(curves.columns) | (
+        {"run", "task", "policy", "return"} - set(final.columns))
+    if missing:
+        raise ConfigError(f"curves and final need the columns {sorted(missing)}")
+    tasks = _ordered_targets(final["task"])
+    if not tasks:
+        raise ConfigError("final holds no evaluation rows to plot")
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.4), squeeze=False)
+    for ax, task in zip(axes.flat, tasks):
+        runs = final.loc[final["task"] == task, "run"].unique()
+        end = curves.loc[curves["task"] == task, "step"].max()
+        for k, run in enumerate(runs):
+            curve = curves[(curves["run"] == run) & (curves["task"] == task)].groupby("step")["return"].mean()
+            ours = final[(final["run"] == run) & (final["task"] == task) & (final["policy"] == "dreamer")]["return"]
+            color = f"C{k}"
+            ax.plot(curve.index, curve.to_numpy(), "o-", color=color, markersize=3, label=f"{run} (evaluations)")
+            ax.errorbar([end * (1.03 + 0.03 * k)], [ours.mean()], [ours.std()], fmt="s", color=color, capsize=3,
+                        label=f"final policy ({len(ours)} episodes, ±1 std)" if k == 0 else None)
+        rand = final[(final["task"] == task) & (final["policy"] == "random")]["return"]
+        ax.axhline(rand.mean(), color="red", label=f"random policy ({rand.mean():.0f} ± {rand.std():.0f})")
+        ax.axhspan(rand.mean() - rand.std(), rand.mean() + rand.std(), color="red", alpha=0.2, linewidth=0)
+        ax.set_title(TASK_TITLES.get(task, task))
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("episode return")
+        ax.legend(fontsize="x-small")
+    fig.tight_layout()
+    return fig
+
+
+def plot_performance_profile(profile: pd.DataFrame) -> Figure:
+    """performance_profile as curves with their interval bands, one line per condition."""
+    import matplotlib.pyplot as plt
+
+    if profile.empty:
+        raise ConfigError("profile holds no rows (no runs with a normalisable baseline)")
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    omegas = sorted(set(profile["omega"].dropna()))
+    for label, curve in profile.groupby("label", sort=False):
+        first = curve.iloc[0]
+        color, linestyle = _curve_style(first["kind"], first["omega"], first["n_sources"], omegas)
+        ax.plot(curve["tau"], curve["fraction"], color=color, linestyle=linestyle, label=label)
+        ax.fill_between(curve["tau"], curve["fraction_low"], curve["fraction_high"], color=color, alpha=0.2,
+                        linewidth=0)
+    ax.set_xlabel("final return / the baseline's mean final return (τ)")
+    ax.set_ylabel("fraction of runs with score > τ")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    return fig
+
+
+def plot_omega_sweep(numeric: pd.DataFrame) -> Figure:
+    """A metric against omega (omega_table_numeric of one target): per source count the across-seed
+    mean with ±1 std error bars; the baseline as a horizontal line with a ±1 std band."""
+    import matplotlib.pyplot as plt
+
+    if numeric["target"].nunique() != 1:
+        raise ConfigError("numeric must hold one target (omega_table_numeric)")
+    target, metric = numeric["target"].iloc[0], numeric["metric"].iloc[0]
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    transfer = numeric[numeric["kind"] == "transfer"]
+    for column, rows in transfer.groupby("column", sort=True):
+        rows = rows.sort_values("omega")
+        ax.errorbar(rows["omega"], rows["mean"], yerr=rows["std"], marker="o", capsize=3, label=column)
+    for _, row in numeric[numeric["kind"] == "baseline"].iterrows():
+        ax.axhline(row["mean"], color="tab:green", label="Baseline")
+        if not pd.isna(row["std"]):
+            ax.axhspan(row["mean"] - row["std"], row["mean"] + row["std"], color="tab:green", alpha=0.15, linewidth=0)
+    ax.set_title(f"{TASK_TITLES.get(target, target)}: {metric} return against ω")
+    ax.set_xlabel("ω")
+    ax.set_ylabel(f"{metric} episode return")
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    return fig

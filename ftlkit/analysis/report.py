@@ -1,0 +1,110 @@
+"""The study report (notebooks/04_report.ipynb): every table by name, its first line, display helpers."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import pandas as pd
+
+from ftlkit import paper
+from ftlkit.analysis.comparison import comparison_table, paper_reference
+from ftlkit.analysis.conditions import _omega_label, _ordered_targets
+from ftlkit.analysis.intervals import STATISTICS
+from ftlkit.analysis.metrics import METRICS
+from ftlkit.analysis.tables import omega_table_numeric, paper_table_numeric
+from ftlkit.analysis.transfer_metrics import aggregate_metrics, performance_profile, transfer_metrics_table
+from ftlkit.errors import ConfigError
+
+
+def _has_transfer(numeric: pd.DataFrame) -> bool:
+    return bool((numeric["kind"] == "transfer").any())
+
+
+def report_tables(
+    evals: pd.DataFrame, omega: float = 0.2, window: float = 100_000, statistic: str = "mean", n_boot: int = 10_000,
+    seed: int = 0,
+) -> dict[str, pd.DataFrame]:
+    """Every table of the study report, numeric, by name (the report writes each to tables/<name>.csv).
+
+    <metric>_omega<w>    paper_table_numeric for w = omega and 0.0, metric overall and final
+    sweep_<target>_<metric>   omega_table_numeric of each target with transfer runs
+    transfer_metrics     transfer_metrics_table: jumpstart, AUC, final (`statistic` over seeds), transfer
+                         ratio, probabilities of improvement, time to threshold, negative transfer
+    aggregate_metrics    aggregate_metrics: IQM and probabilities of improvement across targets
+    performance_profile  performance_profile of the baseline-normalised final return
+    paper_<table>        comparison_table with each of the paper's tables that covers our runs,
+                         restricted to our targets (and, for the sweeps, the paper's omegas)
+    A table without transfer runs of ours is left out. Every interval is seeded (seed): the
+    same runs give the same tables.
+    """
+    if statistic not in STATISTICS:
+        raise ConfigError(f"statistic must be one of {tuple(STATISTICS)}, got {statistic!r}")
+    tables: dict[str, pd.DataFrame] = {}
+    for w in dict.fromkeys((omega, 0.0)):
+        for metric in METRICS:
+            tables[f"{metric}_omega{_omega_label(w)}"] = paper_table_numeric(evals, w, metric, window)
+    targets = _ordered_targets(evals.loc[evals["kind"] == "transfer", "target"])
+    for target in targets:
+        for metric in METRICS:
+            tables[f"sweep_{target}_{metric}"] = omega_table_numeric(evals, target, metric, window)
+    tables = {name: table for name, table in tables.items() if _has_transfer(table)}
+    if targets:
+        tables["transfer_metrics"] = transfer_metrics_table(
+            evals, window=window, n_boot=n_boot, seed=seed, statistic=statistic)
+        tables["aggregate_metrics"] = aggregate_metrics(evals, window, n_boot, seed)
+        tables["performance_profile"] = performance_profile(evals, window, n_boot=n_boot, seed=seed)
+    for name in paper.TABLES:
+        ref = paper_reference(name)
+        ours = tables.get(name) if not name.startswith("sweep_") else tables.get(f"{name}_overall")
+        if ours is None:
+            continue
+        ours = ours[ours["omega"].isna() | ours["omega"].round(6).isin(ref["omega"].dropna().round(6))]
+        compared = comparison_table(ours, name)
+        tables[f"paper_{name}"] = compared[compared["target"].isin(ours["target"])].reset_index(drop=True)
+    return tables
+
+
+def scale_note(runs: pd.DataFrame) -> str:
+    """One line for the top of a report: the profiles, budgets and seeds of its runs, beside the paper's."""
+    if runs.empty:
+        raise ConfigError("runs holds no runs (load_runs found no complete run folder)")
+    targets = runs[runs["kind"] != "source"]
+    sources = runs[runs["kind"] == "source"]
+    profiles = ", ".join(sorted(map(str, set(runs["profile"]))))
+    budgets = ", ".join(f"{b:,}" for b in sorted(set(targets["steps"]))) or "none"
+    seeds = sorted(set(targets["seed"]))
+    note = (f"Profile {profiles}: target runs of {budgets} environment steps (the paper: {paper.TARGET_STEPS:,}), "
+            f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))}; the paper: "
+            f"{paper.SEEDS})")
+    if len(sources):
+        note += f", source runs of {', '.join(f'{b:,}' for b in sorted(set(sources['steps'])))} steps"
+    if set(targets["steps"]) != {paper.TARGET_STEPS} or len(seeds) < paper.SEEDS:
+        return note + ". This is not the paper's scale: its numbers do not compare with the paper's."
+    return note + "."
+
+
+def format_intervals(table: pd.DataFrame, metrics: Sequence[str], keep: Sequence[str] = ("target", "label", "n_seeds"),
+                     decimals: int = 1) -> pd.DataFrame:
+    """Columns `keep`, then each metric as 'value [low, high]' strings ('' where the value is NaN)."""
+    def cell(value: float, low: float, high: float) -> str:
+        if pd.isna(value):
+            return ""
+        text = f"{value:,.{decimals}f}"
+        return text if pd.isna(low) else f"{text} [{low:,.{decimals}f}, {high:,.{decimals}f}]"
+
+    out = table[list(keep)].copy()
+    for m in metrics:
+        out[m] = [cell(v, lo, hi) for v, lo, hi in zip(table[m], table[f"{m}_low"], table[f"{m}_high"])]
+    return out
+
+
+def style_table(table: pd.DataFrame, decimals: int = 1):
+    """A table for display: numbers rounded to `decimals` (whole-number columns without decimals,
+    omegas as the paper writes them), missing values blank, no index. Returns a pandas Styler."""
+    def number_format(column: str):
+        if column.startswith("omega"):
+            return _omega_label
+        return "{:,.0f}" if (table[column].dropna() % 1 == 0).all() else f"{{:,.{decimals}f}}"
+
+    formats = {c: number_format(c) for c in table.select_dtypes("number").columns}
+    return table.style.format(formats, na_rep="").hide(axis="index")

@@ -1,0 +1,59 @@
+"""Studies: a grid of runs with dependencies, each run executed as its papermill notebook.
+
+A grid section (params/grid.yaml, one per profile) gives each target task its source sets,
+the omegas, the seeds and the budgets. `expand` turns it into runs:
+
+    source    one multi-task run per distinct source set; a set shared by two targets (same
+              tasks in any order, same seed and profile) is trained once
+    baseline  one from-scratch run per target and seed
+    transfer  one run per target, source set, omega and seed; depends on its source
+    report    notebooks/04_report.ipynb over the whole study folder; depends on every run
+
+`run_study` executes each run as its notebook (01_source for sources and baselines,
+02_transfer for transfers, 04_report last) with the study folder as working directory, on a
+backend that only decides where and when `execute_run` happens. A run's paths (PATH_PARAMETERS)
+are kept relative to the study folder, so that the folder can move, and given to its notebook
+as absolute paths below the folder where it is now (`notebook_arguments`):
+
+    local     a pool of max_parallel papermill processes on this machine
+    ray       one Ray task per run, asking for the run's resources (num_cpus, num_gpus: the grid's
+              `resources`; memory: its estimate, ftlkit.memory); a task receives the ObjectRefs of
+              the runs it depends on, so Ray starts it once they are finished. Connects to a
+              running cluster (address) or starts a local instance that listens on loopback only. On several machines the study folder must be on a
+              filesystem that every node shares, and ftlkit installed at the same path on each.
+
+    ROOT/<name>/          the run folder (ftlkit.runs), plus notebook.ipynb (executed) and log.txt
+    ROOT/report.ipynb     the executed report, ROOT/report.html its rendering, ROOT/report.log
+    ROOT/tables/, ROOT/figures/   the report's tables (CSV) and figures (PNG)
+
+A run whose folder is complete (its `done` marker; for the report: report.html newer than
+every run's marker) is skipped, a partial one resumes from its checkpoint, a failed one is
+retried and reported with its folder and log; the runs that depend on it are blocked, the
+others go on. Notebooks check their parameters with `notebook_parameters`.
+
+`describe` (--dry-run) adds the compute: environment steps, gradient updates and hours, from the
+hours per 1e6 environment steps that `python -m ftlkit.bench --json FILE` projects, or else
+from the constant table HOURS_PER_1E6_STEPS, and the memory (ftlkit.memory); it imports
+neither torch nor pybullet.
+
+The package along the pipeline: grid (load_grid, expand), spec (RunSpec, one run's checks),
+parameters (a notebook's parameters), execute (one run through papermill), runner (run_study,
+the local pool), ray_backend, estimates (describe, estimate). Every name is importable from
+ftlkit.study itself.
+"""
+from ftlkit import paper
+from ftlkit.paths import REPO
+from ftlkit.study.estimates import (HOURS_PER_1E6_STEPS, collect, describe, estimate, hours_per_1e6_steps,
+                                    longest_chain, memory_lines, missing, runs_json)
+from ftlkit.study.execute import (KERNEL, execute_run, is_complete, notebook_arguments, papermill_command,
+                                  render_html)
+from ftlkit.study.grid import (DEFAULT_RESOURCES, GRID, GRID_KEYS, OPTIONAL_GRID_KEYS, expand, load_grid,
+                               omega_ablation, report_run)
+from ftlkit.study.parameters import notebook_parameters, project_profile
+from ftlkit.study.ray_backend import RAY_LOCAL_ONLY, ray_options, start_local_ray
+from ftlkit.study.runner import BACKENDS, check_parallel_memory, run_study
+from ftlkit.study.spec import (KINDS, NOTEBOOKS, OTHER_RESOURCES, PATH_PARAMETERS, REPORT_RESOURCES, RunSpec,
+                               check_resources, check_run, dependency_order, notebook_parameter_names, run_config,
+                               run_memory)
+
+PAPER_OMEGAS = paper.OMEGAS  # the name this module gave them before ftlkit.paper held them

@@ -1,0 +1,124 @@
+"""Executing one run: its notebook through papermill into its folder, the report rendered to HTML."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+from tqdm import tqdm
+
+from ftlkit import runfolder
+from ftlkit.errors import RunLockedError
+from ftlkit.locks import exclusive_lock
+from ftlkit.paths import REPO
+from ftlkit.study.spec import PATH_PARAMETERS, RunSpec
+
+KERNEL = "python3"  # the kernelspec of the interpreter that runs papermill (the venv's)
+
+
+def is_complete(run: RunSpec, root: Path, runs: Mapping[str, RunSpec]) -> bool:
+    """A run: its done marker exists. The report: report.html is newer than every dependency's marker."""
+    if run.kind != "report":
+        return runfolder.is_complete(root / run.out)
+    html = root / "report.html"
+    markers = [root / runs[d].out / runfolder.DONE_FILE for d in run.depends_on]
+    return html.exists() and all(m.exists() and m.stat().st_mtime <= html.stat().st_mtime for m in markers)
+
+
+def notebook_arguments(run: RunSpec, root: Path) -> dict[str, Any]:
+    """The run's notebook parameters, its paths (relative to the study folder) made absolute below root."""
+    root = Path(root).resolve()
+    return {name: str(root / value) if name in PATH_PARAMETERS else value for name, value in run.parameters.items()}
+
+
+def papermill_command(run: RunSpec, root: Path) -> list[str]:
+    """`python -m papermill` executing the run's notebook into its folder, the study folder as cwd."""
+    return [sys.executable, "-m", "papermill", str(REPO / run.notebook), str(root / run.executed),
+            "-y", yaml.safe_dump(notebook_arguments(run, root)), "--cwd", str(root), "-k", KERNEL,
+            "--log-output", "--no-progress-bar"]
+
+
+def render_html(executed: Path) -> Path:
+    """The executed notebook as HTML next to it: code cells and their In/Out prompts hidden, figures and
+    videos embedded (one self-contained file)."""
+    from nbconvert import HTMLExporter
+
+    exporter = HTMLExporter(exclude_input=True, exclude_input_prompt=True, exclude_output_prompt=True)
+    body, _ = exporter.from_filename(str(executed))
+    html = executed.with_suffix(".html")
+    html.write_text(body, encoding="utf-8")
+    return html
+
+
+def execute_run(run: RunSpec, root: Path, retries: int = 1) -> bool:
+    """Execute one run (1 + retries attempts), appending to its log; the report is rendered to HTML.
+
+    The executed notebook's lock is held meanwhile: a run that another process (a second study, or
+    a Ray retry while the first attempt still runs) executes already fails at once, untouched."""
+    try:
+        with exclusive_lock(root / f"{run.executed}.lock", f"{run.name}: its notebook {root / run.executed}"):
+            return _attempts(run, root, retries)
+    except RunLockedError as err:
+        tqdm.write(str(err))
+        return False
+
+
+def _attempts(run: RunSpec, root: Path, retries: int) -> bool:
+    """execute_run's attempts, with the notebook's lock held."""
+    (root / run.out).mkdir(parents=True, exist_ok=True)
+    log = root / run.log
+    for attempt in range(1, retries + 2):
+        with open(log, "a") as f:
+            f.write(f"== {run.name}: attempt {attempt} of {retries + 1}, {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+            f.flush()
+            ok = subprocess.run(papermill_command(run, root), stdout=f, stderr=subprocess.STDOUT).returncode == 0
+            if ok and run.kind == "report":
+                try:
+                    render_html(root / run.executed)
+                except Exception as err:  # noqa: BLE001 - any rendering failure fails the attempt, logged
+                    f.write(f"rendering {run.executed} to HTML failed: {err!r}\n")
+                    ok = False
+        if ok:
+            return True
+    return False
+
+
+def _tail(path: Path, lines: int = 15) -> str:
+    return "\n".join(path.read_text(errors="replace").splitlines()[-lines:]) if path.exists() else ""
+
+
+class _Progress:
+    """Each run's outcome: a progress bar over the runs and a line per run that ran, failed or is blocked."""
+
+    def __init__(self, order: list[RunSpec], root: Path, retries: int):
+        self.root, self.retries, self.status = root, retries, {}
+        self.bar = tqdm(total=len(order), unit="run", desc="study")
+        self.on_done: Callable[[RunSpec], Any] | None = None  # called for each run that completes
+
+    def finish(self, run: RunSpec, outcome: str, error: str = "") -> None:
+        if outcome == "done" and run.kind != "report" and self.on_done is not None:
+            self.on_done(run)
+        self.status[run.name] = outcome
+        self.bar.update(1)
+        self.bar.set_postfix({k: sum(v == k for v in self.status.values()) for k in ("done", "skipped", "failed")})
+        if outcome == "failed":
+            tqdm.write(f"FAILED {run.name} after {self.retries + 1} attempt(s): folder {self.root / run.out}, "
+                       f"log {self.root / run.log}\n{error or _tail(self.root / run.log)}")
+        elif outcome == "blocked":
+            failed = [d for d in run.depends_on if self.status.get(d) in ("failed", "blocked")]
+            tqdm.write(f"BLOCKED {run.name}: it depends on {', '.join(failed)}")
+        elif outcome == "done":
+            tqdm.write(f"done {run.name}")
+
+    def blocked(self, run: RunSpec) -> bool:
+        """Whether a run it depends on failed or is blocked."""
+        return any(self.status.get(d) in ("failed", "blocked") for d in run.depends_on)
+
+    def ready(self, run: RunSpec) -> bool:
+        """Whether every run it depends on is complete."""
+        return all(self.status.get(d) in ("done", "skipped") for d in run.depends_on)

@@ -1,0 +1,114 @@
+"""run_study: a study's runs in dependency order, on the local pool or the ray backend."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Mapping
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from pathlib import Path
+
+from ftlkit import memory, publish, runfolder
+from ftlkit.errors import ConfigError
+from ftlkit.study.execute import _Progress, execute_run, is_complete
+from ftlkit.study.ray_backend import _run_ray
+from ftlkit.study.spec import RunSpec, dependency_order, run_memory
+
+BACKENDS = ("local", "ray")
+
+
+def check_parallel_memory(runs: Iterable[RunSpec], max_parallel: int) -> None:
+    """Refuse a max_parallel whose largest runs, run at the same time, need more memory than this machine has free."""
+    needs = sorted(((run_memory(run), run.name) for run in runs), reverse=True)
+    free = memory.available_bytes()
+    need = sum(n for n, _ in needs[:max_parallel])
+    if need > free:
+        fits = max((k for k in range(len(needs) + 1) if sum(n for n, _ in needs[:k]) <= free), default=0)
+        largest = ", ".join(f"{name} {memory.size_text(n)}" for n, name in needs[:max_parallel])
+        advice = f"use --max-parallel {fits} or less" if fits else "even the largest run alone does not fit"
+        raise ConfigError(f"max_parallel: {max_parallel} runs at a time need up to {memory.size_text(need)} of memory "
+                          f"({largest}), more than the {memory.size_text(free)} available on this machine; {advice}")
+
+
+def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | None = None, retries: int = 1,
+              backend: str = "local", address: str | None = None,
+              results: str | Path | None = None) -> dict[str, str]:
+    """Execute runs in dependency order into root; returns each run's status.
+
+    Statuses: 'skipped' (complete before), 'done', 'failed' (after 1 + retries attempts) and
+    'blocked' (a run it depends on failed). Up to max_parallel runs at a time (local: default
+    1; ray: default as many as the cluster's resources hold). address: a running Ray cluster
+    (ray backend only); without it a local Ray instance is started and shut down at the end.
+
+    results: a published study (ftlkit.publish). A run published there complete is skipped, a
+    transfer whose source is published there starts from it, every run that completes is
+    published there at once, and the report is made from that folder.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend: '{backend}' is not available; allowed: {', '.join(BACKENDS)}")
+    if max_parallel is not None and max_parallel < 1:
+        raise ConfigError(f"max_parallel: must be at least 1; got {max_parallel}")
+    if retries < 0:
+        raise ConfigError(f"retries: must be >= 0; got {retries}")
+    if address is not None and backend != "ray":
+        raise ConfigError("address: only the ray backend connects to a cluster (--backend ray)")
+    order = dependency_order(runs)
+    by_name = {r.name: r for r in order}
+    root = Path(root).resolve()
+    if backend == "local":
+        check_parallel_memory([run for run in order if not is_complete(run, root, by_name)], max_parallel or 1)
+    root.mkdir(parents=True, exist_ok=True)
+    progress = _Progress(order, root, retries)
+    if results is not None:
+        results = Path(results).resolve()
+        order = [_from_published(run, by_name, root, results) for run in order]
+        progress.on_done = lambda run: publish.publish_run(root / run.out, results / run.out)
+    report = [r for r in order if r.kind == "report" and results is not None]
+    with progress.bar:
+        pending = []
+        for run in order:
+            if is_complete(run, root, by_name) or (run.kind != "report" and results is not None
+                                                   and publish.is_published(results / run.out)):
+                progress.finish(run, "skipped")
+            elif run not in report:
+                pending.append(run)
+        if pending and backend == "local":
+            _run_local(pending, root, max_parallel or 1, retries, progress)
+        elif pending:
+            _run_ray(pending, root, max_parallel, retries, address, progress)
+        for run in report:  # the published study's report, from the results folder alone
+            if is_complete(run, results, by_name):
+                progress.finish(run, "skipped")
+            elif progress.blocked(run) or not progress.ready(run):
+                progress.finish(run, "blocked")
+            else:
+                progress.finish(run, "done" if execute_run(run, results, retries) else "failed")
+    return progress.status
+
+
+def _from_published(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, results: Path) -> RunSpec:
+    """A transfer whose source is complete only in the published study starts from the published source.
+    (The report needs nothing: executed in the results folder, its root "." is that folder.)"""
+    if run.kind != "transfer":
+        return run
+    source = runs[run.depends_on[0]]
+    if runfolder.is_complete(root / source.out) or not publish.is_published(results / source.out):
+        return run
+    return dataclasses.replace(run, parameters={**run.parameters, "source": str(results / source.out)})
+
+
+def _run_local(pending: list[RunSpec], root: Path, max_parallel: int, retries: int, progress: _Progress) -> None:
+    """The pending runs (in dependency order) in a pool of max_parallel papermill processes."""
+    running: dict[Future, RunSpec] = {}
+    with ThreadPoolExecutor(max_parallel) as pool:
+        while pending or running:
+            for run in list(pending):
+                if progress.blocked(run):
+                    pending.remove(run)
+                    progress.finish(run, "blocked")
+                elif progress.ready(run) and len(running) < max_parallel:
+                    pending.remove(run)
+                    running[pool.submit(execute_run, run, root, retries)] = run
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                run = running.pop(future)
+                progress.finish(run, "done" if future.result() else "failed")
