@@ -1,7 +1,8 @@
 """The two kinds of run as single calls, shared by the command line and the notebooks.
 
-Both check every input (config keys and values, the source run, the transfer plan's fit)
-before any environment is built or anything is written into a run folder.
+Both check every input (config keys and values, the source run once, the transfer plan's fit)
+before any environment is built or anything is written into a run folder: the plan is applied
+once, to the run's own fresh agent (ftlkit.train.train's init).
 """
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from typing import Any
 from ftlkit.errors import ConfigError
 from ftlkit.plans import PLANS, omega_keys
 from ftlkit.config import MODEL_KEYS, make_config
-from ftlkit.runs import RunDir, read_params
+from ftlkit.runs import RunDir
 from ftlkit.train import build_agent, train
 from ftlkit import memory, transfer
 
@@ -42,26 +43,20 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
     multi-task source run; allow_single_source=True accepts any finished run (single-source transfer).
     """
     source = Path(source)
-    if not (source / "params.yaml").exists():
-        raise ConfigError(f"source: {source} is not a run folder (no params.yaml)")
+    source_params = transfer.finished_source(source)
     values = {"tasks": [target], "source": str(source.resolve()), "plan": plan,
               "omega": omega if plan in PLANS and "omega" in omega_keys(plan) else None}
     if profile is None:
-        source_params = read_params(source)
         profile = source_params.get("profile", "paper")
         values.update({k: source_params[k] for k in MODEL_KEYS})
     values.update(overrides or {})
     if seed is not None:
         values["seed"] = seed
     cfg = make_config(profile, values)
-    source_params = transfer.check_source(source, cfg, allow_single_source)
+    transfer.check_source(source, source_params, cfg, allow_single_source)
     memory.check_fits(cfg)
-    source_sd = transfer.source_state(source)
-    if not RunDir(out).has_checkpoint:  # the plan must fit before anything is written
-        transfer.transfer_into(build_agent(cfg), cfg, source_sd)
-    return train(cfg, str(out), init=transfer.transfer_init(cfg, source_sd),
-                 source_tasks=source_params["tasks"], progress=progress,
-                 source_kind=source_params["kind"])
+    return train(cfg, str(out), init=transfer.transfer_init(cfg, transfer.source_state(source)),
+                 source_tasks=source_params["tasks"], progress=progress, source_kind=source_params["kind"])
 
 
 EVAL_SEED = 10_000  # the seed of a run's final evaluation: its reset seeds and policy noise

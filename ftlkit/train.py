@@ -60,30 +60,37 @@ def seed_for(*keys: int) -> int:
     return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
 
 
-def train(cfg: Config, out: str, init: Callable[[Dreamer, RunDir], None] | None = None,
-          source_tasks: list[str] | None = None, progress: bool = True, source_kind: str | None = None) -> RunDir:
+Init = Callable[[Dreamer], Callable[[RunDir], None]]  # ftlkit.transfer.transfer_init
+
+
+def train(cfg: Config, out: str, init: Init | None = None, source_tasks: list[str] | None = None,
+          progress: bool = True, source_kind: str | None = None) -> RunDir:
     """Train a run to its budget in folder `out`, resuming it if it has a checkpoint.
 
-    The process is the folder's one writer meanwhile (RunDir.writer): a second one is refused."""
+    `init` is applied to the fresh agent of a run without a checkpoint before anything is written
+    (a transfer plan that does not fit raises then); what it returns writes into the folder once
+    it is started (the transfer's audit). The process is the folder's one writer meanwhile
+    (RunDir.writer): a second one is refused."""
     run = RunDir(out)
     params = resolved_params(cfg, source_tasks, source_kind)
     run.check_compatible(params)
     if run.complete:
         print(f"{run.path}: complete ({cfg.steps} environment steps); nothing to do.")
         return run
+    cpu.configure(cfg.threads, cfg.malloc_keep, resolve_device(cfg.device))
+    seed_everything(cfg.seed)
+    agent = build_agent(cfg)
+    write_init = init(agent) if init is not None and not run.has_checkpoint else None
     with run.writer():
-        return _train_locked(cfg, run, params, init, progress)
+        return _train_locked(cfg, run, params, agent, write_init, progress)
 
 
-def _train_locked(cfg: Config, run: RunDir, params: dict, init: Callable[[Dreamer, RunDir], None] | None,
-                  progress: bool) -> RunDir:
+def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer,
+                  write_init: Callable[[RunDir], None] | None, progress: bool) -> RunDir:
     """train's work, with the run folder's lock held."""
     run.check_compatible(params)  # again: another writer may have started the folder meanwhile
     if run.complete:
         return run
-    cpu.configure(cfg.threads, cfg.malloc_keep, resolve_device(cfg.device))
-    seed_everything(cfg.seed)
-    agent = build_agent(cfg)
     rng = np.random.default_rng(seed_for(cfg.seed, 3))
     replay = Replay(run.episodes_dir)
     run.start(params)
@@ -93,8 +100,8 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, init: Callable[[Dreame
         counters = Counters()
         replay.restore([])
         run.truncate_logs(-1, -1)
-        if init is not None:
-            init(agent, run)
+        if write_init is not None:
+            write_init(run)
     session = Session(run, agent.device, agent.dtype, counters.step)
 
     multi_task = len(cfg.tasks) > 1

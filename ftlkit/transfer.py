@@ -7,6 +7,7 @@ step counters, replay data and RNG states of the source never reach the target.
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 from fnmatch import fnmatchcase
 from pathlib import Path
 
@@ -77,16 +78,20 @@ def _norm(x: Tensor) -> float:
     return round(float(x.float().norm()), 6)
 
 
-def check_source(source: str | Path, cfg: Config, allow_single_source: bool = False) -> dict:
-    """The source run's params, after checking it is a finished multi-task source run (any finished
-    run with allow_single_source) whose model sizes match cfg."""
+def finished_source(source: str | Path) -> dict:
+    """The params of the source run, after checking it is a finished run with weights to transfer."""
     run = RunDir(source)
     if not run.params_file.exists() or not (run.checkpoint_file.exists() or run.weights_file.exists()):
         raise ConfigError(f"source: {source} is not a run folder (it needs params.yaml and checkpoint.pt, "
                           f"or a published source's weights.pt)")
     if not run.complete:
         raise ConfigError(f"source: the run {source} has not finished (no 'done' marker); finish or resume it first")
-    params = read_params(source)
+    return read_params(source)
+
+
+def check_source(source: str | Path, params: dict, cfg: Config, allow_single_source: bool = False) -> None:
+    """Refuse a source (its params: finished_source) that is not a multi-task source run (any run with
+    allow_single_source) or whose model sizes differ from cfg's."""
     kind = params["kind"]
     if kind != "source" and not allow_single_source:
         raise ConfigError(f"source: {source} is a {kind} run of the single task {', '.join(params['tasks'])}, "
@@ -97,7 +102,6 @@ def check_source(source: str | Path, cfg: Config, allow_single_source: bool = Fa
     if differ:
         raise ConfigError("source: the source's model sizes differ from the target's params "
                           f"({'; '.join(differ)}); use the source's profile")
-    return params
 
 
 def source_state(source: str | Path) -> dict[str, Tensor]:
@@ -127,10 +131,12 @@ def write_audit(run: RunDir, init: dict[str, Tensor], transferred: dict[str, Ten
         writer.writerows(rows)
 
 
-def transfer_init(cfg: Config, source_sd: dict[str, Tensor]):
-    """The `init` hook of ftlkit.train.train for a transfer run."""
-    def init(agent, run: RunDir) -> None:
+def transfer_init(cfg: Config, source_sd: dict[str, Tensor]) -> Callable[[torch.nn.Module], Callable[[RunDir], None]]:
+    """The `init` hook of ftlkit.train.train for a transfer run: it applies the plan to the fresh agent (a
+    plan that does not fit raises, before anything is written) and returns the writing of the audit."""
+    def init(agent: torch.nn.Module) -> Callable[[RunDir], None]:
         before = {k: v.detach().clone() for k, v in agent.state_dict().items()}
         rows = transfer_into(agent, cfg, source_sd)
-        write_audit(run, before, {k: v.detach().clone() for k, v in agent.state_dict().items()}, rows)
+        transferred = {k: v.detach().clone() for k, v in agent.state_dict().items()}
+        return lambda run: write_audit(run, before, transferred, rows)
     return init
