@@ -13,7 +13,8 @@ from ftlkit.errors import ConfigError
 from ftlkit.plans import PLANS, omega_keys
 from ftlkit.config import MODEL_KEYS, make_config
 from ftlkit.runs import RunDir
-from ftlkit.train import build_agent, train
+from ftlkit.factory import build_agent, seed_for, task_specs
+from ftlkit.train import train
 from ftlkit import memory, transfer
 
 
@@ -78,7 +79,6 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = EVAL_SEED)
     import torch
 
     from ftlkit.collect import EnvPool, RandomPolicy, run_episodes
-    from ftlkit.train import seed_for, task_specs
 
     run = check_evaluable(run_dir, episodes)
     cfg = run.config()

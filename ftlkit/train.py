@@ -8,7 +8,6 @@ and the transfer happen once, before the first checkpoint.
 """
 from __future__ import annotations
 
-import random
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,8 +18,9 @@ from tqdm import tqdm
 
 from ftlkit import cpu
 from ftlkit.agent import METRICS, Dreamer, NonFiniteError, resolve_device
-from ftlkit.collect import Episode, EnvPool, RandomPolicy, TaskSpec, run_episodes
-from ftlkit.config import Config, agent_shapes
+from ftlkit.collect import Episode, EnvPool, RandomPolicy, run_episodes
+from ftlkit.config import Config
+from ftlkit.factory import build_agent, seed_everything, seed_for, task_specs
 from ftlkit.prefetch import Prefetcher
 from ftlkit.provenance import Session
 from ftlkit.replay import Replay
@@ -35,29 +35,6 @@ class Counters:
     episodes: int = 0      # training episodes collected (prefill included)
     eval_rounds: int = 0
     evals: int = 0         # index of the last eval_every boundary evaluated
-
-
-def task_specs(cfg: Config) -> list[TaskSpec]:
-    """One environment spec per (task, copy): actions padded to the set's largest action size."""
-    obs_shape, pad_action = agent_shapes(cfg)
-    pad_state = obs_shape[0] if cfg.obs == "state" else None
-    return [TaskSpec(t, cfg.obs, cfg.image_size, cfg.action_repeat, cfg.time_limit, pad_action, pad_state)
-            for t in cfg.tasks for _ in range(cfg.envs_per_task)]
-
-
-def build_agent(cfg: Config) -> Dreamer:
-    return Dreamer(cfg, *agent_shapes(cfg))
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
-def seed_for(*keys: int) -> int:
-    """A reset or noise seed derived from (run seed, stream, index): independent streams, reproducible."""
-    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
 
 
 Init = Callable[[Dreamer], Callable[[RunDir], None]]  # ftlkit.transfer.transfer_init

@@ -30,10 +30,10 @@ from ftlkit.agent import Dreamer
 from ftlkit.collect import Episode
 from ftlkit.errors import ConfigError
 from ftlkit.experiment import EVAL_SEED, check_evaluable
+from ftlkit.factory import build_agent, seed_for, task_specs
 from ftlkit.rssm import State
 from ftlkit.runs import RunDir, safe_load
 from ftlkit.tasks import Task
-from ftlkit.train import build_agent, seed_for, task_specs
 
 SCALE = 3  # episode videos: 64x64 frames shown at 192x192
 OPENLOOP_SCALE = 2  # open loop: three panels of 128x128

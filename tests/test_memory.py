@@ -3,7 +3,7 @@ import pytest
 
 from ftlkit import agent, memory, networks
 from ftlkit.config import make_config
-from ftlkit.train import build_agent
+from ftlkit.factory import build_agent
 
 
 @pytest.mark.parametrize("profile", ["smoke", "cpu", "paper"])

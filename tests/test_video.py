@@ -12,8 +12,8 @@ from ftlkit.__main__ import main
 from ftlkit.analysis import load_runs
 from ftlkit.collect import Episode
 from ftlkit.experiment import transfer_run
+from ftlkit.factory import build_agent, task_specs
 from ftlkit.runs import RunDir
-from ftlkit.train import build_agent, task_specs
 
 from conftest import FAST
 
