@@ -22,7 +22,7 @@ as absolute paths below the folder where it is now (`notebook_arguments`):
               running cluster (address) or starts a local instance that listens on loopback only. On several machines the study folder must be on a
               filesystem that every node shares, and ftlkit installed at the same path on each.
 
-    ROOT/<name>/          the run folder (ftlkit.runs), plus notebook.ipynb (executed) and log.txt
+    ROOT/<name>/          the run folder (ftlkit.runfolder), plus notebook.ipynb (executed) and log.txt
     ROOT/report.ipynb     the executed report, ROOT/report.html its rendering, ROOT/report.log
     ROOT/tables/, ROOT/figures/   the report's tables (CSV) and figures (PNG)
 
