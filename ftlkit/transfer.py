@@ -7,6 +7,7 @@ step counters, replay data and RNG states of the source never reach the target.
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 from fnmatch import fnmatchcase
 from pathlib import Path
 
@@ -16,10 +17,8 @@ from torch import Tensor
 from ftlkit.config import MODEL_KEYS, Config
 from ftlkit.errors import ConfigError
 from ftlkit.plans import PLANS, Rule
-from ftlkit.runs import RunDir, read_params, safe_load
-
-
-
+from ftlkit.runfolder import TRANSFER_FILE, read_params
+from ftlkit.runs import RunDir, safe_load
 
 # transfer.csv: one row per tensor; for a fractional one the norms of W_T and of omega * W_S
 AUDIT_COLUMNS = ["name", "shape", "treatment", "omega", "target_norm", "omega_source_norm"]
@@ -79,16 +78,20 @@ def _norm(x: Tensor) -> float:
     return round(float(x.float().norm()), 6)
 
 
-def check_source(source: str | Path, cfg: Config, allow_single_source: bool = False) -> dict:
-    """The source run's params, after checking it is a finished multi-task source run (any finished
-    run with allow_single_source) whose model sizes match cfg."""
+def finished_source(source: str | Path) -> dict:
+    """The params of the source run, after checking it is a finished run with weights to transfer."""
     run = RunDir(source)
     if not run.params_file.exists() or not (run.checkpoint_file.exists() or run.weights_file.exists()):
         raise ConfigError(f"source: {source} is not a run folder (it needs params.yaml and checkpoint.pt, "
                           f"or a published source's weights.pt)")
     if not run.complete:
         raise ConfigError(f"source: the run {source} has not finished (no 'done' marker); finish or resume it first")
-    params = read_params(source)
+    return read_params(source)
+
+
+def check_source(source: str | Path, params: dict, cfg: Config, allow_single_source: bool = False) -> None:
+    """Refuse a source (its params: finished_source) that is not a multi-task source run (any run with
+    allow_single_source) or whose model sizes differ from cfg's."""
     kind = params["kind"]
     if kind != "source" and not allow_single_source:
         raise ConfigError(f"source: {source} is a {kind} run of the single task {', '.join(params['tasks'])}, "
@@ -99,7 +102,6 @@ def check_source(source: str | Path, cfg: Config, allow_single_source: bool = Fa
     if differ:
         raise ConfigError("source: the source's model sizes differ from the target's params "
                           f"({'; '.join(differ)}); use the source's profile")
-    return params
 
 
 def source_state(source: str | Path) -> dict[str, Tensor]:
@@ -123,16 +125,18 @@ def write_audit(run: RunDir, init: dict[str, Tensor], transferred: dict[str, Ten
     """transfer.csv, init.pt (the target's own initialisation) and transferred.pt (before training)."""
     torch.save({k: v.cpu() for k, v in init.items()}, run.path / "init.pt")
     torch.save({k: v.cpu() for k, v in transferred.items()}, run.path / "transferred.pt")
-    with open(run.path / "transfer.csv", "w", newline="") as f:
+    with open(run.path / TRANSFER_FILE, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=AUDIT_COLUMNS)
         writer.writeheader()
         writer.writerows(rows)
 
 
-def transfer_init(cfg: Config, source_sd: dict[str, Tensor]):
-    """The `init` hook of ftlkit.train.train for a transfer run."""
-    def init(agent, run: RunDir) -> None:
+def transfer_init(cfg: Config, source_sd: dict[str, Tensor]) -> Callable[[torch.nn.Module], Callable[[RunDir], None]]:
+    """The `init` hook of ftlkit.train.train for a transfer run: it applies the plan to the fresh agent (a
+    plan that does not fit raises, before anything is written) and returns the writing of the audit."""
+    def init(agent: torch.nn.Module) -> Callable[[RunDir], None]:
         before = {k: v.detach().clone() for k, v in agent.state_dict().items()}
         rows = transfer_into(agent, cfg, source_sd)
-        write_audit(run, before, {k: v.detach().clone() for k, v in agent.state_dict().items()}, rows)
+        transferred = {k: v.detach().clone() for k, v in agent.state_dict().items()}
+        return lambda run: write_audit(run, before, transferred, rows)
     return init

@@ -1,6 +1,8 @@
 """Tests of ftlkit.analysis on hand-made run folders whose answers are known by hand."""
 
 import math
+import subprocess
+import sys
 
 import matplotlib
 
@@ -13,6 +15,7 @@ import pytest
 import yaml
 
 from ftlkit import analysis as A
+from ftlkit.analysis.intervals import _pooled_iqm
 
 STEPS = [10_000, 20_000, 30_000, 40_000, 50_000]
 BUDGET = 50_000
@@ -339,7 +342,7 @@ def test_interval_is_seeded_and_stratified():
     assert all(math.isnan(v) for v in A.interval([[5.0]], A.STATISTICS["mean"], n_boot=100))  # one seed: none
     assert A.iqm([1, 2, 3, 4, 100, 0, 2, 3]) == pytest.approx(np.mean([2, 2, 3, 3]))
     # stratified: each sample resampled on its own, so an interval of two constant samples is a point
-    assert A.interval([[1.0, 1.0], [3.0, 3.0]], A._pooled_iqm, n_boot=200) == (2.0, 2.0)
+    assert A.interval([[1.0, 1.0], [3.0, 3.0]], _pooled_iqm, n_boot=200) == (2.0, 2.0)
     with pytest.raises(ValueError, match="ci"):
         A.interval([values], A.iqm, ci=1.5)
     with pytest.raises(ValueError, match="n_boot"):
@@ -434,13 +437,9 @@ def test_format_intervals_and_scale_note(evals):
 
 
 def test_analysis_does_not_import_torch():
-    import ast
-    import inspect
-
-    nodes = list(ast.walk(ast.parse(inspect.getsource(A))))
-    imported = {alias.name.split(".")[0] for n in nodes if isinstance(n, ast.Import) for alias in n.names}
-    imported |= {n.module.split(".")[0] for n in nodes if isinstance(n, ast.ImportFrom) and n.module}
-    assert "numpy" in imported and "torch" not in imported
+    code = "import sys, ftlkit.analysis; print(sorted({'torch', 'pybullet'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
 
 
 # ---------------------------------------------------------------- the study report
