@@ -36,7 +36,8 @@ from ftlkit.config import Config, make_config
 from ftlkit.prefetch import Prefetcher
 from ftlkit.replay import Replay
 from ftlkit.config import agent_shapes
-from ftlkit.train import build_agent, steps_per_round, task_specs, train, updates_per_round
+from ftlkit.factory import build_agent, task_specs
+from ftlkit.train import steps_per_round, train, updates_per_round
 
 BENCH_TASKS = ["hopper", "walker2d"]  # a two-task set: two worker processes on two cores
 REAL_RUN_TASK = "halfcheetah"  # its episodes always last the time limit: each round is train_every steps
