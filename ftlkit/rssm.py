@@ -23,11 +23,16 @@ class GRUCell(nn.GRUCell):
     bf16 gates would round it at every step."""
 
     def forward(self, x: Tensor, h: Tensor) -> Tensor:
+        return self.step(x, h, self.weight_ih.t(), self.bias_ih, self.weight_hh.t(), self.bias_hh)
+
+    @staticmethod
+    def step(x: Tensor, h: Tensor, w_ih: Tensor, b_ih: Tensor, w_hh: Tensor, b_hh: Tensor) -> Tensor:
+        """The cell with given weights: w_ih [in, 3D] and w_hh [D, 3D] transposed for addmm, b_* [3D] or [B, 3D]."""
         with torch.autocast(x.device.type, enabled=False):
             x, h = x.float(), h.float()
             d = h.shape[-1]
-            rz_x, n_x = F.linear(x, self.weight_ih, self.bias_ih).split([2 * d, d], -1)  # [B, 2D], [B, D]
-            rz_h, n_h = F.linear(h, self.weight_hh, self.bias_hh).split([2 * d, d], -1)
+            rz_x, n_x = torch.addmm(b_ih, x, w_ih).split([2 * d, d], -1)           # [B, 2D], [B, D]
+            rz_h, n_h = torch.addmm(b_hh, h, w_hh).split([2 * d, d], -1)
             r, z = torch.sigmoid(rz_x + rz_h).chunk(2, -1)                            # [B, D] each
             n = torch.tanh(n_x + r * n_h)
             return torch.lerp(n, h, z)  # (1 - z) n + z h
@@ -67,11 +72,25 @@ def kl(post: State, prior: State) -> Tensor:
 
 
 class StepWeights(NamedTuple):
-    """The weights of a step's in-loop matmuls, transposed for addmm and cast once to autocast's
-    dtype (autocast caches the casts of whole parameters only: a view would be cast every step)."""
+    """The weights of a step's in-loop matmuls, transposed for addmm; those outside the float32
+    GRU cast once to autocast's dtype (autocast caches the casts of whole parameters only: a
+    view would be cast every step)."""
 
-    stoch: Tensor  # W_z^T [S, hidden], stoch_in's
-    deter: Tensor  # W_h^T [D, hidden], post_hidden's share for h_t
+    stoch: Tensor      # W_z^T [S, hidden], stoch_in's
+    deter: Tensor      # W_h^T [D, hidden], post_hidden's share for h_t
+    post_out: Tensor   # [hidden, 2S]
+    post_bias: Tensor  # [2S], or [B, 2S] per step
+    gru_ih: Tensor     # [hidden, 3D]
+    gru_ih_bias: Tensor  # [3D], or [B, 3D] per step
+    gru_hh: Tensor     # [D, 3D]
+    gru_hh_bias: Tensor  # [3D], or [B, 3D] per step
+
+    def per_step(self, batch: int, steps: int) -> list["StepWeights"]:
+        """One set of views of these weights per step of a loop, the biases expanded over the
+        batch: a weight's gradient then comes back from the loop stacked and is summed once (two
+        backward operators), instead of one addition per step (and a bias sum per step)."""
+        views = [w.expand(steps, *w.shape if w.dim() == 2 else (batch, *w.shape)).unbind(0) for w in self]
+        return [StepWeights(*step) for step in zip(*views)]
 
 
 def _autocast_dtype(w: Tensor) -> Tensor:
@@ -98,8 +117,11 @@ class RSSM(nn.Module):
 
     # -- the pieces of a step ----------------------------------------------------------------
     def _step_weights(self) -> StepWeights:
+        gru = self.gru
         return StepWeights(_autocast_dtype(self.stoch_in.weight.t()),
-                           _autocast_dtype(self.post_hidden.weight[:, :self.deter_size].t()))
+                           _autocast_dtype(self.post_hidden.weight[:, :self.deter_size].t()),
+                           _autocast_dtype(self.post_out.weight.t()), _autocast_dtype(self.post_out.bias),
+                           gru.weight_ih.t(), gru.bias_ih, gru.weight_hh.t(), gru.bias_hh)
 
     def _action_proj(self, action: Tensor) -> Tensor:
         """W_a a_{t-1} + b_z: the action's share of the GRU input, with stoch_in's bias."""
@@ -112,7 +134,7 @@ class RSSM(nn.Module):
     def _recurrent(self, state: State, action_proj: Tensor, w: StepWeights) -> Tensor:
         """h_t = GRU(h_{t-1}, ELU(W_z z_{t-1} + W_a a_{t-1} + b_z)), given action_proj = _action_proj(a_{t-1})."""
         x = F.elu(torch.addmm(action_proj, state.stoch, w.stoch))        # [B, hidden]
-        return self.gru(x, state.deter)                                  # [B, D]
+        return GRUCell.step(x, state.deter, w.gru_ih, w.gru_ih_bias, w.gru_hh, w.gru_hh_bias)  # [B, D]
 
     def _gaussian(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         mean, std = x.chunk(2, -1)                                       # [..., S] each
@@ -127,7 +149,7 @@ class RSSM(nn.Module):
     def _posterior(self, deter: Tensor, embed_proj: Tensor, w: StepWeights) -> State:
         """q(z_t | h_t, e_t), given embed_proj = _embed_proj(e_t)."""
         x = F.elu(torch.addmm(embed_proj, deter, w.deter))               # [B, hidden]
-        stoch, mean, std = self._gaussian(self.post_out(x))
+        stoch, mean, std = self._gaussian(torch.addmm(w.post_bias, x, w.post_out))  # [B, S] each
         return State(deter, stoch, mean, std)
 
     def _img_step(self, state: State, action: Tensor, w: StepWeights) -> State:
@@ -158,9 +180,9 @@ class RSSM(nn.Module):
         """
         action_proj = self._action_proj(action)                          # [B, T, hidden]
         embed_proj = self._embed_proj(embed)                             # [B, T, hidden]
-        w = self._step_weights()
+        steps = self._step_weights().per_step(*embed.shape[:2])
         posts = []
-        for action_t, embed_t in zip(action_proj.unbind(1), embed_proj.unbind(1)):  # unbind: one backward op
+        for action_t, embed_t, w in zip(action_proj.unbind(1), embed_proj.unbind(1), steps):  # unbind: one backward op
             state = self._posterior(self._recurrent(state, action_t, w), embed_t, w)
             posts.append(state)
         post = State.stack(posts, 1)                                      # [B, T, ...]
@@ -168,8 +190,8 @@ class RSSM(nn.Module):
 
     def imagine(self, start: State, policy, horizon: int) -> State:
         """Roll out `horizon` prior steps from start [N, ...] with actions a = policy(feat) -> [H, N, ...]."""
-        states, state, w = [], start, self._step_weights()
-        for _ in range(horizon):
+        states, state = [], start
+        for w in self._step_weights().per_step(start.deter.shape[0], horizon):
             state = self._img_step(state, policy(state.feat.detach()), w)
             states.append(state)
         return State.stack(states, 0)
