@@ -197,7 +197,9 @@ class Dreamer(nn.Module):
         cfg = self.cfg
         start = post.detach().map(lambda x: x.reshape(-1, x.shape[-1]))            # [N = B * T, ...]
         with self.autocast():
-            imag = self.rssm.imagine(start, lambda feat: self.actor.dist(feat).rsample(), cfg.horizon)  # [H, N, ...]
+            actor = self.actor.loop_weights(start.deter.shape[0], cfg.horizon)  # per-step views
+            imag = self.rssm.imagine(start, lambda feat, t: self.actor.dist(feat, actor[t]).rsample(),
+                                     cfg.horizon)                                   # [H, N, ...]
             feat = imag.feat                                                        # [H, N, F]
             reward = self.reward(feat).squeeze(-1).float()                          # [H, N]
             value = self.value(feat).squeeze(-1).float()                            # [H, N]

@@ -7,11 +7,27 @@ read `reward.hidden.0.weight`, `reward.out.bias`, ... and the transfer plan can 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.distributions import Independent, Normal, TanhTransform, TransformedDistribution
+
+
+def autocast_dtype(w: Tensor) -> Tensor:
+    """w cast to autocast's dtype where autocast is on. For weights used in a loop, cast once
+    before it: autocast caches the casts of whole parameters only, a view would be cast every step."""
+    device = w.device.type
+    return w.to(torch.get_autocast_dtype(device)) if torch.is_autocast_enabled(device) else w
+
+
+def per_step(weights: Sequence[Tensor], batch: int, steps: int) -> list[tuple[Tensor, ...]]:
+    """One set of views of `weights` per step of a loop, the biases (1-d) expanded over the batch:
+    a weight's gradient then comes back from the loop stacked and is summed once (two backward
+    operators), instead of one addition per step (and a bias sum per step)."""
+    views = [w.expand(steps, *w.shape if w.dim() == 2 else (batch, *w.shape)).unbind(0) for w in weights]
+    return list(zip(*views))
 
 
 class ConvEncoder(nn.Module):
@@ -84,8 +100,19 @@ class MLP(nn.Module):
         self.hidden = nn.Sequential(*hidden)
         self.out = nn.Linear(units if layers else in_size, out_size)
 
-    def forward(self, x: Tensor) -> Tensor:
-        return self.out(self.hidden(x))
+    def forward(self, x: Tensor, layers: Sequence[Tensor] | None = None) -> Tensor:
+        """layers: the layers' weights to use instead, (W^T, b) in turn (as from `loop_weights`), x [N, in]."""
+        if layers is None:
+            return self.out(self.hidden(x))
+        for i in range(0, len(layers), 2):
+            x = torch.addmm(layers[i + 1], x, layers[i])                # [N, units], last [N, out]
+            x = F.elu(x) if i + 2 < len(layers) else x
+        return x
+
+    def loop_weights(self, batch: int, steps: int) -> list[tuple[Tensor, ...]]:
+        """The layers' (W^T, b) in autocast's dtype, as one set of views per step of a loop (per_step)."""
+        linears = [*self.hidden[::2], self.out]
+        return per_step([autocast_dtype(w) for m in linears for w in (m.weight.t(), m.bias)], batch, steps)
 
 
 class StateEncoder(MLP):
@@ -113,8 +140,8 @@ class Actor(MLP):
         self.min_std = min_std
         self.mean_scale = mean_scale
 
-    def dist(self, feat: Tensor) -> TransformedDistribution:
-        mean, std = self(feat).float().chunk(2, dim=-1)             # [..., A] each
+    def dist(self, feat: Tensor, layers: Sequence[Tensor] | None = None) -> TransformedDistribution:
+        mean, std = self(feat, layers).float().chunk(2, dim=-1)     # [..., A] each
         mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
         std = F.softplus(std + self.raw_init_std) + self.min_std
         base = Normal(mean, std, validate_args=False)  # no checks: a NaN must reach the finiteness check in update

@@ -15,6 +15,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ftlkit.losses import gaussian_kl
+from ftlkit.networks import autocast_dtype, per_step
 
 
 class GRUCell(nn.GRUCell):
@@ -86,16 +87,8 @@ class StepWeights(NamedTuple):
     gru_hh_bias: Tensor  # [3D], or [B, 3D] per step
 
     def per_step(self, batch: int, steps: int) -> list["StepWeights"]:
-        """One set of views of these weights per step of a loop, the biases expanded over the
-        batch: a weight's gradient then comes back from the loop stacked and is summed once (two
-        backward operators), instead of one addition per step (and a bias sum per step)."""
-        views = [w.expand(steps, *w.shape if w.dim() == 2 else (batch, *w.shape)).unbind(0) for w in self]
-        return [StepWeights(*step) for step in zip(*views)]
-
-
-def _autocast_dtype(w: Tensor) -> Tensor:
-    device = w.device.type
-    return w.to(torch.get_autocast_dtype(device)) if torch.is_autocast_enabled(device) else w
+        """One set of views of these weights per step of a loop (networks.per_step)."""
+        return [StepWeights(*step) for step in per_step(self, batch, steps)]
 
 
 class RSSM(nn.Module):
@@ -118,9 +111,9 @@ class RSSM(nn.Module):
     # -- the pieces of a step ----------------------------------------------------------------
     def _step_weights(self) -> StepWeights:
         gru = self.gru
-        return StepWeights(_autocast_dtype(self.stoch_in.weight.t()),
-                           _autocast_dtype(self.post_hidden.weight[:, :self.deter_size].t()),
-                           _autocast_dtype(self.post_out.weight.t()), _autocast_dtype(self.post_out.bias),
+        return StepWeights(autocast_dtype(self.stoch_in.weight.t()),
+                           autocast_dtype(self.post_hidden.weight[:, :self.deter_size].t()),
+                           autocast_dtype(self.post_out.weight.t()), autocast_dtype(self.post_out.bias),
                            gru.weight_ih.t(), gru.bias_ih, gru.weight_hh.t(), gru.bias_hh)
 
     def _action_proj(self, action: Tensor) -> Tensor:
@@ -189,9 +182,9 @@ class RSSM(nn.Module):
         return post, self._prior(post.deter)
 
     def imagine(self, start: State, policy, horizon: int) -> State:
-        """Roll out `horizon` prior steps from start [N, ...] with actions a = policy(feat) -> [H, N, ...]."""
+        """Roll out `horizon` prior steps from start [N, ...] with actions a_t = policy(feat, t) -> [H, N, ...]."""
         states, state = [], start
-        for w in self._step_weights().per_step(start.deter.shape[0], horizon):
-            state = self._img_step(state, policy(state.feat.detach()), w)
+        for t, w in enumerate(self._step_weights().per_step(start.deter.shape[0], horizon)):
+            state = self._img_step(state, policy(state.feat.detach(), t), w)
             states.append(state)
         return State.stack(states, 0)
