@@ -59,17 +59,18 @@ def world_model_loss(image_ll: Tensor, reward_ll: Tensor, kl_term: Tensor, kl_sc
 
 
 def lambda_return(reward: Tensor, value: Tensor, bootstrap: Tensor, discount: float, lambda_: float) -> Tensor:
-    """V_lambda (Dreamer eq. 6), recursively: V_t = r_t + gamma ((1 - lambda) v_{t+1} + lambda V_{t+1}), V_H = v_H.
+    """V_lambda (Dreamer eq. 6): V_t = r_t + gamma ((1 - lambda) v_{t+1} + lambda V_{t+1}), V_H = v_H,
+    unrolled: V_t = sum_{k >= t} (gamma lambda)^{k - t} (r_k + gamma (1 - lambda) v_{k+1}) + (gamma lambda)^{H - t} v_H.
 
     reward, value: [H, N] for imagined steps t = 0..H-1; bootstrap: [N] = v(s_H). Returns [H, N].
     """
+    horizon = reward.shape[0]
     next_value = torch.cat([value[1:], bootstrap[None]], 0)              # [H, N]
-    inputs = reward + discount * (1 - lambda_) * next_value
-    returns, last = [], bootstrap
-    for t in reversed(range(reward.shape[0])):
-        last = inputs[t] + discount * lambda_ * last
-        returns.append(last)
-    return torch.stack(returns[::-1], 0)                                  # [H, N]
+    terms = torch.cat([reward + discount * (1 - lambda_) * next_value, bootstrap[None]], 0)  # [H + 1, N]
+    k = torch.arange(horizon + 1, dtype=torch.float32, device=reward.device)
+    t = k[:horizon, None]
+    decay = torch.where(k >= t, (discount * lambda_) ** (k - t), 0.0)    # [H, H + 1]: (gamma lambda)^{k - t}, k >= t
+    return (decay[:, :, None] * terms).sum(1)  # [H, N]: a sum, not a matmul (TF32 on CUDA would round it)
 
 
 def discount_weights(horizon: int, start_mask: Tensor, discount: float) -> Tensor:
