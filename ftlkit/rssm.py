@@ -24,16 +24,24 @@ class GRUCell(nn.GRUCell):
     bf16 gates would round it at every step."""
 
     def forward(self, x: Tensor, h: Tensor) -> Tensor:
-        return self.step(x, h, self.weight_ih.t(), self.bias_ih, self.weight_hh.t(), self.bias_hh)
+        return self.step(x, h.float(), self.weight_ih.t(), self.bias_ih,
+                         *self.hidden_gates(h, self.weight_hh.t(), self.bias_hh))
 
     @staticmethod
-    def step(x: Tensor, h: Tensor, w_ih: Tensor, b_ih: Tensor, w_hh: Tensor, b_hh: Tensor) -> Tensor:
-        """The cell with given weights: w_ih [in, 3D] and w_hh [D, 3D] transposed for addmm, b_* [3D] or [B, 3D]."""
+    def hidden_gates(h: Tensor, w_hh: Tensor, b_hh: Tensor) -> tuple[Tensor, Tensor]:
+        """The cell's matmul of h in float32, W_hh h + b_hh (w_hh [D, 3D] transposed), split: [B, 2D], [B, D]."""
+        with torch.autocast(h.device.type, enabled=False):
+            d = h.shape[-1]
+            return torch.addmm(b_hh, h.float(), w_hh).split([2 * d, d], -1)
+
+    @staticmethod
+    def step(x: Tensor, h: Tensor, w_ih: Tensor, b_ih: Tensor, rz_h: Tensor, n_h: Tensor) -> Tensor:
+        """The cell given its hidden_gates (rz_h, n_h) and h in float32: w_ih [in, 3D] transposed for
+        addmm, b_ih [3D] or [B, 3D]."""
         with torch.autocast(x.device.type, enabled=False):
-            x, h = x.float(), h.float()
+            x = x.float()
             d = h.shape[-1]
             rz_x, n_x = torch.addmm(b_ih, x, w_ih).split([2 * d, d], -1)           # [B, 2D], [B, D]
-            rz_h, n_h = torch.addmm(b_hh, h, w_hh).split([2 * d, d], -1)
             r, z = torch.sigmoid(rz_x + rz_h).chunk(2, -1)                            # [B, D] each
             n = torch.tanh(n_x + r * n_h)
             return torch.lerp(n, h, z)  # (1 - z) n + z h
@@ -124,10 +132,15 @@ class RSSM(nn.Module):
         """W_e e_t + b: the embedding's share of post_hidden(cat(h_t, e_t)) = W_h h_t + W_e e_t + b."""
         return F.linear(embed, self.post_hidden.weight[:, self.deter_size:], self.post_hidden.bias)
 
-    def _recurrent(self, state: State, action_proj: Tensor, w: StepWeights) -> Tensor:
-        """h_t = GRU(h_{t-1}, ELU(W_z z_{t-1} + W_a a_{t-1} + b_z)), given action_proj = _action_proj(a_{t-1})."""
+    def _hidden_gates(self, deter: Tensor, w: StepWeights) -> tuple[Tensor, Tensor]:
+        """W_hh h_{t-1} + b_hh, the GRU's matmul of h_{t-1}: [B, 2D], [B, D]."""
+        return GRUCell.hidden_gates(deter, w.gru_hh, w.gru_hh_bias)
+
+    def _recurrent(self, state: State, action_proj: Tensor, gates: tuple[Tensor, Tensor], w: StepWeights) -> Tensor:
+        """h_t = GRU(h_{t-1}, ELU(W_z z_{t-1} + W_a a_{t-1} + b_z)), given action_proj = _action_proj(a_{t-1})
+        and gates = _hidden_gates(h_{t-1})."""
         x = F.elu(torch.addmm(action_proj, state.stoch, w.stoch))        # [B, hidden]
-        return GRUCell.step(x, state.deter, w.gru_ih, w.gru_ih_bias, w.gru_hh, w.gru_hh_bias)  # [B, D]
+        return GRUCell.step(x, state.deter, w.gru_ih, w.gru_ih_bias, *gates)  # [B, D]
 
     def _gaussian(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         mean, std = x.chunk(2, -1)                                       # [..., S] each
@@ -139,14 +152,13 @@ class RSSM(nn.Module):
         stoch, mean, std = self._gaussian(self.prior_out(F.elu(self.prior_hidden(deter))))
         return State(deter, stoch, mean, std)
 
-    def _posterior(self, deter: Tensor, embed_proj: Tensor, w: StepWeights) -> State:
-        """q(z_t | h_t, e_t), given embed_proj = _embed_proj(e_t)."""
-        x = F.elu(torch.addmm(embed_proj, deter, w.deter))               # [B, hidden]
-        stoch, mean, std = self._gaussian(torch.addmm(w.post_bias, x, w.post_out))  # [B, S] each
+    def _posterior(self, deter: Tensor, hidden: Tensor, w: StepWeights) -> State:
+        """q(z_t | h_t, e_t), given hidden = W_h h_t + W_e e_t + b, post_hidden(cat(h_t, e_t)) before its ELU."""
+        stoch, mean, std = self._gaussian(torch.addmm(w.post_bias, F.elu(hidden), w.post_out))  # [B, S] each
         return State(deter, stoch, mean, std)
 
     def _img_step(self, state: State, action: Tensor, w: StepWeights) -> State:
-        return self._prior(self._recurrent(state, self._action_proj(action), w))
+        return self._prior(self._recurrent(state, self._action_proj(action), self._hidden_gates(state.deter, w), w))
 
     # -- the step functions ----------------------------------------------------------------
     def img_step(self, state: State, action: Tensor) -> State:
@@ -156,7 +168,8 @@ class RSSM(nn.Module):
     def post_step(self, state: State, action: Tensor, embed: Tensor) -> State:
         """One filtering step without the prior (the policy's): (s_{t-1}, a_{t-1}, e_t) -> posterior s_t."""
         w = self._step_weights()
-        return self._posterior(self._recurrent(state, self._action_proj(action), w), self._embed_proj(embed), w)
+        deter = self._recurrent(state, self._action_proj(action), self._hidden_gates(state.deter, w), w)
+        return self._posterior(deter, torch.addmm(self._embed_proj(embed), deter, w.deter), w)
 
     def obs_step(self, state: State, action: Tensor, embed: Tensor) -> tuple[State, State]:
         """One filtering step: (s_{t-1}, a_{t-1}, e_t) -> (posterior s_t, prior s_t)."""
@@ -169,14 +182,22 @@ class RSSM(nn.Module):
 
         Only the GRU and the posterior are inside the time loop: the action's and the embedding's
         projections run once over all time steps before it, the prior head once after it (the
-        same distributions as calling obs_step T times).
+        same distributions as calling obs_step T times). In the loop the two matmuls that read
+        h_t, the posterior's (W_h h_t) and the next step's GRU (W_hh h_t), are one, in float32.
         """
+        (B, T), hidden, d = embed.shape[:2], self.post_hidden.out_features, self.deter_size
         action_proj = self._action_proj(action)                          # [B, T, hidden]
-        embed_proj = self._embed_proj(embed)                             # [B, T, hidden]
-        steps = self._step_weights().per_step(*embed.shape[:2])
-        posts = []
-        for action_t, embed_t, w in zip(action_proj.unbind(1), embed_proj.unbind(1), steps):  # unbind: one backward op
-            state = self._posterior(self._recurrent(state, action_t, w), embed_t, w)
+        # h_t's matmul: weights [W_h^T | W_hh^T] [D, hidden + 3D], bias [W_e e_t + b | b_hh] [B, T, hidden + 3D]
+        deter_w = torch.cat([self.post_hidden.weight[:, :d].t(), self.gru.weight_hh.t()], 1)
+        bias = torch.cat([self._embed_proj(embed).float(), self.gru.bias_hh.expand(B, T, -1)], -1)
+        w = self._step_weights()
+        gates, posts = self._hidden_gates(state.deter, w), []
+        for action_t, bias_t, w_t, (deter_w_t,) in zip(action_proj.unbind(1), bias.unbind(1), w.per_step(B, T),
+                                                      per_step([deter_w], B, T)):  # unbind: one backward op
+            deter = self._recurrent(state, action_t, gates, w_t)         # [B, D]
+            with torch.autocast(deter.device.type, enabled=False):
+                x, *gates = torch.addmm(bias_t, deter, deter_w_t).split([hidden, 2 * d, d], -1)  # [B, hidden], gates
+            state = self._posterior(deter, x, w_t)
             posts.append(state)
         post = State.stack(posts, 1)                                      # [B, T, ...]
         return post, self._prior(post.deter)
