@@ -181,8 +181,9 @@ class Dreamer(nn.Module):
         with self.autocast():
             embed = self.encoder(batch.obs)                                         # [B, T, E]
             post, prior = self.rssm.observe(embed, batch.action, self.rssm.initial(batch.obs.shape[0], self.device))
-            image_pred = self.decoder(post.feat)                                    # [B, T, 3, 64, 64] or [B, T, D]
-            reward_pred = self.reward(post.feat).squeeze(-1)                        # [B, T]
+            feat = post.feat                                                        # [B, T, F]
+            image_pred = self.decoder(feat)                                         # [B, T, 3, 64, 64] or [B, T, D]
+            reward_pred = self.reward(feat).squeeze(-1)                             # [B, T]
         target = _obs_target(batch.obs)
         image_ll = losses.image_log_likelihood(image_pred, target, batch.mask, event_dims=target.dim() - 2)
         reward_ll = losses.reward_log_likelihood(reward_pred, batch.reward, batch.mask)
@@ -197,8 +198,10 @@ class Dreamer(nn.Module):
         cfg = self.cfg
         start = post.detach().map(lambda x: x.reshape(-1, x.shape[-1]))            # [N = B * T, ...]
         with self.autocast():
-            actor = self.actor.loop_weights(start.deter.shape[0], cfg.horizon)  # per-step views
-            imag = self.rssm.imagine(start, lambda feat, t: self.actor.dist(feat, actor[t]).rsample(),
+            n = start.deter.shape[0]
+            actor = self.actor.loop_weights(n, cfg.horizon)                         # per-step views
+            noise = torch.randn(cfg.horizon, n, self.action_size, device=self.device)  # the actor's, [H, N, A]
+            imag = self.rssm.imagine(start, lambda feat, t: self.actor.rsample(feat, noise[t], actor[t]),
                                      cfg.horizon)                                   # [H, N, ...]
             feat = imag.feat                                                        # [H, N, F]
             reward = self.reward(feat).squeeze(-1).float()                          # [H, N]

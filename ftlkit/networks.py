@@ -140,11 +140,19 @@ class Actor(MLP):
         self.min_std = min_std
         self.mean_scale = mean_scale
 
-    def dist(self, feat: Tensor, layers: Sequence[Tensor] | None = None) -> TransformedDistribution:
+    def normal(self, feat: Tensor, layers: Sequence[Tensor] | None = None) -> tuple[Tensor, Tensor]:
+        """The mean and std of the Normal before the tanh, in float32: [..., A] each."""
         mean, std = self(feat, layers).float().chunk(2, dim=-1)     # [..., A] each
         mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
-        std = F.softplus(std + self.raw_init_std) + self.min_std
-        base = Normal(mean, std, validate_args=False)  # no checks: a NaN must reach the finiteness check in update
+        return mean, F.softplus(std + self.raw_init_std) + self.min_std
+
+    def rsample(self, feat: Tensor, noise: Tensor, layers: Sequence[Tensor] | None = None) -> Tensor:
+        """dist(feat).rsample() given its standard normal noise [..., A]: tanh(mean + std * noise)."""
+        mean, std = self.normal(feat, layers)
+        return torch.tanh(mean + noise * std)
+
+    def dist(self, feat: Tensor) -> TransformedDistribution:
+        base = Normal(*self.normal(feat), validate_args=False)  # no checks: a NaN must reach the finiteness check in update
         return Independent(TransformedDistribution(base, TanhTransform(cache_size=1), validate_args=False), 1,
                            validate_args=False)
 

@@ -86,7 +86,6 @@ class StepWeights(NamedTuple):
     view would be cast every step)."""
 
     stoch: Tensor      # W_z^T [S, hidden], stoch_in's
-    deter: Tensor      # W_h^T [D, hidden], post_hidden's share for h_t
     post_out: Tensor   # [hidden, 2S]
     post_bias: Tensor  # [2S], or [B, 2S] per step
     gru_ih: Tensor     # [hidden, 3D]
@@ -119,9 +118,7 @@ class RSSM(nn.Module):
     # -- the pieces of a step ----------------------------------------------------------------
     def _step_weights(self) -> StepWeights:
         gru = self.gru
-        return StepWeights(autocast_dtype(self.stoch_in.weight.t()),
-                           autocast_dtype(self.post_hidden.weight[:, :self.deter_size].t()),
-                           autocast_dtype(self.post_out.weight.t()), autocast_dtype(self.post_out.bias),
+        return StepWeights(autocast_dtype(self.stoch_in.weight.t()), autocast_dtype(self.post_out.weight.t()), autocast_dtype(self.post_out.bias),
                            gru.weight_ih.t(), gru.bias_ih, gru.weight_hh.t(), gru.bias_hh)
 
     def _action_proj(self, action: Tensor) -> Tensor:
@@ -142,23 +139,30 @@ class RSSM(nn.Module):
         x = F.elu(torch.addmm(action_proj, state.stoch, w.stoch))        # [B, hidden]
         return GRUCell.step(x, state.deter, w.gru_ih, w.gru_ih_bias, *gates)  # [B, D]
 
-    def _gaussian(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def _gaussian(self, x: Tensor, noise: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+        """(z = mean + std * noise, mean, std), noise standard normal (drawn here if None)."""
         mean, std = x.chunk(2, -1)                                       # [..., S] each
         std = F.softplus(std) + self.min_std
-        return mean + std * torch.randn_like(std), mean, std
+        return mean + std * (torch.randn_like(std) if noise is None else noise), mean, std
 
-    def _prior(self, deter: Tensor) -> State:
+    def _noise(self, *shape: int, device: torch.device) -> Tensor:
+        """Standard normal noise for the stochastic states of a whole loop, in the dtype of their statistics."""
+        dtype = torch.get_autocast_dtype(device.type) if torch.is_autocast_enabled(device.type) else torch.float32
+        return torch.randn(*shape, self.stoch_size, device=device, dtype=dtype)
+
+    def _prior(self, deter: Tensor, noise: Tensor | None = None) -> State:
         """p(z_t | h_t)."""
-        stoch, mean, std = self._gaussian(self.prior_out(F.elu(self.prior_hidden(deter))))
+        stoch, mean, std = self._gaussian(self.prior_out(F.elu(self.prior_hidden(deter))), noise)
         return State(deter, stoch, mean, std)
 
-    def _posterior(self, deter: Tensor, hidden: Tensor, w: StepWeights) -> State:
+    def _posterior(self, deter: Tensor, hidden: Tensor, w: StepWeights, noise: Tensor | None = None) -> State:
         """q(z_t | h_t, e_t), given hidden = W_h h_t + W_e e_t + b, post_hidden(cat(h_t, e_t)) before its ELU."""
-        stoch, mean, std = self._gaussian(torch.addmm(w.post_bias, F.elu(hidden), w.post_out))  # [B, S] each
+        stoch, mean, std = self._gaussian(torch.addmm(w.post_bias, F.elu(hidden), w.post_out), noise)  # [B, S] each
         return State(deter, stoch, mean, std)
 
-    def _img_step(self, state: State, action: Tensor, w: StepWeights) -> State:
-        return self._prior(self._recurrent(state, self._action_proj(action), self._hidden_gates(state.deter, w), w))
+    def _img_step(self, state: State, action: Tensor, w: StepWeights, noise: Tensor | None = None) -> State:
+        gates = self._hidden_gates(state.deter, w)
+        return self._prior(self._recurrent(state, self._action_proj(action), gates, w), noise)
 
     # -- the step functions ----------------------------------------------------------------
     def img_step(self, state: State, action: Tensor) -> State:
@@ -169,7 +173,8 @@ class RSSM(nn.Module):
         """One filtering step without the prior (the policy's): (s_{t-1}, a_{t-1}, e_t) -> posterior s_t."""
         w = self._step_weights()
         deter = self._recurrent(state, self._action_proj(action), self._hidden_gates(state.deter, w), w)
-        return self._posterior(deter, torch.addmm(self._embed_proj(embed), deter, w.deter), w)
+        w_h = autocast_dtype(self.post_hidden.weight[:, :self.deter_size].t())  # W_h^T [D, hidden]
+        return self._posterior(deter, torch.addmm(self._embed_proj(embed), deter, w_h), w)
 
     def obs_step(self, state: State, action: Tensor, embed: Tensor) -> tuple[State, State]:
         """One filtering step: (s_{t-1}, a_{t-1}, e_t) -> (posterior s_t, prior s_t)."""
@@ -190,22 +195,23 @@ class RSSM(nn.Module):
         # h_t's matmul: weights [W_h^T | W_hh^T] [D, hidden + 3D], bias [W_e e_t + b | b_hh] [B, T, hidden + 3D]
         deter_w = torch.cat([self.post_hidden.weight[:, :d].t(), self.gru.weight_hh.t()], 1)
         bias = torch.cat([self._embed_proj(embed).float(), self.gru.bias_hh.expand(B, T, -1)], -1)
-        w = self._step_weights()
+        w, noise = self._step_weights(), self._noise(T, B, device=embed.device)  # noise [T, B, S]
         gates, posts = self._hidden_gates(state.deter, w), []
-        for action_t, bias_t, w_t, (deter_w_t,) in zip(action_proj.unbind(1), bias.unbind(1), w.per_step(B, T),
-                                                      per_step([deter_w], B, T)):  # unbind: one backward op
+        inputs = zip(action_proj.unbind(1), bias.unbind(1), noise.unbind(0), w.per_step(B, T), per_step([deter_w], B, T))
+        for action_t, bias_t, noise_t, w_t, (deter_w_t,) in inputs:     # unbind: one backward op
             deter = self._recurrent(state, action_t, gates, w_t)         # [B, D]
             with torch.autocast(deter.device.type, enabled=False):
                 x, *gates = torch.addmm(bias_t, deter, deter_w_t).split([hidden, 2 * d, d], -1)  # [B, hidden], gates
-            state = self._posterior(deter, x, w_t)
+            state = self._posterior(deter, x, w_t, noise_t)
             posts.append(state)
         post = State.stack(posts, 1)                                      # [B, T, ...]
         return post, self._prior(post.deter)
 
     def imagine(self, start: State, policy, horizon: int) -> State:
         """Roll out `horizon` prior steps from start [N, ...] with actions a_t = policy(feat, t) -> [H, N, ...]."""
-        states, state = [], start
-        for t, w in enumerate(self._step_weights().per_step(start.deter.shape[0], horizon)):
-            state = self._img_step(state, policy(state.feat.detach(), t), w)
+        states, state, n = [], start, start.deter.shape[0]
+        noise = self._noise(horizon, n, device=start.deter.device)       # [H, N, S]
+        for t, (w, noise_t) in enumerate(zip(self._step_weights().per_step(n, horizon), noise.unbind(0))):
+            state = self._img_step(state, policy(state.feat.detach(), t), w, noise_t)
             states.append(state)
         return State.stack(states, 0)

@@ -34,6 +34,7 @@ def arrays(agent, seed=0):
 def no_noise(monkeypatch):
     """Zero sampling noise, so that the two implementations see the same latent samples."""
     monkeypatch.setattr(torch, "randn_like", torch.zeros_like)
+    monkeypatch.setattr(torch, "randn", torch.zeros)
     monkeypatch.setattr(torch.distributions.normal, "_standard_normal",
                         lambda shape, dtype, device: torch.zeros(shape, dtype=dtype, device=device))
 
@@ -161,3 +162,50 @@ def test_gru_cell_equals_torch_gru_cell():
     ours.load_state_dict(ref.state_dict())
     x, h = torch.randn(4, 7), torch.randn(4, 5)
     torch.testing.assert_close(ours(x, h), ref(x, h))
+
+
+def test_observe_equals_obs_step_per_step_with_the_same_noise(monkeypatch):
+    """The loop's restructuring (per-step weight views, one float32 matmul of h_t, noise drawn
+    once per sequence) against obs_step T times, values and gradients in float32."""
+    from ftlkit.rssm import RSSM
+    torch.manual_seed(0)
+    rssm, B, T, S = RSSM(3, 12, deter=8, stoch=4, hidden=6), 2, 5, 4
+    embed, action, noise = torch.randn(B, T, 12), torch.randn(B, T, 3), torch.randn(T, B, S)
+    params = list(rssm.parameters())
+
+    def loss(post, prior):
+        return sum((x * torch.linspace(-1, 1, x.numel()).reshape(x.shape)).sum()
+                   for x in (post.deter, post.stoch, post.mean, post.std, prior.mean, prior.std))
+
+    monkeypatch.setattr(torch, "randn", lambda *shape, **kwargs: noise.clone())
+    monkeypatch.setattr(torch, "randn_like", torch.zeros_like)  # the prior's sample, unused
+    post, prior = rssm.observe(embed, action, rssm.initial(B))
+    got = [post, prior, torch.autograd.grad(loss(post, prior), params)]
+
+    draws = iter([n for t in range(T) for n in (noise[t], torch.zeros(B, S))])  # posterior, then prior, per step
+    monkeypatch.setattr(torch, "randn_like", lambda x: next(draws))
+    state, posts, priors = rssm.initial(B), [], []
+    for t in range(T):
+        state, p = rssm.obs_step(state, action[:, t], embed[:, t])
+        posts.append(state)
+        priors.append(p)
+    post, prior = type(state).stack(posts, 1), type(state).stack(priors, 1)
+    want = [post, prior, torch.autograd.grad(loss(post, prior), params)]
+    for field in ("deter", "stoch", "mean", "std"):
+        for a, b in zip(got[:2], want[:2]):
+            torch.testing.assert_close(getattr(a, field), getattr(b, field), rtol=1e-6, atol=1e-6)
+    for name, a, b in zip([n for n, _ in rssm.named_parameters()], got[2], want[2]):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-6, msg=name)
+
+
+def test_actor_rsample_equals_the_distribution_sample():
+    from ftlkit.networks import Actor
+    torch.manual_seed(0)
+    actor, feat = Actor(10, 3, layers=2, units=8), torch.randn(4, 10)
+    noise = torch.randn(4, 3)
+    torch.manual_seed(1)
+    want = actor.dist(feat).rsample()
+    torch.manual_seed(1)
+    eps = torch.distributions.normal._standard_normal((4, 3), torch.float32, torch.device("cpu"))
+    torch.testing.assert_close(actor.rsample(feat, eps, actor.loop_weights(4, 1)[0]), want, rtol=0, atol=0)
+    assert actor.rsample(feat, noise).shape == (4, 3)
