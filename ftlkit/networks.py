@@ -152,7 +152,8 @@ class Actor(MLP):
         return torch.tanh(mean + noise * std)
 
     def dist(self, feat: Tensor) -> TransformedDistribution:
-        base = Normal(*self.normal(feat), validate_args=False)  # no checks: a NaN must reach the finiteness check in update
+        # No checks: a NaN must reach the finiteness check in update.
+        base = Normal(*self.normal(feat), validate_args=False)
         return Independent(TransformedDistribution(base, TanhTransform(cache_size=1), validate_args=False), 1,
                            validate_args=False)
 

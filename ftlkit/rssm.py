@@ -118,7 +118,8 @@ class RSSM(nn.Module):
     # -- the pieces of a step ----------------------------------------------------------------
     def _step_weights(self) -> StepWeights:
         gru = self.gru
-        return StepWeights(autocast_dtype(self.stoch_in.weight.t()), autocast_dtype(self.post_out.weight.t()), autocast_dtype(self.post_out.bias),
+        return StepWeights(autocast_dtype(self.stoch_in.weight.t()), autocast_dtype(self.post_out.weight.t()),
+                           autocast_dtype(self.post_out.bias),
                            gru.weight_ih.t(), gru.bias_ih, gru.weight_hh.t(), gru.bias_hh)
 
     def _action_proj(self, action: Tensor) -> Tensor:
@@ -197,7 +198,8 @@ class RSSM(nn.Module):
         bias = torch.cat([self._embed_proj(embed).float(), self.gru.bias_hh.expand(B, T, -1)], -1)
         w, noise = self._step_weights(), self._noise(T, B, device=embed.device)  # noise [T, B, S]
         gates, posts = self._hidden_gates(state.deter, w), []
-        inputs = zip(action_proj.unbind(1), bias.unbind(1), noise.unbind(0), w.per_step(B, T), per_step([deter_w], B, T))
+        inputs = zip(action_proj.unbind(1), bias.unbind(1), noise.unbind(0), w.per_step(B, T),
+                     per_step([deter_w], B, T))
         for action_t, bias_t, noise_t, w_t, (deter_w_t,) in inputs:     # unbind: one backward op
             deter = self._recurrent(state, action_t, gates, w_t)         # [B, D]
             with torch.autocast(deter.device.type, enabled=False):
