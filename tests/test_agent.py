@@ -73,5 +73,5 @@ def test_state_observations_use_mlp_encoder():
     batch = agent.to_batch({"obs": rng.standard_normal((3, 6, 15)).astype(np.float32),
                             "action": np.zeros((3, 6, 3), np.float32), "reward": np.zeros((3, 6), np.float32),
                             "mask": np.ones((3, 6), np.float32)})
-    losses = [update(agent, batch)["model_loss"] for _ in range(20)]
-    assert losses[-1] < losses[0]
+    losses = [update(agent, batch)["model_loss"] for _ in range(40)]
+    assert np.mean(losses[-5:]) < np.mean(losses[:5])  # the means: single losses are noisy samples
