@@ -87,10 +87,10 @@ def test_overrides_and_resources_reach_every_run():
     assert all(r.parameters["overrides"] == {"threads": 1} for r in runs if r.kind != "report")
     assert all(r.resources == {"num_cpus": 2, "num_gpus": 0.5} for r in runs if r.kind != "report")
     assert runs[-1].resources == study.REPORT_RESOURCES and "overrides" not in runs[-1].parameters
-    paper = study.expand(study.GRID, "paper")
-    assert paper[0].resources == {"num_cpus": 4, "num_gpus": "auto"}
-    assert study.ray_options(paper[0].resources, {"CPU": 16, "GPU": 1}) == {"num_cpus": 4, "num_gpus": 1}
-    assert study.ray_options(paper[0].resources, {"CPU": 16}) == {"num_cpus": 4, "num_gpus": 0}
+    paper_runs = study.expand(study.GRID, "paper")
+    assert paper_runs[0].resources == {"num_cpus": 4, "num_gpus": "auto"}
+    assert study.ray_options(paper_runs[0].resources, {"CPU": 16, "GPU": 1}) == {"num_cpus": 4, "num_gpus": 1}
+    assert study.ray_options(paper_runs[0].resources, {"CPU": 16}) == {"num_cpus": 4, "num_gpus": 0}
     assert study.expand(smoke_section(), "smoke")[0].resources == study.DEFAULT_RESOURCES["smoke"]
 
 
@@ -336,8 +336,8 @@ def test_the_report_renders_the_paper_tables_from_a_sweep_folder(tmp_path):
             (w, c) for w in (0.0, 0.2, 0.4) for c in columns - {"Baseline"}}
     for name in ("overall_omega0.2", "final_omega0.0", "sweep_halfcheetah", "sweep_hopper",
                  "sweep_inverteddoublependulum"):
-        paper = read(f"paper_{name}")
-        ours = paper.dropna(subset=["ours_mean"])
+        compared = read(f"paper_{name}")
+        ours = compared.dropna(subset=["ours_mean"])
         assert len(ours) == (24 if name.startswith(("overall", "final")) else 3 * 3 + 1)
         assert ours["paper_mean"].notna().all()
     html = (root / "report.html").read_text()
