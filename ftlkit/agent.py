@@ -16,11 +16,10 @@ from torch import Tensor, nn
 from ftlkit.errors import ConfigError
 from ftlkit.initialisation import initialise_
 from ftlkit import losses
-from ftlkit.config import Config
+from ftlkit.config import ACTOR_LAYERS, REWARD_LAYERS, VALUE_LAYERS, Config
 from ftlkit.networks import MLP, Actor, ConvDecoder, ConvEncoder, StateDecoder, StateEncoder
 from ftlkit.rssm import RSSM, State, kl
 
-REWARD_LAYERS, VALUE_LAYERS, ACTOR_LAYERS = 2, 3, 4
 # One update's metrics, in the order of its metrics vector. Components before totals: a
 # non-finite value is reported by the first term that shows it.
 METRICS = ("image_ll", "reward_ll", "kl", "model_loss", "model_grad_norm", "imagined_return", "actor_loss",

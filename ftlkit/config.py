@@ -36,6 +36,10 @@ INITS = ("keras", "torch")
 REPLAY_SAMPLINGS = ("episode", "task", "step")
 IMAGE_SIZES = (64,)  # the Dreamer conv encoder and decoder are built for 64x64 images
 
+# Dreamer v1's fixed layer counts (not config keys): hidden layers of the reward, value and
+# actor heads, and the embedding of the state encoder (obs: state).
+REWARD_LAYERS, VALUE_LAYERS, ACTOR_LAYERS = 2, 3, 4
+STATE_EMBED_SIZE = 256
 # Keys that define the network shapes: a transfer source and target must agree on them.
 MODEL_KEYS = ("obs", "image_size", "deter_size", "stoch_size", "hidden_size", "units", "cnn_depth")
 

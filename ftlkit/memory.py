@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import psutil
 
-from ftlkit.config import Config, agent_shapes
+from ftlkit.config import ACTOR_LAYERS, REWARD_LAYERS, STATE_EMBED_SIZE, VALUE_LAYERS, Config, agent_shapes
 from ftlkit.errors import ConfigError
 
 FLOAT_BYTES = 4  # float32: actions, rewards, state observations and the model's weights
@@ -34,10 +34,6 @@ def model_bytes(cfg: Config) -> int:
     return parameters(cfg) * FLOAT_BYTES * MODEL_COPIES
 
 
-# The hidden layers of ftlkit.agent's heads (its REWARD_LAYERS, VALUE_LAYERS, ACTOR_LAYERS) and
-# the embedding of the state encoder (networks.StateEncoder); tests/test_memory.py checks both.
-REWARD_LAYERS, VALUE_LAYERS, ACTOR_LAYERS = 2, 3, 4
-STATE_EMBED_SIZE = 256
 
 
 def _linear(n_in: int, n_out: int, bias: bool = True) -> int:

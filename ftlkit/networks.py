@@ -14,6 +14,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.distributions import Independent, Normal, TanhTransform, TransformedDistribution
 
+from ftlkit.config import STATE_EMBED_SIZE
+
 
 def autocast_dtype(w: Tensor) -> Tensor:
     """w cast to autocast's dtype where autocast is on. For weights used in a loop, cast once
@@ -118,7 +120,7 @@ class MLP(nn.Module):
 class StateEncoder(MLP):
     """obs: state: the proprioceptive vector -> embedding, an MLP in place of the conv encoder."""
 
-    def __init__(self, state_size: int, units: int, embed_size: int = 256):
+    def __init__(self, state_size: int, units: int, embed_size: int = STATE_EMBED_SIZE):
         super().__init__(state_size, embed_size, layers=2, units=units)
         self.embed_size = embed_size
 
