@@ -19,7 +19,6 @@ import statistics
 import sys
 import tempfile
 import time
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +31,9 @@ from ftlkit.errors import ConfigError
 from ftlkit import cpu
 from ftlkit.agent import resolve_device
 from ftlkit.collect import Episode, throughput
-from ftlkit.config import Config, make_config
+from ftlkit.config import Config, agent_shapes, make_config
 from ftlkit.prefetch import Prefetcher
 from ftlkit.replay import Replay
-from ftlkit.config import agent_shapes
 from ftlkit.factory import build_agent, task_specs
 from ftlkit.train import steps_per_round, train, updates_per_round
 
@@ -132,34 +130,28 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
-def operator_profile(cfg: Config, repeats: int = 3, warmup: int = 2) -> dict:
-    """--ops: one eager update by part and operator (ftlkit.opsprofile) beside the median seconds
-    of `repeats` uninstrumented ones, and on a CPU the oneDNN kernels that ran."""
-    from ftlkit import opsprofile
-    torch.manual_seed(0)
-    agent = build_agent(dataclasses.replace(cfg, compile=False))
-    rng = np.random.default_rng(0)
-    with tempfile.TemporaryDirectory() as folder:
-        replay = Replay(folder)
-        for episode in random_episodes(cfg, REPLAY_EPISODES):
-            replay.add(episode)
-        batches = [agent.to_batch(replay.sample(cfg.batch_size, cfg.batch_length, rng, cfg.replay_sampling))
-                   for _ in range(warmup + repeats + 2)]
-    for batch in batches[:warmup]:
-        agent.update(batch)
+def replay_batches(cfg: Config, agent, folder: str, rng: np.random.Generator):
+    """A function that samples one training batch on agent's device from a replay (in folder) of
+    REPLAY_EPISODES random episodes."""
+    replay = Replay(folder)
+    for episode in random_episodes(cfg, REPLAY_EPISODES):
+        replay.add(episode)
+    return lambda: agent.to_batch(replay.sample(cfg.batch_size, cfg.batch_length, rng, cfg.replay_sampling))
+
+
+def timed_updates(agent, next_batch, warmup: int, repeats: int) -> list[float]:
+    """Seconds of each of `repeats` updates after `warmup` untimed ones, each timed with the wait
+    for its batch (next_batch(): a prefetched batch waits only for what prefetching did not hide)."""
+    for _ in range(warmup):
+        agent.update(next_batch())
     times = []
-    for batch in batches[warmup:warmup + repeats]:
+    for _ in range(repeats):
         _sync(agent.device)
         start = time.perf_counter()
-        agent.update(batch)
+        agent.update(next_batch())
         _sync(agent.device)
         times.append(time.perf_counter() - start)
-    profile = opsprofile.profile_update(agent, batches[-2])
-    kernels = opsprofile.onednn_kernels(agent, batches[-1]) if agent.device.type == "cpu" else None
-    return {"update_s": statistics.median(times), "parts": opsprofile.part_table(profile),
-            "operators": opsprofile.operator_table(profile),
-            "onednn": None if kernels is None else [[*k, n] for k, n in sorted(kernels.items())],
-            "precision": str(agent.dtype).replace("torch.", ""), "device": str(agent.device)}
+    return times
 
 
 def update_timing(cfg: Config, repeats: int = 5, warmup: int = 2) -> dict[str, float]:
@@ -167,22 +159,10 @@ def update_timing(cfg: Config, repeats: int = 5, warmup: int = 2) -> dict[str, f
     prefetched as in training, and the FLOPs it performs; the policy step's seconds."""
     torch.manual_seed(0)
     agent = build_agent(cfg)
-    rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as folder:
-        replay = Replay(folder)
-        for episode in random_episodes(cfg, REPLAY_EPISODES):
-            replay.add(episode)
-        sample = lambda: replay.sample(cfg.batch_size, cfg.batch_length, rng, cfg.replay_sampling)  # noqa: E731
-        batches = iter(Prefetcher(lambda: agent.to_batch(sample()), warmup + repeats + 2, agent.device))
-        for _ in range(warmup):
-            agent.update(next(batches))
-        times = []
-        for _ in range(repeats):
-            _sync(agent.device)
-            start = time.perf_counter()
-            agent.update(next(batches))
-            _sync(agent.device)
-            times.append(time.perf_counter() - start)
+        sample = replay_batches(cfg, agent, folder, np.random.default_rng(0))
+        batches = iter(Prefetcher(sample, warmup + repeats + 2, agent.device))
+        times = timed_updates(agent, lambda: next(batches), warmup, repeats)
         counter = FlopCounterMode(display=False)
         with counter:
             agent.update(next(batches))
@@ -310,6 +290,32 @@ def real_run(cfg: Config, decisions: int) -> dict[str, float]:
             "real_run_hours_per_1e6_steps": seconds / steps * 1e6 / 3600, "real_run_projected_hours": projected}
 
 
+def machine(profile: str, tasks: list[str], cfg: Config) -> dict:
+    """The process's settings for cfg (ftlkit.cpu.configure) and what it runs on."""
+    return {"profile": profile, "tasks": tasks, **cpu.configure(cfg.threads, cfg.malloc_keep, resolve_device(cfg.device)),
+            "cpu": platform.processor() or platform.machine(), "torch": torch.__version__}
+
+
+def ops_run(profile: str, tasks: list[str], overrides: dict, repeats: int = 3, warmup: int = 2) -> dict:
+    """--ops: one eager update by part and operator (ftlkit.opsprofile) beside the median seconds
+    of `repeats` uninstrumented ones, and on a CPU the oneDNN kernels that ran."""
+    from ftlkit import opsprofile
+    cfg = make_config(profile, {"tasks": tasks, **overrides})
+    result = machine(profile, tasks, cfg)
+    torch.manual_seed(0)
+    agent = build_agent(dataclasses.replace(cfg, compile=False))
+    with tempfile.TemporaryDirectory() as folder:
+        sample = replay_batches(cfg, agent, folder, np.random.default_rng(0))
+        batches = iter([sample() for _ in range(warmup + repeats + 2)])  # sampled before any timing
+        times = timed_updates(agent, lambda: next(batches), warmup, repeats)
+        profile_ = opsprofile.profile_update(agent, next(batches))
+        kernels = opsprofile.onednn_kernels(agent, next(batches)) if agent.device.type == "cpu" else None
+    return {**result, "update_s": statistics.median(times), "parts": opsprofile.part_table(profile_),
+            "operators": opsprofile.operator_table(profile_),
+            "onednn": None if kernels is None else [[*k, n] for k, n in sorted(kernels.items())],
+            "precision": str(agent.dtype).replace("torch.", ""), "device": str(agent.device)}
+
+
 def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides: dict,
         real_run_steps: int = 0) -> dict:
     cfg = make_config(profile, {"tasks": tasks, **overrides})
@@ -319,8 +325,7 @@ def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides:
             raise ConfigError(f"real-run: at least 2 x train_every = {2 * cfg.train_every} environment steps "
                               f"(two training rounds to time between); got {real_run_steps}")
         run_cfg = make_config(profile, {**overrides, "tasks": [REAL_RUN_TASK], "steps": cfg.prefill + real_run_steps})
-    result: dict = {"profile": profile, "tasks": tasks, **cpu.configure(cfg.threads, cfg.malloc_keep, resolve_device(cfg.device)),
-                    "cpu": platform.processor() or platform.machine(), "torch": torch.__version__}
+    result = machine(profile, tasks, cfg)
     result.update(env_rates(cfg, decisions))
     result["parallel_speedup"] = result["decisions_per_s_parallel"] / result["decisions_per_s_serial"]
     timing = update_timing(cfg, repeats)
@@ -387,35 +392,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--ops", action="store_true",
                         help="only time one update by part and operator (and list its oneDNN kernels on a CPU)")
     args = parser.parse_args(argv)
+    try:
+        if args.ops:
+            result = ops_run(args.profile, args.tasks.split(","), parse_set(args.set))
+        else:
+            result = run(args.profile, args.tasks.split(","), args.decisions, args.repeats, parse_set(args.set),
+                         args.real_run)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
     if args.ops:
-        return _ops_main(args)
-    try:
-        result = run(args.profile, args.tasks.split(","), args.decisions, args.repeats, parse_set(args.set),
-                     args.real_run)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
-    print(report(result))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
-
-
-def _ops_main(args: argparse.Namespace) -> None:
-    from ftlkit import opsprofile
-    from ftlkit.config import parse_set
-    try:
-        cfg = make_config(args.profile, {"tasks": args.tasks.split(","), **parse_set(args.set)})
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
-    result = {"profile": args.profile, **cpu.configure(cfg.threads, cfg.malloc_keep, resolve_device(cfg.device)),
-              "cpu": platform.processor() or platform.machine(), "torch": torch.__version__}
-    result.update(operator_profile(cfg))
-    print(f"device {result['device']} ({result['cpu']}), precision {result['precision']}, threads {result['threads']}, "
-          f"profile {args.profile}, torch {result['torch']}")
-    kernels = None if result["onednn"] is None else Counter({tuple(r[:3]): r[3] for r in result["onednn"]})
-    print(opsprofile.report(result["parts"], result["operators"], result["update_s"], kernels))
+        from ftlkit import opsprofile
+        print(opsprofile.report(result))
+    else:
+        print(report(result))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)

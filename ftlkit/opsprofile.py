@@ -189,21 +189,24 @@ def onednn_kernels(agent, batch) -> Counter:
     return kernels
 
 
-def report(parts: list[dict], operators: list[dict], plain_s: float, kernels: Counter | None) -> str:
-    total_ms = sum(r["forward_ms"] + r["backward_ms"] for r in parts)
-    lines = [f"one update, its operators timed one by one: {total_ms:.0f} ms in operators; the same update "
-             f"uninstrumented {1000 * plain_s:.0f} ms",
+def report(result: dict) -> str:
+    """bench.ops_run's result as text: the machine, the parts, the top operators, oneDNN's kernels."""
+    parts, total_ms = result["parts"], sum(r["forward_ms"] + r["backward_ms"] for r in result["parts"])
+    lines = [f"device {result['device']} ({result['cpu']}), precision {result['precision']}, threads {result['threads']}, "
+             f"profile {result['profile']}, torch {result['torch']}",
+             f"one update, its operators timed one by one: {total_ms:.0f} ms in operators; the same update "
+             f"uninstrumented {1000 * result['update_s']:.0f} ms",
              f"  {'part':26s} {'forward ms':>10s} {'backward ms':>11s} {'share':>6s} {'GFLOP':>7s} {'GFLOP/s':>8s}"]
     for r in parts:
         ms = r["forward_ms"] + r["backward_ms"]
         lines.append(f"  {r['part']:26s} {r['forward_ms']:10.1f} {r['backward_ms']:11.1f} {100 * ms / total_ms:5.1f}% "
                      f"{r['forward_gflop'] + r['backward_gflop']:7.2f} {r['gflop_per_s']:8.1f}")
     lines.append(f"  top operators:\n  {'operator':32s} {'part':26s} {'direction':9s} {'calls':>5s} {'ms':>7s} {'GFLOP/s':>8s}")
-    for r in operators:
+    for r in result["operators"]:
         lines.append(f"  {r['operator']:32s} {r['part']:26s} {r['direction']:9s} {r['calls']:5d} {r['ms']:7.1f} "
                      f"{r['gflop_per_s']:8.1f}")
-    if kernels is not None:
-        lines.append("  oneDNN primitives (executions): " + ("none ran" if not kernels else ""))
-        for (primitive, direction, implementation), n in sorted(kernels.items()):
+    if result["onednn"] is not None:
+        lines.append("  oneDNN primitives (executions): " + ("none ran" if not result["onednn"] else ""))
+        for primitive, direction, implementation, n in result["onednn"]:
             lines.append(f"    {primitive:14s} {direction:18s} {implementation:36s} {n:4d}")
     return "\n".join(lines)

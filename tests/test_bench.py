@@ -13,7 +13,7 @@ from ftlkit import bench, opsprofile
 from ftlkit.config import make_config
 from ftlkit.experiment import train_run
 from ftlkit.networks import ConvEncoder
-from ftlkit.replay import Replay, load_episode
+from ftlkit.replay import load_episode
 
 KEYS = ("decisions_per_s_serial", "decisions_per_s_parallel", "update_s", "precision", "flops_per_update",
         "achieved_flops", "peak_flops_fp32", "peak_flops_bf16", "utilization", "peak_memory_mb",
@@ -98,11 +98,7 @@ def test_operator_profile_charges_every_operator_to_its_part(tmp_path, capsys):
     cfg = make_config("smoke", {"tasks": ["hopper", "walker2d"]})
     torch.manual_seed(0)
     agent = bench.build_agent(cfg)
-    replay = Replay(str(tmp_path / "replay"))
-    for episode in bench.random_episodes(cfg, bench.REPLAY_EPISODES):
-        replay.add(episode)
-    rng = np.random.default_rng(0)
-    batch = agent.to_batch(replay.sample(cfg.batch_size, cfg.batch_length, rng, cfg.replay_sampling))
+    batch = bench.replay_batches(cfg, agent, str(tmp_path / "replay"), np.random.default_rng(0))()
     counter = FlopCounterMode(display=False)
     with counter:
         agent.update(batch)
