@@ -178,12 +178,13 @@ class Dreamer(nn.Module):
         """The negative ELBO on batch; the posterior states [B, T, ...]; (image_ll, reward_ll, kl, loss), detached."""
         cfg = self.cfg
         with self.autocast():
-            embed = self.encoder(batch.obs)                                         # [B, T, E]
+            obs = preprocess(batch.obs)                                             # [B, T, 64, 64, 3] or [B, T, D]
+            embed = self.encoder(obs)                                               # [B, T, E]
             post, prior = self.rssm.observe(embed, batch.action, self.rssm.initial(batch.obs.shape[0], self.device))
             feat = post.feat                                                        # [B, T, F]
             image_pred = self.decoder(feat)                                         # [B, T, 3, 64, 64] or [B, T, D]
             reward_pred = self.reward(feat).squeeze(-1)                             # [B, T]
-        target = _obs_target(batch.obs)
+        target = obs.movedim(-1, -3) if self.cfg.obs == "pixels" else obs           # [B, T, 3, 64, 64] or [B, T, D]
         image_ll = losses.image_log_likelihood(image_pred, target, batch.mask, event_dims=target.dim() - 2)
         reward_ll = losses.reward_log_likelihood(reward_pred, batch.reward, batch.mask)
         kl_term, kl_value = losses.kl_free_nats(kl(post, prior), batch.mask, cfg.free_nats)
@@ -245,10 +246,11 @@ def _params(modules: list[nn.Module]) -> list[nn.Parameter]:
     return [p for m in modules for p in m.parameters()]
 
 
-def _obs_target(obs: Tensor) -> Tensor:
-    """The decoder's target: images as [B, T, 3, 64, 64] in [-0.5, 0.5]; state vectors as they are."""
+def preprocess(obs: Tensor) -> Tensor:
+    """Dreamer v1's preprocessing, the encoder's input and the decoder's target: uint8 images
+    [..., 64, 64, 3] to float32 in [-0.5, 0.5]; state vectors as they are, in float32."""
     if obs.dtype == torch.uint8:
-        return obs.permute(0, 1, 4, 2, 3).float().div_(255.0).sub_(0.5)
+        return obs.float().div_(255.0).sub_(0.5)
     return obs.float()
 
 
@@ -292,7 +294,7 @@ class AgentPolicy:
         agent, net = self.agent, self.net
         obs = torch.as_tensor(obs).to(agent.device, non_blocking=True)             # the upload
         with agent.autocast():
-            self.state = net.rssm.post_step(self.state, self.action, net.encoder(obs))
+            self.state = net.rssm.post_step(self.state, self.action, net.encoder(preprocess(obs)))
             feat = self.state.feat
             action = net.actor.dist(feat).sample() if self.explore else net.actor.mode(feat)  # [n, A]
         action = action.float()

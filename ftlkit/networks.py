@@ -47,12 +47,41 @@ class ConvEncoder(nn.Module):
         self.embed_size = 32 * d
 
     def forward(self, obs: Tensor) -> Tensor:
-        """obs: uint8 [..., 64, 64, 3] -> embedding [..., 32d]."""
+        """obs: images [..., 64, 64, 3] in [-0.5, 0.5] (agent.preprocess) -> embedding [..., 32d]."""
         batch = obs.shape[:-3]
-        x = obs.reshape(-1, *obs.shape[-3:]).permute(0, 3, 1, 2)   # [N, 3, 64, 64]
-        x = x.float().div_(255.0).sub_(0.5).contiguous(memory_format=torch.channels_last)
+        x = obs.reshape(-1, *obs.shape[-3:]).permute(0, 3, 1, 2)   # [N, 3, 64, 64], channels last
         x = self.convs(x)                                            # [N, 8d, 2, 2]
         return x.reshape(*batch, -1)                                 # [..., 32d]
+
+
+class _TransposedConvFunction(torch.autograd.Function):
+    """conv_transpose2d whose backward asks the convolution for the input's and the weight's
+    gradients only and sums the output's gradient for the bias."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor, conv: nn.ConvTranspose2d) -> Tensor:
+        ctx.save_for_backward(x, weight)
+        ctx.conv = conv
+        return F.conv_transpose2d(x, weight, bias, conv.stride, conv.padding, conv.output_padding, conv.groups,
+                                  conv.dilation)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        (x, weight), c = ctx.saved_tensors, ctx.conv
+        grad_x, grad_w, _ = torch.ops.aten.convolution_backward(
+            grad, x, weight, None, c.stride, c.padding, c.dilation, True, c.output_padding, c.groups,
+            [ctx.needs_input_grad[0], ctx.needs_input_grad[1], False])
+        return grad_x, grad_w, grad.sum((0, 2, 3)), None
+
+
+class ConvTranspose2d(nn.ConvTranspose2d):
+    """nn.ConvTranspose2d, with the bias's gradient summed apart from the convolution's backward:
+    oneDNN's backward of a strided transposed conv that also returns the bias's gradient takes
+    up to twice as long (docs/performance.md)."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return _TransposedConvFunction.apply(autocast_dtype(x), autocast_dtype(self.weight),
+                                             autocast_dtype(self.bias), self)
 
 
 class PointDeconv(nn.ConvTranspose2d):
@@ -77,9 +106,9 @@ class ConvDecoder(nn.Module):
         self.dense = nn.Linear(feat_size, 32 * d)
         self.deconvs = nn.Sequential(
             PointDeconv(32 * d, 4 * d, 5, 2), nn.ReLU(),         # [N, 4d, 5, 5]
-            nn.ConvTranspose2d(4 * d, 2 * d, 5, 2), nn.ReLU(),   # [N, 2d, 13, 13]
-            nn.ConvTranspose2d(2 * d, d, 6, 2), nn.ReLU(),       # [N, d, 30, 30]
-            nn.ConvTranspose2d(d, 3, 6, 2),                      # [N, 3, 64, 64]
+            ConvTranspose2d(4 * d, 2 * d, 5, 2), nn.ReLU(),      # [N, 2d, 13, 13]
+            ConvTranspose2d(2 * d, d, 6, 2), nn.ReLU(),          # [N, d, 30, 30]
+            ConvTranspose2d(d, 3, 6, 2),                         # [N, 3, 64, 64]
         )
 
     def forward(self, feat: Tensor) -> Tensor:
@@ -92,23 +121,27 @@ class ConvDecoder(nn.Module):
 
 
 class MLP(nn.Module):
-    """`layers` hidden Linear+ELU layers of `units`, then the output layer `out`."""
+    """`layers` hidden Linear+ELU layers of `units`, then the output layer `out`.
+
+    Every ELU after a matmul is applied in place: autograd then keeps its output rather than its
+    input, and the backward from the output needs no exponential."""
 
     def __init__(self, in_size: int, out_size: int, layers: int, units: int):
         super().__init__()
         hidden: list[nn.Module] = []
         for i in range(layers):
-            hidden += [nn.Linear(in_size if i == 0 else units, units), nn.ELU()]
+            hidden += [nn.Linear(in_size if i == 0 else units, units), nn.ELU(inplace=True)]
         self.hidden = nn.Sequential(*hidden)
         self.out = nn.Linear(units if layers else in_size, out_size)
 
     def forward(self, x: Tensor, layers: Sequence[Tensor] | None = None) -> Tensor:
         """layers: the layers' weights to use instead, (W^T, b) in turn (as from `loop_weights`), x [N, in]."""
-        if layers is None:
-            return self.out(self.hidden(x))
+        if layers is None:  # flattened to 2-d: a linear layer's output is then no view, for the in-place ELU
+            return self.out(self.hidden(x.reshape(-1, x.shape[-1]))).reshape(*x.shape[:-1], -1)
+        x = x.to(layers[0].dtype)                                        # the weights' dtype, with or without autocast
         for i in range(0, len(layers), 2):
             x = torch.addmm(layers[i + 1], x, layers[i])                # [N, units], last [N, out]
-            x = F.elu(x) if i + 2 < len(layers) else x
+            x = F.elu(x, inplace=True) if i + 2 < len(layers) else x
         return x
 
     def loop_weights(self, batch: int, steps: int) -> list[tuple[Tensor, ...]]:

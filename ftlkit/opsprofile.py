@@ -27,6 +27,7 @@ from torch.utils.flop_counter import flop_registry
 
 from ftlkit import losses
 from ftlkit import agent as agent_module
+from ftlkit import rssm
 
 # The update's parts along the pipeline; the GRU cell's share of both RSSM loops is its own
 # part; "other" is what no part's code dispatched.
@@ -49,8 +50,10 @@ class PartProfile(TorchDispatchMode):
         self.calls: Counter = Counter()
 
     def track(self, owner, name: str, part: str) -> None:
-        """Charge what owner.name(...) dispatches to `part` (an instance or module attribute)."""
+        """Charge what owner.name(...) dispatches to `part` (an instance, module or class attribute,
+        a static method included)."""
         real = getattr(owner, name)
+        static = isinstance(owner, type) and isinstance(vars(owner).get(name), staticmethod)
 
         def tracked(*args, **kwargs):
             self.stack.append(part)
@@ -58,8 +61,8 @@ class PartProfile(TorchDispatchMode):
                 return real(*args, **kwargs)
             finally:
                 self.stack.pop()
-        setattr(owner, name, tracked)
-        self._restore.append((owner, name, real))
+        self._restore.append((owner, name, vars(owner)[name] if static else real))
+        setattr(owner, name, staticmethod(tracked) if static else tracked)
 
     def node_part(self, sequence_nr: int) -> str:
         """The part of the forward operator that made the autograd node `sequence_nr`: the first
@@ -125,11 +128,12 @@ def profile_update(agent, batch) -> PartProfile:
             profile.track(module, "forward", part)
         profile.track(agent.rssm, "observe", "observe (RSSM)")
         profile.track(agent.rssm, "imagine", "imagination (RSSM)")
-        profile.track(agent.rssm.gru, "forward", "GRU cell (float32)")  # in both loops
+        for step in ("hidden_gates", "step"):  # in both loops
+            profile.track(rssm.GRUCell, step, "GRU cell (float32)")
         for name in [n for n in vars(losses) if not n.startswith("_") and callable(getattr(losses, n))
                      and getattr(getattr(losses, n), "__module__", "") == losses.__name__]:
             profile.track(losses, name, "losses")
-        profile.track(agent_module, "_obs_target", "losses")
+        profile.track(agent_module, "preprocess", "encoder")  # the decoder's target too
         profile.track(agent_module, "kl", "losses")
         profile.track(agent, "_gradients", "gradients (unscale, clip)")
         for opt in (agent.model_opt, agent.actor_opt, agent.value_opt):

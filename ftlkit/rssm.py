@@ -137,7 +137,7 @@ class RSSM(nn.Module):
     def _recurrent(self, state: State, action_proj: Tensor, gates: tuple[Tensor, Tensor], w: StepWeights) -> Tensor:
         """h_t = GRU(h_{t-1}, ELU(W_z z_{t-1} + W_a a_{t-1} + b_z)), given action_proj = _action_proj(a_{t-1})
         and gates = _hidden_gates(h_{t-1})."""
-        x = F.elu(torch.addmm(action_proj, state.stoch, w.stoch))        # [B, hidden]
+        x = F.elu(torch.addmm(action_proj, state.stoch, w.stoch), inplace=True)  # [B, hidden] (in place: MLP)
         return GRUCell.step(x, state.deter, w.gru_ih, w.gru_ih_bias, *gates)  # [B, D]
 
     def _gaussian(self, x: Tensor, noise: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
@@ -147,9 +147,8 @@ class RSSM(nn.Module):
         return mean + std * (torch.randn_like(std) if noise is None else noise), mean, std
 
     def _noise(self, *shape: int, device: torch.device) -> Tensor:
-        """Standard normal noise for the stochastic states of a whole loop, in the dtype of their statistics."""
-        dtype = torch.get_autocast_dtype(device.type) if torch.is_autocast_enabled(device.type) else torch.float32
-        return torch.randn(*shape, self.stoch_size, device=device, dtype=dtype)
+        """Standard normal noise for the stochastic states of a whole loop (float32, as the loops run)."""
+        return torch.randn(*shape, self.stoch_size, device=device)
 
     def _prior(self, deter: Tensor, noise: Tensor | None = None) -> State:
         """p(z_t | h_t)."""
@@ -189,31 +188,40 @@ class RSSM(nn.Module):
         Only the GRU and the posterior are inside the time loop: the action's and the embedding's
         projections run once over all time steps before it, the prior head once after it (the
         same distributions as calling obs_step T times). In the loop the two matmuls that read
-        h_t, the posterior's (W_h h_t) and the next step's GRU (W_hh h_t), are one, in float32.
+        h_t, the posterior's (W_h h_t) and the next step's GRU (W_hh h_t), are one.
         """
         (B, T), hidden, d = embed.shape[:2], self.post_hidden.out_features, self.deter_size
-        action_proj = self._action_proj(action)                          # [B, T, hidden]
+        action_proj = self._action_proj(action).float()                  # [B, T, hidden]
         # h_t's matmul: weights [W_h^T | W_hh^T] [D, hidden + 3D], bias [W_e e_t + b | b_hh] [B, T, hidden + 3D]
         deter_w = torch.cat([self.post_hidden.weight[:, :d].t(), self.gru.weight_hh.t()], 1)
         bias = torch.cat([self._embed_proj(embed).float(), self.gru.bias_hh.expand(B, T, -1)], -1)
-        w, noise = self._step_weights(), self._noise(T, B, device=embed.device)  # noise [T, B, S]
-        gates, posts = self._hidden_gates(state.deter, w), []
-        inputs = zip(action_proj.unbind(1), bias.unbind(1), noise.unbind(0), w.per_step(B, T),
-                     per_step([deter_w], B, T))
-        for action_t, bias_t, noise_t, w_t, (deter_w_t,) in inputs:     # unbind: one backward op
-            deter = self._recurrent(state, action_t, gates, w_t)         # [B, D]
-            with torch.autocast(deter.device.type, enabled=False):
+        with float32_loop(embed.device):
+            w, noise = self._step_weights(), self._noise(T, B, device=embed.device)  # noise [T, B, S]
+            gates, posts = self._hidden_gates(state.deter, w), []
+            inputs = zip(action_proj.unbind(1), bias.unbind(1), noise.unbind(0), w.per_step(B, T),
+                         per_step([deter_w], B, T))
+            for action_t, bias_t, noise_t, w_t, (deter_w_t,) in inputs:  # unbind: one backward op
+                deter = self._recurrent(state, action_t, gates, w_t)     # [B, D]
                 x, *gates = torch.addmm(bias_t, deter, deter_w_t).split([hidden, 2 * d, d], -1)  # [B, hidden], gates
-            state = self._posterior(deter, x, w_t, noise_t)
-            posts.append(state)
+                state = self._posterior(deter, x, w_t, noise_t)
+                posts.append(state)
         post = State.stack(posts, 1)                                      # [B, T, ...]
         return post, self._prior(post.deter)
 
     def imagine(self, start: State, policy, horizon: int) -> State:
-        """Roll out `horizon` prior steps from start [N, ...] with actions a_t = policy(feat, t) -> [H, N, ...]."""
-        states, state, n = [], start, start.deter.shape[0]
-        noise = self._noise(horizon, n, device=start.deter.device)       # [H, N, S]
-        for t, (w, noise_t) in enumerate(zip(self._step_weights().per_step(n, horizon), noise.unbind(0))):
-            state = self._img_step(state, policy(state.feat.detach(), t), w, noise_t)
-            states.append(state)
+        """Roll out `horizon` prior steps from start [N, ...] with actions a_t = policy(feat, t) -> [H, N, ...]
+        (the policy sets its own precision)."""
+        states, state, n = [], start.map(Tensor.float), start.deter.shape[0]
+        with float32_loop(start.deter.device):
+            noise = self._noise(horizon, n, device=start.deter.device)   # [H, N, S]
+            for t, (w, noise_t) in enumerate(zip(self._step_weights().per_step(n, horizon), noise.unbind(0))):
+                state = self._img_step(state, policy(state.feat.detach(), t), w, noise_t)
+                states.append(state)
         return State.stack(states, 0)
+
+
+def float32_loop(device: torch.device):
+    """The context of observe's and imagine's time loops: autocast off. Their matmuls have 16 to
+    512 rows, too few for bf16 to gain, while each step's casts would cost more; and the state
+    that carries a sequence keeps float32 precision (docs/performance.md)."""
+    return torch.autocast(device.type, enabled=False)

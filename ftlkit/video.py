@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from PIL import Image, ImageDraw
 
-from ftlkit.agent import Dreamer
+from ftlkit.agent import Dreamer, preprocess
 from ftlkit.collect import Episode
 from ftlkit.errors import ConfigError
 from ftlkit.experiment import EVAL_SEED, check_evaluable
@@ -88,7 +88,7 @@ def open_loop(agent: Dreamer, episode: Episode, context: int = CONTEXT, horizon:
     obs = torch.as_tensor(episode.obs[None, :length], device=agent.device)          # [1, T, 64, 64, 3]
     action = torch.as_tensor(episode.action[None, :length], device=agent.device)    # [1, T, A]
     with agent.autocast():
-        embed = agent.encoder(obs[:, :context])                                      # [1, C, E]
+        embed = agent.encoder(preprocess(obs[:, :context]))                          # [1, C, E]
         post, _ = agent.rssm.observe(embed, action[:, :context], agent.rssm.initial(1, agent.device))
         states, state = [], post.map(lambda x: x[:, -1])                             # [1, ...]
         for t in range(context, length):

@@ -39,7 +39,7 @@ def test_flop_count_of_the_encoder_equals_the_hand_count():
     hand = sum(2 * 16 * channels[i] * channels[i + 1] * sizes[i] ** 2 for i in range(4)) * n
     counter = FlopCounterMode(display=False)
     with counter:
-        ConvEncoder(d)(torch.zeros(n, 64, 64, 3, dtype=torch.uint8))
+        ConvEncoder(d)(torch.zeros(n, 64, 64, 3))
     assert counter.get_total_flops() == hand
 
 
@@ -91,6 +91,7 @@ def test_operator_profile_charges_every_operator_to_its_part(tmp_path, capsys):
     for part in ("encoder", "decoder"):  # a convolution's backward: about twice its forward's FLOPs
         assert parts[part]["backward_gflop"] > 1.5 * parts[part]["forward_gflop"] > 0
     assert parts["optimiser"]["forward_ms"] > 0
+    assert parts["GRU cell (float32)"]["forward_gflop"] > 0  # its static steps, in both loops
     assert parts["other"]["backward_ms"] < sum(r["backward_ms"] for r in result["parts"]) / 10
     if torch.backends.mkldnn.is_available():
         assert any(primitive == "convolution" for primitive, *_ in result["onednn"])

@@ -5,11 +5,12 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from torch import nn
 from torch.distributions import Normal, kl_divergence
 
 from ftlkit.agent import METRICS, Dreamer
 from ftlkit.config import make_config
-from ftlkit.networks import PointDeconv
+from ftlkit.networks import ConvTranspose2d
 
 
 def build(precision="float32", seed=0):
@@ -37,21 +38,25 @@ def no_noise(monkeypatch):
     monkeypatch.setattr(torch, "randn", torch.zeros)
     monkeypatch.setattr(torch.distributions.normal, "_standard_normal",
                         lambda shape, dtype, device: torch.zeros(shape, dtype=dtype, device=device))
+    yield
+    # The update may have made dynamo map torch's functions while torch.randn was patched: a
+    # later torch.compile would then take the real torch.randn for an untraceable builtin.
+    torch._dynamo.trace_rules.clear_lru_cache()
 
 
 def decode_reference(agent, feat):
-    """The decoder with plain transposed convs (PointDeconv replaced by F.conv_transpose2d)."""
+    """The decoder with plain transposed convs (F.conv_transpose2d for PointDeconv and ConvTranspose2d)."""
     dec = agent.decoder
     x = dec.dense(feat).reshape(-1, dec.dense.out_features, 1, 1)
     for layer in dec.deconvs:
-        x = F.conv_transpose2d(x, layer.weight, layer.bias, stride=2) if isinstance(layer, PointDeconv) else layer(x)
+        x = F.conv_transpose2d(x, layer.weight, layer.bias, stride=2) if isinstance(layer, nn.ConvTranspose2d) else layer(x)
     return x.reshape(*feat.shape[:-1], 3, 64, 64)
 
 
 def reference_update(agent, batch):
     """The straightforward Dreamer v1 update: obs_step per time step, torch distributions, a Python lambda-return."""
     cfg, m = agent.cfg, batch.mask
-    embed = agent.encoder(batch.obs)
+    embed = agent.encoder(batch.obs.float() / 255.0 - 0.5)
     state = agent.rssm.initial(batch.obs.shape[0])
     posts, priors = [], []
     for t in range(batch.obs.shape[1]):
@@ -209,3 +214,21 @@ def test_actor_rsample_equals_the_distribution_sample():
     eps = torch.distributions.normal._standard_normal((4, 3), torch.float32, torch.device("cpu"))
     torch.testing.assert_close(actor.rsample(feat, eps, actor.loop_weights(4, 1)[0]), want, rtol=0, atol=0)
     assert actor.rsample(feat, noise).shape == (4, 3)
+
+
+@pytest.mark.parametrize("precision", [torch.float32, torch.bfloat16])
+def test_transposed_conv_equals_torch_s_with_its_gradients(precision):
+    """networks.ConvTranspose2d (the bias's gradient summed apart) against nn.ConvTranspose2d."""
+    torch.manual_seed(0)
+    mine, ref = ConvTranspose2d(6, 3, 6, 2), nn.ConvTranspose2d(6, 3, 6, 2)
+    ref.load_state_dict(mine.state_dict())
+    x = torch.randn(4, 6, 7, 7).contiguous(memory_format=torch.channels_last).requires_grad_()
+    grads = []
+    for layer in (mine, ref):
+        layer.to(memory_format=torch.channels_last)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == torch.bfloat16):
+            y = layer(x)
+        grads.append((y, *torch.autograd.grad(y.float().square().sum(), [x, layer.weight, layer.bias])))
+    for a, b in zip(*grads):
+        assert a.dtype == b.dtype
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
