@@ -32,6 +32,25 @@ def per_step(weights: Sequence[Tensor], batch: int, steps: int) -> list[tuple[Te
     return list(zip(*views))
 
 
+class WindowConv(nn.Conv2d):
+    """A conv with a few output positions (the encoder's last: 2x2), computed for training as one
+    matmul over its input windows. Same parameters and output as nn.Conv2d (padding 0); oneDNN's
+    bf16 backward of this shape takes 2.5x as long (docs/performance.md), its forward alone
+    (acting, no gradient) is as fast and one operator fewer."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        if not torch.is_grad_enabled():
+            return super().forward(x)
+        n, k, s = x.shape[0], self.kernel_size[0], self.stride[0]
+        size = (x.shape[-1] - k) // s + 1
+        rows = x.permute(0, 2, 3, 1)                                     # [N, H, W, C_in]
+        windows = torch.stack([rows[:, s * i:s * i + k, s * j:s * j + k] for i in range(size) for j in range(size)],
+                              1)                                         # [N, size^2, k, k, C_in]
+        weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)  # [C_out, k k C_in]
+        y = F.linear(windows.reshape(n, size * size, -1), weight, self.bias)      # [N, size^2, C_out]
+        return y.reshape(n, size, size, -1).permute(0, 3, 1, 2)          # [N, C_out, size, size], channels last
+
+
 class ConvEncoder(nn.Module):
     """4 conv layers, kernel 4, stride 2, depth d-2d-4d-8d, ReLU: 64x64x3 image -> 32d embedding."""
 
@@ -42,7 +61,7 @@ class ConvEncoder(nn.Module):
             nn.Conv2d(3, d, 4, 2), nn.ReLU(),           # [N, d, 31, 31]
             nn.Conv2d(d, 2 * d, 4, 2), nn.ReLU(),       # [N, 2d, 14, 14]
             nn.Conv2d(2 * d, 4 * d, 4, 2), nn.ReLU(),   # [N, 4d, 6, 6]
-            nn.Conv2d(4 * d, 8 * d, 4, 2), nn.ReLU(),   # [N, 8d, 2, 2]
+            WindowConv(4 * d, 8 * d, 4, 2), nn.ReLU(),  # [N, 8d, 2, 2]
         )
         self.embed_size = 32 * d
 

@@ -10,7 +10,7 @@ from torch.distributions import Normal, kl_divergence
 
 from ftlkit.agent import METRICS, Dreamer
 from ftlkit.config import make_config
-from ftlkit.networks import ConvTranspose2d
+from ftlkit.networks import ConvTranspose2d, WindowConv
 
 
 def build(precision="float32", seed=0):
@@ -232,3 +232,20 @@ def test_transposed_conv_equals_torch_s_with_its_gradients(precision):
     for a, b in zip(*grads):
         assert a.dtype == b.dtype
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("size", [6, 7])
+def test_window_conv_equals_torch_s_conv_with_its_gradients(size):
+    """networks.WindowConv (one matmul over the input windows) against nn.Conv2d, in float32."""
+    torch.manual_seed(0)
+    mine, ref = WindowConv(5, 8, 4, 2), nn.Conv2d(5, 8, 4, 2)
+    ref.load_state_dict(mine.state_dict())
+    x = torch.randn(3, 5, size, size).contiguous(memory_format=torch.channels_last).requires_grad_()
+    grads = []
+    for layer in (mine, ref):
+        y = layer(x)
+        grads.append((y, *torch.autograd.grad(y.square().sum(), [x, layer.weight, layer.bias])))
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    with torch.no_grad():  # acting: torch's conv itself
+        torch.testing.assert_close(mine(x), ref(x), rtol=1e-5, atol=1e-5)
