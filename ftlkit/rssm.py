@@ -209,9 +209,9 @@ class RSSM(nn.Module):
         return post, self._prior(post.deter)
 
     def imagine(self, start: State, policy, horizon: int) -> State:
-        """Roll out `horizon` prior steps from start [N, ...] with actions a_t = policy(feat, t) -> [H, N, ...]
-        (the policy sets its own precision)."""
-        states, state, n = [], start.map(Tensor.float), start.deter.shape[0]
+        """Roll out `horizon` prior steps from start [N, ...] (float32, as observe's posteriors) with actions
+        a_t = policy(feat, t) -> [H, N, ...] (the policy sets its own precision)."""
+        states, state, n = [], start, start.deter.shape[0]
         with float32_loop(start.deter.device):
             noise = self._noise(horizon, n, device=start.deter.device)   # [H, N, S]
             for t, (w, noise_t) in enumerate(zip(self._step_weights().per_step(n, horizon), noise.unbind(0))):

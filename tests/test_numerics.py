@@ -216,13 +216,9 @@ def test_actor_rsample_equals_the_distribution_sample():
     assert actor.rsample(feat, noise).shape == (4, 3)
 
 
-@pytest.mark.parametrize("precision", [torch.float32, torch.bfloat16])
-def test_transposed_conv_equals_torch_s_with_its_gradients(precision):
-    """networks.ConvTranspose2d (the bias's gradient summed apart) against nn.ConvTranspose2d."""
-    torch.manual_seed(0)
-    mine, ref = ConvTranspose2d(6, 3, 6, 2), nn.ConvTranspose2d(6, 3, 6, 2)
+def assert_layer_equals_torch_s(mine, ref, x, precision=torch.float32):
+    """mine and ref (ref given mine's parameters) agree in output and in every gradient, in precision."""
     ref.load_state_dict(mine.state_dict())
-    x = torch.randn(4, 6, 7, 7).contiguous(memory_format=torch.channels_last).requires_grad_()
     grads = []
     for layer in (mine, ref):
         layer.to(memory_format=torch.channels_last)
@@ -234,18 +230,20 @@ def test_transposed_conv_equals_torch_s_with_its_gradients(precision):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("precision", [torch.float32, torch.bfloat16])
+def test_transposed_conv_equals_torch_s_with_its_gradients(precision):
+    """networks.ConvTranspose2d (the bias's gradient summed apart) against nn.ConvTranspose2d."""
+    torch.manual_seed(0)
+    x = torch.randn(4, 6, 7, 7).contiguous(memory_format=torch.channels_last).requires_grad_()
+    assert_layer_equals_torch_s(ConvTranspose2d(6, 3, 6, 2), nn.ConvTranspose2d(6, 3, 6, 2), x, precision)
+
+
 @pytest.mark.parametrize("size", [6, 7])
 def test_window_conv_equals_torch_s_conv_with_its_gradients(size):
     """networks.WindowConv (one matmul over the input windows) against nn.Conv2d, in float32."""
     torch.manual_seed(0)
     mine, ref = WindowConv(5, 8, 4, 2), nn.Conv2d(5, 8, 4, 2)
-    ref.load_state_dict(mine.state_dict())
     x = torch.randn(3, 5, size, size).contiguous(memory_format=torch.channels_last).requires_grad_()
-    grads = []
-    for layer in (mine, ref):
-        y = layer(x)
-        grads.append((y, *torch.autograd.grad(y.square().sum(), [x, layer.weight, layer.bias])))
-    for a, b in zip(*grads):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    assert_layer_equals_torch_s(mine, ref, x)
     with torch.no_grad():  # acting: torch's conv itself
         torch.testing.assert_close(mine(x), ref(x), rtol=1e-5, atol=1e-5)
