@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from ftlkit.errors import ConfigError
 from ftlkit.initialisation import initialise_
-from ftlkit import losses
+from ftlkit import cpu, losses
 from ftlkit.config import ACTOR_LAYERS, REWARD_LAYERS, VALUE_LAYERS, Config
 from ftlkit.networks import MLP, Actor, ConvDecoder, ConvEncoder, StateDecoder, StateEncoder
 from ftlkit.rssm import RSSM, State, kl
@@ -48,20 +48,11 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def cpu_has_bf16() -> bool:
-    """True where the CPU has AMX or AVX-512-BF16, so bf16 matmuls are fast."""
-    try:
-        flags = open("/proc/cpuinfo").read()
-    except OSError:
-        return False
-    return " amx_bf16" in flags or " avx512_bf16" in flags
-
-
 def resolve_precision(name: str, device: torch.device) -> torch.dtype:
     if name == "auto":
         if device.type == "cuda":
             return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
-        return torch.bfloat16 if cpu_has_bf16() else torch.float32
+        return torch.bfloat16 if cpu.has_fast_bf16() else torch.float32
     return {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}[name]
 
 
@@ -204,9 +195,9 @@ class Dreamer(nn.Module):
             imag = self.rssm.imagine(start, lambda feat, t: self.actor.rsample(feat, noise[t], actor[t]),
                                      cfg.horizon)                                   # [H, N, ...]
             feat = imag.feat                                                        # [H, N, F]
-            reward = self.reward(feat).squeeze(-1).float()                          # [H, N]
+            reward = self.reward(feat[:-1]).squeeze(-1).float()                     # [H-1, N]: the last is not used
             value = self.value(feat).squeeze(-1).float()                            # [H, N]
-        returns = losses.lambda_return(reward[:-1], value[:-1], value[-1], cfg.discount, cfg.return_lambda)
+        returns = losses.lambda_return(reward, value[:-1], value[-1], cfg.discount, cfg.return_lambda)
         weights = losses.discount_weights(cfg.horizon - 1, mask.reshape(-1), cfg.discount)  # [H-1, N]
         return losses.actor_loss(returns, weights), feat.detach(), returns.detach(), weights
 

@@ -1,11 +1,12 @@
-"""The benchmark: `python -m ftlkit.bench [--profile paper|cpu|smoke] [--real-run STEPS] [--ops] [--json FILE]`.
+"""The benchmark: `python -m ftlkit.bench [--profile paper|cpu|smoke] [--real-run STEPS] [--ops] [--isa avx2] [--json FILE]`.
 
 Measures, in one run on one device: environment throughput (serial and in worker processes),
 one full training update at the profile's sizes and precision (seconds, FLOPs counted from the
 model's operations, FLOP/s), the peak dense-matmul FLOP/s in float32 and bfloat16, the policy's
 cost per decision, peak memory, and the projected hours per 1e6 environment steps at the
 profile's schedule; with --real-run, a short real training run that checks the projection.
-With --ops, only one update, part by part and operator by operator (ftlkit.opsprofile).
+With --ops, only one update, part by part and operator by operator (ftlkit.opsprofile). With
+--isa, as on an older CPU: an AVX2 machine's figures measured on an AVX-512 one (docs/performance.md).
 """
 from __future__ import annotations
 
@@ -13,9 +14,10 @@ import argparse
 import dataclasses
 import json
 import math
-import platform
+import os
 import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -33,6 +35,7 @@ from ftlkit.agent import resolve_device
 from ftlkit.collect import Episode, throughput
 from ftlkit.config import Config, agent_shapes, make_config
 from ftlkit.prefetch import Prefetcher
+from ftlkit.provenance import cpu_model
 from ftlkit.replay import Replay
 from ftlkit.factory import build_agent, task_specs
 from ftlkit.train import steps_per_round, train, updates_per_round
@@ -163,21 +166,22 @@ def update_timing(cfg: Config, repeats: int = 5, warmup: int = 2) -> dict[str, f
         sample = replay_batches(cfg, agent, folder, np.random.default_rng(0))
         batches = iter(Prefetcher(sample, warmup + repeats + 2, agent.device))
         times = timed_updates(agent, lambda: next(batches), warmup, repeats)
-        counter = FlopCounterMode(display=False)
-        with counter:
-            agent.update(next(batches))
         counts = dispatch_counts(cfg, next(batches))
         list(batches)  # the prefetch thread's last batch
-    return {"update_s": statistics.median(times), "update_s_all": times, "flops_per_update": float(counter.get_total_flops()),
+    return {"update_s": statistics.median(times), "update_s_all": times,
             "policy_s_per_step": policy_timing(agent, len(cfg.tasks) * cfg.envs_per_task), **counts,
             "device": str(agent.device), "dtype": str(agent.dtype).replace("torch.", "")}
 
 
-def dispatch_counts(cfg: Config, batch) -> dict[str, int]:
-    """Operators dispatched by one eager update and one policy step (all the run's environments),
-    and the update's host synchronisations, counted by DispatchCounter after one update of warm-up."""
+def dispatch_counts(cfg: Config, batch) -> dict[str, int | float]:
+    """The FLOPs of one eager update (torch's FLOP counter), the operators it and one policy step
+    (all the run's environments) dispatch, and its host synchronisations (DispatchCounter), after
+    one update of warm-up. Eager also where cfg compiles: a compiled update takes no dispatch mode."""
     agent = build_agent(dataclasses.replace(cfg, compile=False))
     agent.update(batch)
+    flops = FlopCounterMode(display=False)
+    with flops:
+        agent.update(batch)
     with DispatchCounter() as update:
         agent.update(batch)
     n_envs = len(cfg.tasks) * cfg.envs_per_task
@@ -187,7 +191,8 @@ def dispatch_counts(cfg: Config, batch) -> dict[str, int]:
     policy.act(obs, active)
     with DispatchCounter() as decision:
         policy.act(obs, active)
-    return {"kernels_per_update": update.kernels, "host_syncs_per_update": len(update.syncs),
+    return {"flops_per_update": float(flops.get_total_flops()), "kernels_per_update": update.kernels,
+            "host_syncs_per_update": len(update.syncs),
             "kernels_per_decision": decision.kernels}
 
 
@@ -291,9 +296,17 @@ def real_run(cfg: Config, decisions: int) -> dict[str, float]:
 
 
 def machine(profile: str, tasks: list[str], cfg: Config) -> dict:
-    """The process's settings for cfg (ftlkit.cpu.configure) and what it runs on."""
+    """The process's settings for cfg (ftlkit.cpu.configure) and what it runs on: the CPU, the
+    instruction set torch's own kernels use, and the limit set by --isa (None: the CPU as it is)."""
     return {"profile": profile, "tasks": tasks, **cpu.configure(cfg.threads, cfg.malloc_keep, resolve_device(cfg.device)),
-            "cpu": platform.processor() or platform.machine(), "torch": torch.__version__}
+            "cpu": cpu_model(), "cpu_kernels": torch.backends.cpu.get_cpu_capability(), "isa_limit": cpu.isa_limit(),
+            "torch": torch.__version__}
+
+
+def cpu_label(result: dict) -> str:
+    """The CPU of a result, as the reports print it."""
+    limit = f", limited to {result['isa_limit']} (--isa)" if result["isa_limit"] else ""
+    return f"{result['cpu']}, {result['cpu_kernels']} kernels{limit}"
 
 
 def ops_run(profile: str, tasks: list[str], overrides: dict, repeats: int = 3, warmup: int = 2) -> dict:
@@ -330,7 +343,7 @@ def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides:
     result["parallel_speedup"] = result["decisions_per_s_parallel"] / result["decisions_per_s_serial"]
     timing = update_timing(cfg, repeats)
     device = torch.device(timing.pop("device"))
-    result["device"] = torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu ({result['cpu']})"
+    result["device"] = torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu ({cpu_label(result)})"
     result["precision"] = timing.pop("dtype")
     result.update(timing)
     result["achieved_flops"] = result["flops_per_update"] / result["update_s"]
@@ -391,7 +404,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
     parser.add_argument("--ops", action="store_true",
                         help="only time one update by part and operator (and list its oneDNN kernels on a CPU)")
+    parser.add_argument("--isa", choices=sorted(cpu.ISA_LIMITS), default=None,
+                        help="run as on a CPU with only this instruction set: torch's kernels, oneDNN and MKL "
+                             "limited to it (precision auto then takes float32 where it has no bf16)")
     args = parser.parse_args(argv)
+    if args.isa and cpu.isa_limit() != args.isa:
+        # The libraries read their limits as they load: the benchmark runs again in a process that has them.
+        command = [sys.executable, "-m", "ftlkit.bench", *(sys.argv[1:] if argv is None else argv)]
+        sys.exit(subprocess.run(command, env={**os.environ, **cpu.ISA_LIMITS[args.isa]}).returncode)
     try:
         if args.ops:
             result = ops_run(args.profile, args.tasks.split(","), parse_set(args.set))

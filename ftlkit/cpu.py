@@ -1,5 +1,5 @@
 """Process-wide settings of a training or benchmark process: torch's CPU threads, glibc's malloc
-and, on a GPU, cuDNN's autotuner and TF32 matmuls."""
+and, on a GPU, cuDNN's autotuner and TF32 matmuls; what the CPU's instruction set makes fast."""
 from __future__ import annotations
 
 import ctypes
@@ -9,6 +9,14 @@ import platform
 import torch
 
 M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4  # mallopt parameters (<malloc.h>)
+# Instruction-set limits under which a newer x86 CPU runs torch's own kernels, oneDNN and MKL as
+# an older one does (`bench --isa`): each library reads its variable when it loads.
+ISA_LIMITS = {
+    "avx2": {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"},
+    "avx512": {"ATEN_CPU_CAPABILITY": "avx512", "ONEDNN_MAX_CPU_ISA": "AVX512_CORE", "MKL_ENABLE_INSTRUCTIONS": "AVX512"},
+}
+# oneDNN's instruction sets below AVX512_CORE_BF16: capped at one of these, it has no bf16 matmul.
+ONEDNN_WITHOUT_BF16 = {"SSE41", "AVX", "AVX2", "AVX2_VNNI", "AVX2_VNNI_2", "AVX512_CORE", "AVX512_CORE_VNNI"}
 # A GPU run's own CPU work (sampling and copying batches, one environment) needs few threads:
 # all cores per run would oversubscribe the CPU beside environment workers and parallel runs.
 GPU_RUN_THREADS = 2
@@ -25,6 +33,22 @@ def configure(threads: int, keep_memory: bool, device: torch.device = torch.devi
         torch.set_float32_matmul_precision("high")
     kept = keep_freed_memory() if keep_memory else False
     return {"threads": torch.get_num_threads(), "malloc_keep": kept}
+
+
+def has_fast_bf16() -> bool:
+    """True where the CPU has AMX or AVX-512-BF16 and oneDNN is not capped below them, so bf16
+    matmuls are fast (elsewhere oneDNN emulates them at a few GFLOP/s)."""
+    try:
+        flags = open("/proc/cpuinfo").read()
+    except OSError:
+        return False
+    capped = os.environ.get("ONEDNN_MAX_CPU_ISA", "ALL").upper() in ONEDNN_WITHOUT_BF16
+    return (" amx_bf16" in flags or " avx512_bf16" in flags) and not capped
+
+
+def isa_limit() -> str | None:
+    """The ISA_LIMITS entry this process runs under, None where it runs on the CPU as it is."""
+    return next((name for name, env in ISA_LIMITS.items() if all(os.environ.get(k) == v for k, v in env.items())), None)
 
 
 def keep_freed_memory() -> bool:

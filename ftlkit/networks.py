@@ -103,6 +103,44 @@ class ConvTranspose2d(nn.ConvTranspose2d):
                                              autocast_dtype(self.bias), self)
 
 
+class _SubPixelFunction(_TransposedConvFunction):
+    """_TransposedConvFunction whose forward is the sub-pixel form: one stride-1 conv per row phase."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor, conv: nn.ConvTranspose2d) -> Tensor:
+        ctx.save_for_backward(x, weight)
+        ctx.conv = conv
+        (n, c_in, h, _), c_out, s = x.shape, conv.out_channels, conv.stride[0]
+        m = conv.kernel_size[0] // s
+        size = h + m - 1                                                  # each phase's rows and columns
+        # Output pixel (s i + a, s j + b) takes kernel taps (s q + a, s r + b) at input (i - q, j - r):
+        # for row phase a, a conv of kernel m (flipped taps) whose channels are (b, c_out).
+        phases = weight.reshape(c_in, c_out, m, s, m, s).flip(2, 4).permute(3, 5, 1, 0, 2, 4)
+        phases = phases.reshape(s, s * c_out, c_in, m, m)                 # [a, (b, c_out), C_in, m, m]
+        out = torch.empty(n, c_out, s * size, s * size, dtype=x.dtype, device=x.device,
+                          memory_format=torch.channels_last)
+        rows = out.view(n, c_out, size, s, s * size)                      # row s i + a at [:, :, i, a]
+        for a in range(s):
+            y = F.conv2d(x, phases[a].contiguous(memory_format=torch.channels_last), bias.repeat(s), padding=m - 1)
+            rows[:, :, :, a] = y.unflatten(1, (s, c_out)).permute(0, 2, 3, 4, 1).reshape(n, c_out, size, s * size)
+        return out                                                        # [N, C_out, s (h - 1) + k, ...]
+
+
+class SubPixelConvTranspose2d(ConvTranspose2d):
+    """ConvTranspose2d with kernel m x stride and no padding (the decoder's last, to 3 channels),
+    computed forward as one stride-1 conv of kernel m per row phase (exact; the backward is the
+    transposed conv's). oneDNN's float32 forward of this shape runs at about 40 GFLOP/s; this
+    form takes 0.6x its time in float32 and as long in bf16 (docs/performance.md)."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int):
+        if kernel_size % stride:
+            raise ValueError(f"kernel_size {kernel_size} must be a multiple of stride {stride}")
+        super().__init__(in_channels, out_channels, kernel_size, stride)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return _SubPixelFunction.apply(autocast_dtype(x), autocast_dtype(self.weight), autocast_dtype(self.bias), self)
+
+
 class PointDeconv(nn.ConvTranspose2d):
     """A stride-2 transposed conv applied to a 1x1 input, computed as the one matmul it is.
 
@@ -127,7 +165,7 @@ class ConvDecoder(nn.Module):
             PointDeconv(32 * d, 4 * d, 5, 2), nn.ReLU(),         # [N, 4d, 5, 5]
             ConvTranspose2d(4 * d, 2 * d, 5, 2), nn.ReLU(),      # [N, 2d, 13, 13]
             ConvTranspose2d(2 * d, d, 6, 2), nn.ReLU(),          # [N, d, 30, 30]
-            ConvTranspose2d(d, 3, 6, 2),                         # [N, 3, 64, 64]
+            SubPixelConvTranspose2d(d, 3, 6, 2),                 # [N, 3, 64, 64]
         )
 
     def forward(self, feat: Tensor) -> Tensor:

@@ -9,6 +9,7 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from ftlkit import agent as agent_module
 from ftlkit import bench, opsprofile
 from ftlkit.config import make_config
 from ftlkit.experiment import train_run
@@ -30,6 +31,26 @@ def test_bench_writes_its_figures(tmp_path, capsys):
     assert result["host_syncs_per_update"] == 0
     assert result["kernels_per_update"] > 10 * result["kernels_per_decision"] > 0
     assert "hours per 1e6 environment steps" in capsys.readouterr().out
+
+
+def test_bench_isa_runs_as_on_an_avx2_cpu(tmp_path, capsys):
+    """--isa avx2 reruns the benchmark with torch's kernels, oneDNN and MKL limited to AVX2."""
+    out = tmp_path / "bench.json"
+    with pytest.raises(SystemExit) as exit_:
+        bench.main(["--isa", "avx2", "--profile", "smoke", "--decisions", "20", "--repeats", "1", "--json", str(out)])
+    assert exit_.value.code == 0
+    result = json.loads(out.read_text())
+    assert (result["isa_limit"], result["cpu_kernels"]) == ("avx2", "AVX2")
+    assert "limited to avx2" in result["device"]
+
+
+def test_update_timing_of_a_compiled_update_counts_the_eager_ones_flops(monkeypatch):
+    """A compiled update takes no dispatch mode: the FLOPs and operators come from an eager copy."""
+    compile_losses = agent_module.Dreamer.compile_losses
+    monkeypatch.setattr(agent_module.Dreamer, "compile_losses", lambda self: compile_losses(self, backend="eager"))
+    eager, compiled = (bench.update_timing(make_config("smoke", {"compile": c}), repeats=1, warmup=1) for c in (False, True))
+    assert compiled["flops_per_update"] == eager["flops_per_update"] > 0
+    assert compiled["kernels_per_update"] == eager["kernels_per_update"]
 
 
 def test_flop_count_of_the_encoder_equals_the_hand_count():

@@ -47,3 +47,23 @@ def test_configure_sets_threads_and_reports_the_allocator():
         assert cpu.configure(1, keep_memory=False) == {"threads": 1, "malloc_keep": False}
     finally:
         torch.set_num_threads(threads)
+
+
+def test_bf16_is_not_fast_where_onednn_is_capped_below_it(monkeypatch):
+    from ftlkit import cpu
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    assert cpu.has_fast_bf16() is False
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "avx512_core")
+    assert cpu.has_fast_bf16() is False
+
+
+def test_isa_limit_names_the_limits_set_in_full(monkeypatch):
+    from ftlkit import cpu
+    for key in cpu.ISA_LIMITS["avx2"]:
+        monkeypatch.delenv(key, raising=False)
+    assert cpu.isa_limit() is None
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    assert cpu.isa_limit() is None  # one library limited, the others not: not the emulated machine
+    for key, value in cpu.ISA_LIMITS["avx2"].items():
+        monkeypatch.setenv(key, value)
+    assert cpu.isa_limit() == "avx2"

@@ -10,7 +10,7 @@ from torch.distributions import Normal, kl_divergence
 
 from ftlkit.agent import METRICS, Dreamer
 from ftlkit.config import make_config
-from ftlkit.networks import ConvTranspose2d, WindowConv
+from ftlkit.networks import ConvTranspose2d, SubPixelConvTranspose2d, WindowConv
 
 
 def build(precision="float32", seed=0):
@@ -236,6 +236,21 @@ def test_transposed_conv_equals_torch_s_with_its_gradients(precision):
     torch.manual_seed(0)
     x = torch.randn(4, 6, 7, 7).contiguous(memory_format=torch.channels_last).requires_grad_()
     assert_layer_equals_torch_s(ConvTranspose2d(6, 3, 6, 2), nn.ConvTranspose2d(6, 3, 6, 2), x, precision)
+
+
+@pytest.mark.parametrize("precision", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("kernel, stride", [(6, 2), (4, 2), (6, 3)])
+def test_sub_pixel_transposed_conv_equals_torch_s_with_its_gradients(kernel, stride, precision):
+    """networks.SubPixelConvTranspose2d (a conv per row phase) against nn.ConvTranspose2d."""
+    torch.manual_seed(0)
+    x = torch.randn(4, 6, 7, 7).contiguous(memory_format=torch.channels_last).requires_grad_()
+    mine, ref = SubPixelConvTranspose2d(6, 3, kernel, stride), nn.ConvTranspose2d(6, 3, kernel, stride)
+    assert_layer_equals_torch_s(mine, ref, x, precision)
+
+
+def test_sub_pixel_transposed_conv_takes_a_kernel_that_is_a_multiple_of_its_stride():
+    with pytest.raises(ValueError, match="kernel_size 5 must be a multiple of stride 2"):
+        SubPixelConvTranspose2d(6, 3, 5, 2)
 
 
 @pytest.mark.parametrize("size", [6, 7])
