@@ -130,7 +130,7 @@ class SubPixelConvTranspose2d(ConvTranspose2d):
     """ConvTranspose2d with kernel m x stride and no padding (the decoder's last, to 3 channels),
     computed forward as one stride-1 conv of kernel m per row phase (exact; the backward is the
     transposed conv's). oneDNN's float32 forward of this shape runs at about 40 GFLOP/s; this
-    form takes 0.6x its time in float32 and as long in bf16 (docs/performance.md)."""
+    form takes 0.6x its time, in float32 and in bf16 (docs/performance.md)."""
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int):
         if kernel_size % stride:
