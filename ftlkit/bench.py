@@ -164,10 +164,10 @@ def update_timing(cfg: Config, repeats: int = 5, warmup: int = 2) -> dict[str, f
     agent = build_agent(cfg)
     with tempfile.TemporaryDirectory() as folder:
         sample = replay_batches(cfg, agent, folder, np.random.default_rng(0))
-        batches = iter(Prefetcher(sample, warmup + repeats + 2, agent.device))
+        batches = iter(Prefetcher(sample, warmup + repeats + 1, agent.device))
         times = timed_updates(agent, lambda: next(batches), warmup, repeats)
         counts = dispatch_counts(cfg, next(batches))
-        list(batches)  # the prefetch thread's last batch
+        list(batches)  # joins the prefetch thread
     return {"update_s": statistics.median(times), "update_s_all": times,
             "policy_s_per_step": policy_timing(agent, len(cfg.tasks) * cfg.envs_per_task), **counts,
             "device": str(agent.device), "dtype": str(agent.dtype).replace("torch.", "")}
