@@ -34,8 +34,6 @@ def model_bytes(cfg: Config) -> int:
     return parameters(cfg) * FLOAT_BYTES * MODEL_COPIES
 
 
-
-
 def _linear(n_in: int, n_out: int, bias: bool = True) -> int:
     return n_in * n_out + (n_out if bias else 0)
 

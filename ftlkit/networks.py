@@ -98,9 +98,10 @@ class ConvTranspose2d(nn.ConvTranspose2d):
     oneDNN's backward of a strided transposed conv that also returns the bias's gradient takes
     up to twice as long (docs/performance.md)."""
 
+    function = _TransposedConvFunction
+
     def forward(self, x: Tensor) -> Tensor:
-        return _TransposedConvFunction.apply(autocast_dtype(x), autocast_dtype(self.weight),
-                                             autocast_dtype(self.bias), self)
+        return self.function.apply(autocast_dtype(x), autocast_dtype(self.weight), autocast_dtype(self.bias), self)
 
 
 class _SubPixelFunction(_TransposedConvFunction):
@@ -132,13 +133,12 @@ class SubPixelConvTranspose2d(ConvTranspose2d):
     transposed conv's). oneDNN's float32 forward of this shape runs at about 40 GFLOP/s; this
     form takes 0.6x its time, in float32 and in bf16 (docs/performance.md)."""
 
+    function = _SubPixelFunction
+
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int):
         if kernel_size % stride:
             raise ValueError(f"kernel_size {kernel_size} must be a multiple of stride {stride}")
         super().__init__(in_channels, out_channels, kernel_size, stride)
-
-    def forward(self, x: Tensor) -> Tensor:
-        return _SubPixelFunction.apply(autocast_dtype(x), autocast_dtype(self.weight), autocast_dtype(self.bias), self)
 
 
 class PointDeconv(nn.ConvTranspose2d):
