@@ -231,21 +231,14 @@ def assert_layer_equals_torch_s(mine, ref, x, precision=torch.float32):
 
 
 @pytest.mark.parametrize("precision", [torch.float32, torch.bfloat16])
-def test_transposed_conv_equals_torch_s_with_its_gradients(precision):
-    """networks.ConvTranspose2d (the bias's gradient summed apart) against nn.ConvTranspose2d."""
+@pytest.mark.parametrize("layer, kernel, stride", [(ConvTranspose2d, 6, 2), (SubPixelConvTranspose2d, 6, 2),
+                                                   (SubPixelConvTranspose2d, 4, 2), (SubPixelConvTranspose2d, 6, 3)])
+def test_transposed_convs_equal_torch_s_with_their_gradients(layer, kernel, stride, precision):
+    """networks.ConvTranspose2d (the bias's gradient summed apart) and SubPixelConvTranspose2d
+    (a conv per row phase) against nn.ConvTranspose2d."""
     torch.manual_seed(0)
     x = torch.randn(4, 6, 7, 7).contiguous(memory_format=torch.channels_last).requires_grad_()
-    assert_layer_equals_torch_s(ConvTranspose2d(6, 3, 6, 2), nn.ConvTranspose2d(6, 3, 6, 2), x, precision)
-
-
-@pytest.mark.parametrize("precision", [torch.float32, torch.bfloat16])
-@pytest.mark.parametrize("kernel, stride", [(6, 2), (4, 2), (6, 3)])
-def test_sub_pixel_transposed_conv_equals_torch_s_with_its_gradients(kernel, stride, precision):
-    """networks.SubPixelConvTranspose2d (a conv per row phase) against nn.ConvTranspose2d."""
-    torch.manual_seed(0)
-    x = torch.randn(4, 6, 7, 7).contiguous(memory_format=torch.channels_last).requires_grad_()
-    mine, ref = SubPixelConvTranspose2d(6, 3, kernel, stride), nn.ConvTranspose2d(6, 3, kernel, stride)
-    assert_layer_equals_torch_s(mine, ref, x, precision)
+    assert_layer_equals_torch_s(layer(6, 3, kernel, stride), nn.ConvTranspose2d(6, 3, kernel, stride), x, precision)
 
 
 def test_sub_pixel_transposed_conv_takes_a_kernel_that_is_a_multiple_of_its_stride():
