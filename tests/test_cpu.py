@@ -1,26 +1,36 @@
-"""glibc keeps freed memory for reuse once ftlkit.cpu.keep_freed_memory has run."""
+"""The process-wide CPU settings (ftlkit.cpu): glibc keeping freed memory, threads, the instruction-set limits."""
 import json
+import os
 import platform
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
-# Six forward/backward rounds of a small conv net whose activations are tens of MB each.
+# A 64 MiB block, above glibc's largest mmap threshold (32 MiB on 64-bit): glibc serves it with
+# mmap and unmaps it on free unless keep_freed_memory has run. mallinfo2 counts the bytes in
+# mmapped blocks (hblkhd) and the free bytes kept in the heap (fordblks): a property of the
+# allocator, the same on every CPU and under any load (the page faults it saves are measured by
+# `python -m ftlkit.bench --page-faults`).
 PROBE = """
-import json, resource, sys, torch
+import ctypes, json, sys
 from ftlkit import cpu
+class Info(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in
+                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype = Info
+libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+libc.free.argtypes = [ctypes.c_void_p]
 kept = cpu.keep_freed_memory() if sys.argv[1] == "keep" else False
-torch.manual_seed(0)
-torch.set_num_threads(1)
-net = torch.nn.Sequential(torch.nn.Conv2d(3, 16, 3), torch.nn.ReLU(), torch.nn.Conv2d(16, 3, 3))
-x = torch.randn(128, 3, 64, 64)
-faults = []
-for _ in range(6):
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    net(x).square().mean().backward()
-    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
-print(json.dumps({"kept": kept, "faults": faults}))
+size = 64 * 2**20
+before = libc.mallinfo2()
+block = libc.malloc(size)
+during = libc.mallinfo2()
+libc.free(block)
+after = libc.mallinfo2()
+print(json.dumps({"kept": kept, "mmapped": during.hblkhd - before.hblkhd, "kept_free": after.fordblks - before.fordblks}))
 """
 
 
@@ -30,12 +40,12 @@ def probe(mode: str) -> dict:
 
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
-@pytest.mark.slow
-def test_repeated_rounds_reuse_freed_memory_without_page_faults():
+def test_keep_freed_memory_serves_large_blocks_from_the_heap_and_keeps_them():
+    size = 64 * 2**20
     default, kept = probe("default"), probe("keep")
-    assert kept["kept"] is True and default["kept"] is False
-    assert max(kept["faults"][-2:]) < 100           # steady state: every block is one freed before
-    assert min(default["faults"][-2:]) > 1000       # without it, each round's big blocks fault again
+    assert default["kept"] is False and kept["kept"] is True
+    assert default["mmapped"] >= size and default["kept_free"] < size  # mmapped, unmapped on free
+    assert kept["mmapped"] == 0 and kept["kept_free"] >= size          # from the heap, kept for reuse
 
 
 def test_configure_sets_threads_and_reports_the_allocator():
@@ -67,3 +77,19 @@ def test_isa_limit_names_the_limits_set_in_full(monkeypatch):
     for key, value in cpu.ISA_LIMITS["avx2"].items():
         monkeypatch.setenv(key, value)
     assert cpu.isa_limit() == "avx2"
+
+
+@pytest.mark.slow
+def test_numerics_hold_on_an_avx2_cpu(tmp_path):
+    """tests/test_numerics.py once more with torch's kernels, oneDNN and MKL limited to AVX2 (the
+    limits of `bench --isa avx2`): on any machine, the checks of a CPU without AMX or AVX-512
+    such as AMD's Zen 2, whose bf16 is emulated."""
+    from ftlkit import cpu
+    env = {**os.environ, **cpu.ISA_LIMITS["avx2"]}
+    kernels = subprocess.run([sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
+                             env=env, capture_output=True, text=True, check=True).stdout.strip()
+    assert kernels == "AVX2"
+    numerics = Path(__file__).with_name("test_numerics.py")
+    result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--basetemp",
+                             str(tmp_path / "numerics"), str(numerics)], env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout[-4000:]

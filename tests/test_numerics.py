@@ -216,18 +216,37 @@ def test_actor_rsample_equals_the_distribution_sample():
     assert actor.rsample(feat, noise).shape == (4, 3)
 
 
+def outputs_and_gradients(layer, x, precision=torch.float32):
+    """layer(x) and the gradients of its squared sum for x, weight and bias, in precision (bf16: autocast)."""
+    layer.to(memory_format=torch.channels_last)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == torch.bfloat16):
+        y = layer(x)
+    return y, *torch.autograd.grad(y.float().square().sum(), [x, layer.weight, layer.bias])
+
+
+# bf16 keeps 8 significant bits: a layer's output and gradients in bf16 are within a few of its
+# roundings (2^-8) of the float32 result, relative to the tensor's scale, whatever the kernels.
+BF16_TOLERANCE = 2 ** -5
+
+
 def assert_layer_equals_torch_s(mine, ref, x, precision=torch.float32):
-    """mine and ref (ref given mine's parameters) agree in output and in every gradient, in precision."""
+    """mine and ref (ref given mine's parameters) agree in output and in every gradient. float32:
+    to 1e-5. bf16: each of the two within bf16's tolerance of the float32 ground truth (ref in
+    float32), so that the test checks the layer, not one CPU's bf16 kernels."""
     ref.load_state_dict(mine.state_dict())
-    grads = []
-    for layer in (mine, ref):
-        layer.to(memory_format=torch.channels_last)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == torch.bfloat16):
-            y = layer(x)
-        grads.append((y, *torch.autograd.grad(y.float().square().sum(), [x, layer.weight, layer.bias])))
-    for a, b in zip(*grads):
+    got, want = outputs_and_gradients(mine, x, precision), outputs_and_gradients(ref, x, precision)
+    for a, b in zip(got, want):
         assert a.dtype == b.dtype
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    if precision == torch.float32:
+        for a, b in zip(got, want):
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+        return
+    truth = outputs_and_gradients(copy.deepcopy(ref).float(), x)
+    for name, a, b, t in zip(("output", "x grad", "weight grad", "bias grad"), got, want, truth):
+        scale = t.abs().max()
+        for label, value in (("layer", a), ("torch's layer", b)):
+            error = (value.float() - t).abs().max() / scale
+            assert error < BF16_TOLERANCE, f"{name} of the {label} in bf16: {error:.4f} of its scale from float32"
 
 
 @pytest.mark.parametrize("precision", [torch.float32, torch.bfloat16])
