@@ -22,8 +22,10 @@ from ftlkit.rssm import RSSM, State, kl
 
 # One update's metrics, in the order of its metrics vector. Components before totals: a
 # non-finite value is reported by the first term that shows it.
+# The policy_ metrics describe the actor at the batch's real states (policy_statistics).
 METRICS = ("image_ll", "reward_ll", "kl", "model_loss", "model_grad_norm", "imagined_return", "actor_loss",
-           "actor_grad_norm", "value_loss", "value_grad_norm")
+           "actor_grad_norm", "value_loss", "value_grad_norm", "policy_mean_abs", "policy_std", "policy_saturated")
+SATURATED = 0.99  # |a| above this counts as a saturated action (policy_saturated)
 
 
 class NonFiniteError(FloatingPointError):
@@ -150,7 +152,7 @@ class Dreamer(nn.Module):
 
         # 2-3. Imagine ahead from every posterior state with the current actor and world model;
         # the actor maximises the lambda-returns of the real ones through the learned dynamics.
-        act_loss, feat, returns, weights = loss["imagination"](post, batch.mask)
+        act_loss, feat, returns, weights, policy_stats = loss["imagination"](post, batch.mask)
         actor_norm = self._gradients(self.actor_opt, act_loss, self.actor.parameters())
 
         # 4. Value: regress v(s_t) onto the lambda-returns.
@@ -162,8 +164,8 @@ class Dreamer(nn.Module):
             self.scaler.step(opt)
         self.scaler.update()
         imagined_return = losses.imagined_mean(returns, batch.mask.reshape(1, -1).expand_as(returns))
-        return torch.stack([*model_terms, model_norm, imagined_return, act_loss.detach(), actor_norm,
-                            val_loss.detach(), value_norm]).float()
+        return torch.cat([torch.stack([*model_terms, model_norm, imagined_return, act_loss.detach(), actor_norm,
+                                       val_loss.detach(), value_norm]).float(), policy_stats])
 
     def world_model_loss(self, batch: Batch) -> tuple[Tensor, State, tuple[Tensor, ...]]:
         """The negative ELBO on batch; the posterior states [B, T, ...]; (image_ll, reward_ll, kl, loss), detached."""
@@ -182,24 +184,33 @@ class Dreamer(nn.Module):
         model_loss = losses.world_model_loss(image_ll, reward_ll, kl_term, cfg.kl_scale)
         return model_loss, post, tuple(x.detach() for x in (image_ll, reward_ll, kl_value, model_loss))
 
-    def imagination_loss(self, post: State, mask: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def imagination_loss(self, post: State, mask: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """The actor's loss, imagining from all B x T posterior states (padding weighs zero:
         fixed shapes, no host sync); the imagined features [H, N, F], the lambda-returns
-        [H-1, N] and the weights [H-1, N] the value loss takes (all three detached)."""
+        [H-1, N] and the weights [H-1, N] the value loss takes (all three detached); the
+        policy's statistics at the real states [3] (policy_statistics)."""
         cfg = self.cfg
         start = post.detach().map(lambda x: x.reshape(-1, x.shape[-1]))            # [N = B * T, ...]
+        at_start: list[Tensor] = []
         with self.autocast():
             n = start.deter.shape[0]
             actor = self.actor.loop_weights(n, cfg.horizon)                         # per-step views
             noise = torch.randn(cfg.horizon, n, self.action_size, device=self.device)  # the actor's, [H, N, A]
-            imag = self.rssm.imagine(start, lambda feat, t: self.actor.rsample(feat, noise[t], actor[t]),
-                                     cfg.horizon)                                   # [H, N, ...]
+
+            def act(feat: Tensor, t: int) -> Tensor:
+                mean, std = self.actor.normal(feat, actor[t])                       # [N, A] each, before the tanh
+                action = self.actor.squash(mean, std, noise[t])                     # [N, A]: rsample
+                if t == 0:  # at the start states, the batch's posteriors
+                    at_start.append(policy_statistics(mean, std, action, mask.reshape(-1)))
+                return action
+
+            imag = self.rssm.imagine(start, act, cfg.horizon)                       # [H, N, ...]
             feat = imag.feat                                                        # [H, N, F]
             reward = self.reward(feat[:-1]).squeeze(-1).float()                     # [H-1, N]: the last is not used
             value = self.value(feat).squeeze(-1).float()                            # [H, N]
         returns = losses.lambda_return(reward, value[:-1], value[-1], cfg.discount, cfg.return_lambda)
         weights = losses.discount_weights(cfg.horizon - 1, mask.reshape(-1), cfg.discount)  # [H-1, N]
-        return losses.actor_loss(returns, weights), feat.detach(), returns.detach(), weights
+        return losses.actor_loss(returns, weights), feat.detach(), returns.detach(), weights, at_start[0]
 
     def value_loss(self, feat: Tensor, returns: Tensor, weights: Tensor) -> Tensor:
         """The value model's loss on the imagined features feat [H, N, F]."""
@@ -231,6 +242,15 @@ class Dreamer(nn.Module):
         self.scaler.unscale_(opt)
         norm = nn.utils.clip_grad_norm_(params, self.cfg.grad_clip, foreach=True)
         return norm.detach()
+
+
+def policy_statistics(mean: Tensor, std: Tensor, action: Tensor, mask: Tensor) -> Tensor:
+    """The policy at the real states (mask [N]), from its Normal before the tanh (mean, std
+    [N, A]) and its sampled actions [N, A]: mean |mean|, mean std and the fraction of saturated
+    actions (|a| > SATURATED), over states and action dimensions -> [3], detached. A policy that
+    pushes against one end of its range has a large |mean|, a small std and saturated actions."""
+    per_state = torch.stack([mean.abs().mean(-1), std.mean(-1), (action.abs() > SATURATED).float().mean(-1)], -1)
+    return ((per_state * mask[:, None]).sum(0) / mask.sum().clamp(min=1.0)).detach().float()
 
 
 def _params(modules: list[nn.Module]) -> list[nn.Parameter]:

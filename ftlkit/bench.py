@@ -1,4 +1,4 @@
-"""The benchmark: `python -m ftlkit.bench [--profile paper|cpu|smoke] [--real-run STEPS] [--ops] [--isa avx2] [--json FILE]`.
+"""The benchmark: `python -m ftlkit.bench [--profile paper|cpu|smoke] [--real-run STEPS] [--ops] [--isa avx2] [--page-faults] [--json FILE]`.
 
 Measures, in one run on one device: environment throughput (serial and in worker processes),
 one full training update at the profile's sizes and precision (seconds, FLOPs counted from the
@@ -7,6 +7,8 @@ cost per decision, peak memory, and the projected hours per 1e6 environment step
 profile's schedule; with --real-run, a short real training run that checks the projection.
 With --ops, only one update, part by part and operator by operator (ftlkit.opsprofile). With
 --isa, as on an older CPU: an AVX2 machine's figures measured on an AVX-512 one (docs/performance.md).
+With --page-faults, only the page faults of repeated forward and backward rounds with and without
+glibc keeping freed memory (`malloc_keep`).
 """
 from __future__ import annotations
 
@@ -390,6 +392,35 @@ def report(result: dict) -> str:
     return "\n".join(lines)
 
 
+# Six forward and backward rounds of a small conv net whose activations are tens of MB each,
+# printing the minor page faults of each round (argv[1]: keep, glibc keeping freed memory, or default).
+PAGE_FAULT_PROBE = """
+import json, resource, sys, torch
+from ftlkit import cpu
+kept = cpu.keep_freed_memory() if sys.argv[1] == "keep" else False
+torch.manual_seed(0)
+torch.set_num_threads(1)
+net = torch.nn.Sequential(torch.nn.Conv2d(3, 16, 3), torch.nn.ReLU(), torch.nn.Conv2d(16, 3, 3))
+x = torch.randn(128, 3, 64, 64)
+faults = []
+for _ in range(6):
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    net(x).square().mean().backward()
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+print(json.dumps({"kept": kept, "faults": faults}))
+"""
+
+
+def page_faults() -> dict[str, list[int]]:
+    """The minor page faults of each of the probe's rounds, by glibc's mode: default and keep."""
+    result = {}
+    for mode in ("default", "keep"):
+        out = subprocess.run([sys.executable, "-c", PAGE_FAULT_PROBE, mode], capture_output=True, text=True,
+                             check=True).stdout
+        result[mode] = json.loads(out.strip().splitlines()[-1])["faults"]
+    return result
+
+
 def main(argv: list[str] | None = None) -> None:
     from ftlkit.config import parse_set
     parser = argparse.ArgumentParser(prog="python -m ftlkit.bench", description=__doc__)
@@ -407,7 +438,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--isa", choices=sorted(cpu.ISA_LIMITS), default=None,
                         help="run as on a CPU with only this instruction set: torch's kernels, oneDNN and MKL "
                              "limited to it (precision auto then takes float32 where it has no bf16)")
+    parser.add_argument("--page-faults", action="store_true",
+                        help="only count the page faults of six forward and backward rounds, with and without malloc_keep")
     args = parser.parse_args(argv)
+    if args.page_faults:
+        for mode, faults in page_faults().items():
+            print(f"page faults per round, malloc {mode}: {' '.join(map(str, faults))}")
+        return
     if args.isa and cpu.isa_limit() != args.isa:
         # The libraries read their limits as they load: the benchmark runs again in a process that has them.
         command = [sys.executable, "-m", "ftlkit.bench", *(sys.argv[1:] if argv is None else argv)]

@@ -239,8 +239,12 @@ class Actor(MLP):
         return mean, F.softplus(std + self.raw_init_std) + self.min_std
 
     def rsample(self, feat: Tensor, noise: Tensor, layers: Sequence[Tensor] | None = None) -> Tensor:
-        """dist(feat).rsample() given its standard normal noise [..., A]: tanh(mean + std * noise)."""
-        mean, std = self.normal(feat, layers)
+        """dist(feat).rsample() given its standard normal noise [..., A]."""
+        return self.squash(*self.normal(feat, layers), noise)
+
+    @staticmethod
+    def squash(mean: Tensor, std: Tensor, noise: Tensor) -> Tensor:
+        """The action of the Normal (mean, std) before the tanh at standard normal noise: tanh(mean + std * noise)."""
         return torch.tanh(mean + noise * std)
 
     def dist(self, feat: Tensor) -> TransformedDistribution:

@@ -3,8 +3,10 @@
 
     DIR/params.yaml      the fully resolved config (plus derived `kind`, `source_tasks`, `source_kind`)
     DIR/eval.csv         step,task,episode,return,length  (one row per evaluation episode)
-    DIR/train.csv        step,updates, then the mean of every loss and gradient norm since the last
-                         row (ftlkit.agent.METRICS), update_s and wall_s (ftlkit.train.train_agent)
+    DIR/train.csv        one row per training round: step,updates, the mean of every loss, gradient
+                         norm and policy statistic over its updates (ftlkit.agent.METRICS), update_s,
+                         wall_s, then the mean return and action of the episodes collected after it
+                         (episode_return, episode_action; ftlkit.train)
     DIR/checkpoint.pt    agent state_dict, optimiser states, counters, RNG states, episode list
     DIR/checkpoint.prev.pt  the checkpoint before it (a resume falls back to it if the latest is corrupt)
     DIR/weights.pt       a published source's weights, in place of its checkpoint (ftlkit.publish)

@@ -23,6 +23,7 @@ from ftlkit.config import Config
 from ftlkit.factory import build_agent, seed_everything, seed_for, task_specs
 from ftlkit.prefetch import Prefetcher
 from ftlkit.provenance import Session
+from ftlkit.registry import action_dim
 from ftlkit.replay import Replay
 from ftlkit.runfolder import resolved_params
 from ftlkit.runs import RunDir
@@ -95,9 +96,10 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer,
             session.update(counters.step)
 
         while counters.step < cfg.steps:
-            train_agent(agent, replay, rng, cfg, counters, run, started)
+            row = train_agent(agent, replay, rng, cfg, counters, run, started)
             policy = agent.policy(explore=True, seed=seed_for(cfg.seed, 2, counters.episodes))
-            collect(pool, policy, steps_per_round(cfg), replay, counters, cfg, bar)
+            episodes = collect(pool, policy, steps_per_round(cfg), replay, counters, cfg, bar)
+            run.append_rows(run.train_file, [{**row, **episode_statistics(episodes)}])
             if counters.step // cfg.eval_every > counters.evals or counters.step >= cfg.steps:
                 returns = evaluate(pool, agent, cfg, counters, run)
                 bar.set_postfix({t: f"{r:.1f}" for t, r in returns.items()})
@@ -107,24 +109,34 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer,
     return run
 
 
-def collect(pool: EnvPool, policy, min_steps: int, replay: Replay, counters: Counters, cfg: Config, bar) -> None:
-    """One episode in every environment, repeated until at least min_steps environment steps."""
-    gathered = 0
+def collect(pool: EnvPool, policy, min_steps: int, replay: Replay, counters: Counters, cfg: Config,
+            bar) -> list[Episode]:
+    """One episode in every environment, repeated until at least min_steps environment steps; the episodes."""
+    gathered, episodes = 0, []
     while True:
         seeds = [seed_for(cfg.seed, 0, counters.episodes + i) for i in range(len(pool))]
         for episode in run_episodes(pool, policy, seeds):
             replay.add(episode)
+            episodes.append(episode)
             counters.episodes += 1
             counters.step += episode.env_steps
             gathered += episode.env_steps
             bar.update(episode.env_steps)
         if gathered >= min_steps:
-            return
+            return episodes
+
+
+def episode_statistics(episodes: list[Episode]) -> dict[str, float]:
+    """The collected episodes' mean return and mean action (over their decisions and the task's own
+    action dimensions, the padding aside): a policy pushing against one end shows as an action near -1 or 1."""
+    return {"episode_return": float(np.mean([ep.ret for ep in episodes])),
+            "episode_action": float(np.mean([ep.action[1:, :action_dim(ep.task)].mean() for ep in episodes]))}
 
 
 def train_agent(agent: Dreamer, replay: Replay, rng: np.random.Generator, cfg: Config,
-                counters: Counters, run: RunDir, started: float) -> None:
-    """updates_per_round(cfg) updates on windows sampled by replay_sampling; log their mean metrics to train.csv.
+                counters: Counters, run: RunDir, started: float) -> dict[str, float]:
+    """updates_per_round(cfg) updates on windows sampled by replay_sampling; their mean metrics,
+    train.csv's row for the round (the loop adds the episodes collected after it).
 
     Each batch is sampled and copied to the device while the update before it runs (Prefetcher).
     The metrics stay on the device until the round ends: one readback, then the finiteness check,
@@ -145,7 +157,7 @@ def train_agent(agent: Dreamer, replay: Replay, rng: np.random.Generator, cfg: C
     row.update(dict(zip(METRICS, history.mean(0).tolist())))
     row["update_s"] = (time.perf_counter() - start) / updates
     row["wall_s"] = time.perf_counter() - started
-    run.append_rows(run.train_file, [row])
+    return row
 
 
 def updates_per_round(cfg: Config) -> int:
