@@ -9,7 +9,7 @@ import warnings
 from pathlib import Path
 
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError, RunWarning
-from ftlkit import plateau
+from ftlkit import evidence, plateau
 from ftlkit.config import parse_set
 from ftlkit.paths import project_path
 from ftlkit.study import GRID
@@ -62,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--grid", default=str(GRID), help="the grid YAML (default params/grid.yaml)")
     p = sub.add_parser("plateau", help="the pendulum plateau factorial (ftlkit.plateau)")
     plateau.add_arguments(p)
+    p = sub.add_parser("evidence", help="the learning check of this code: cpu baselines against random (ftlkit.evidence)")
+    evidence.add_arguments(p)
     p = sub.add_parser("sweep", help="the same as study, with the grid first")
     p.add_argument("grid", help="the grid YAML, e.g. params/grid.yaml")
     _study_options(p)
@@ -70,9 +72,9 @@ def main(argv: list[str] | None = None) -> int:
         return _study(args)
     if args.command in ("publish", "report"):
         return _publish_or_report(args)
-    if args.command == "plateau":
+    if args.command in ("plateau", "evidence"):
         try:
-            return plateau.command(args)
+            return (plateau if args.command == "plateau" else evidence).command(args)
         except ConfigError as err:
             return _fault(err, EXIT_CODES[ConfigError], None)
 

@@ -16,14 +16,14 @@ results/plateau/<stage>/<run> as each completes; a run published there is not ru
 from __future__ import annotations
 
 import itertools
-import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 from ftlkit.errors import ConfigError
 from ftlkit.paths import project_path
+from ftlkit.runfolder import EVAL_FILE, TRAIN_FILE, is_complete
+from ftlkit.runset import Job, run_jobs, status_line
 
 TASK, PROFILE = "invertedpendulum", "cpu"
 # The factors and their levels; the first level of each is the cpu profile's (Dreamer v1's) value.
@@ -80,45 +80,20 @@ def planned_runs(stage_name: str) -> list[tuple[str, dict, int]]:
     return [(run_name(dict(cell), seed), dict(cell), seed) for seed in s.seeds for cell in s.cells]
 
 
-def train_command(cell: dict, seed: int, steps: int, out: Path) -> list[str]:
-    """The command line of one run: the cpu profile, one thread, the cell's factors."""
+def train_command(cell: dict, seed: int, steps: int) -> tuple[str, ...]:
+    """The command line of one run, its folder to follow: the cpu profile, one thread, the cell's factors."""
     sets = {**cell, "steps": steps, "threads": 1}
-    return [sys.executable, "-m", "ftlkit", "train", "--params", PROFILE, "--tasks", TASK, "--seed", str(seed),
-            "--out", str(out), "--no-progress", *itertools.chain.from_iterable(
-                ("--set", f"{key}={value}") for key, value in sets.items())]
+    return (sys.executable, "-m", "ftlkit", "train", "--params", PROFILE, "--tasks", TASK, "--seed", str(seed),
+            "--no-progress", *itertools.chain.from_iterable(("--set", f"{k}={v}") for k, v in sets.items()), "--out")
 
 
 def run_stage(stage_name: str, workers: int = 2, out: str | Path = OUT, results: str | Path = RESULTS,
               on_published=None) -> dict[str, str]:
     """Train every run of the stage not yet published, `workers` at a time, publishing each as it
-    completes (on_published(path) then, e.g. to commit it). Returns each run's status."""
-    from ftlkit.publish import is_published, publish_run
-
-    s = stage(stage_name)
-    if workers < 1:
-        raise ConfigError(f"workers: must be a positive integer; got {workers}")
-    out, results = project_path(out) / stage_name, project_path(results) / stage_name
-    status = {name: "skipped" for name, _, _ in planned_runs(stage_name) if is_published(results / name)}
-    pending = [(n, c, seed) for n, c, seed in planned_runs(stage_name) if n not in status]
-
-    def one(name: str, cell: dict, seed: int) -> None:
-        folder = out / name
-        folder.mkdir(parents=True, exist_ok=True)
-        with open(folder / "log.txt", "a") as log:
-            code = subprocess.run(train_command(cell, seed, s.steps, folder), stdout=log, stderr=subprocess.STDOUT).returncode
-        if code != 0:
-            status[name] = "failed"
-            print(f"FAILED {name} (exit {code}; {folder / 'log.txt'})", flush=True)
-            return
-        dest = publish_run(folder, results / name)
-        status[name] = "done"
-        print(f"done {name}", flush=True)
-        if on_published is not None:
-            on_published(dest)
-
-    with ThreadPoolExecutor(workers) as pool:
-        list(pool.map(lambda run: one(*run), pending))
-    return status
+    completes (on_published(path) then). Returns each run's status (ftlkit.runset.run_jobs)."""
+    steps = stage(stage_name).steps
+    jobs = [Job(name, (train_command(cell, seed, steps),)) for name, cell, seed in planned_runs(stage_name)]
+    return run_jobs(jobs, project_path(out) / stage_name, project_path(results) / stage_name, workers, on_published)
 
 
 def summary(stage_name: str, results: str | Path = RESULTS):
@@ -131,9 +106,9 @@ def summary(stage_name: str, results: str | Path = RESULTS):
     rows = []
     for name, cell, seed in planned_runs(stage_name):
         run = folder / name
-        if not (run / "done").exists():
+        if not is_complete(run):
             continue
-        train, evals = pd.read_csv(run / "train.csv"), pd.read_csv(run / "eval.csv")
+        train, evals = pd.read_csv(run / TRAIN_FILE), pd.read_csv(run / EVAL_FILE)
         last = train.iloc[-1]
         at = lambda step: float(evals.loc[evals.step == step, "return"].mean())  # noqa: E731
         rows.append({"cell": cell_name(cell), **cell, "seed": seed,
@@ -153,10 +128,45 @@ def summary(stage_name: str, results: str | Path = RESULTS):
     return runs, cells
 
 
+CURVES = ("episode_action", "policy_saturated", "policy_mean_abs", "actor_grad_norm")  # train.csv, by round
+
+
+def plot(stage_name: str, results: str | Path = RESULTS):
+    """Per cell, the seeds' policy statistics by training round (CURVES) and their evaluation
+    returns: one column per cell, one row per quantity."""
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    folder = project_path(results) / stage_name
+    cells = [dict(cell) for cell in stage(stage_name).cells]
+    fig, axes = plt.subplots(len(CURVES) + 1, len(cells), figsize=(2.6 * len(cells), 1.9 * (len(CURVES) + 1)),
+                             sharex=True, sharey="row", squeeze=False)
+    for column, cell in enumerate(cells):
+        axes[0, column].set_title(cell_name(cell), fontsize=8)
+        for seed in stage(stage_name).seeds:
+            run = folder / run_name(cell, seed)
+            if not is_complete(run):
+                continue
+            train, evals = pd.read_csv(run / TRAIN_FILE), pd.read_csv(run / EVAL_FILE)
+            for row, curve in enumerate(CURVES):
+                axes[row, column].plot(train.step, train[curve], lw=0.9)
+            mean = evals.groupby("step")["return"].mean()
+            axes[-1, column].plot(mean.index, mean.values, marker=".", lw=0.9)
+    for row, label in enumerate([*CURVES, "eval return"]):
+        axes[row, 0].set_ylabel(label, fontsize=8)
+    axes[CURVES.index("actor_grad_norm"), 0].set_yscale("log")
+    for ax in axes[-1]:
+        ax.set_xlabel("environment step", fontsize=8)
+    for ax in axes.flat:
+        ax.tick_params(labelsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def add_arguments(p) -> None:
     """The options of `python -m ftlkit plateau`."""
     p.add_argument("action", choices=("run", "summary"), help="run: train and publish the stage's runs; "
-                                                                "summary: its table (cells.csv, runs.csv)")
+                                                                "summary: its tables and figure (cells.csv, runs.csv, curves.png)")
     p.add_argument("--stage", required=True, choices=tuple(STAGES))
     p.add_argument("--workers", type=int, default=2, help="runs at a time, one thread each (run)")
     p.add_argument("--out", default=str(OUT), help="where the runs train")
@@ -167,11 +177,13 @@ def command(args) -> int:
     """`python -m ftlkit plateau run|summary --stage S`."""
     if args.action == "run":
         status = run_stage(args.stage, args.workers, args.out, args.results)
-        print("plateau: " + ", ".join(f"{sum(v == k for v in status.values())} {k}" for k in ("done", "skipped", "failed")))
+        print(status_line("plateau", status))
         return 1 if "failed" in status.values() else 0
     runs, cells = summary(args.stage, args.results)
     folder = project_path(args.results) / args.stage
     runs.to_csv(folder / "runs.csv", index=False)
     cells.round(4).to_csv(folder / "cells.csv")
+    plot(args.stage, args.results).savefig(folder / "curves.png", dpi=70)
     print(cells.round(3).to_string())
+    print(f"figure: {folder / 'curves.png'}")
     return 0

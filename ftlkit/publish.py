@@ -2,7 +2,7 @@
 repository keeps (results/<profile>/), so that a study outlives the machine that ran it.
 
     results/<profile>/<run>/   params.yaml, eval.csv, train.csv, sessions.csv, done; transfer.csv
-                               for a transfer; notebook.ipynb when under NOTEBOOK_LIMIT; a source's
+                               for a transfer, final.csv for an evidence run; notebook.ipynb when under NOTEBOOK_LIMIT; a source's
                                weights.pt (the agent's weights only, under WEIGHTS_LIMIT), from
                                which later transfers start on another machine
     results/<profile>/report.html, tables/, figures/   the report, rendered from this folder alone
@@ -16,10 +16,10 @@ import shutil
 from pathlib import Path
 
 from ftlkit.errors import ConfigError
-from ftlkit.runfolder import (DONE_FILE, EVAL_FILE, PARAMS_FILE, SESSIONS_FILE, TRAIN_FILE, TRANSFER_FILE,
-                              WEIGHTS_FILE, is_complete, read_params)
+from ftlkit.runfolder import (DONE_FILE, EVAL_FILE, FINAL_EVAL_FILE, PARAMS_FILE, SESSIONS_FILE, TRAIN_FILE,
+                              TRANSFER_FILE, WEIGHTS_FILE, is_complete, read_params)
 
-LIGHT_FILES = (PARAMS_FILE, EVAL_FILE, TRAIN_FILE, TRANSFER_FILE, SESSIONS_FILE)
+LIGHT_FILES = (PARAMS_FILE, EVAL_FILE, TRAIN_FILE, TRANSFER_FILE, SESSIONS_FILE, FINAL_EVAL_FILE)
 NOTEBOOK_LIMIT = 2 * 2**20   # bytes: an executed run notebook is published below this size
 WEIGHTS_LIMIT = 20 * 2**20   # bytes: a source's weights are published below this size
 

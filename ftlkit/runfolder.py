@@ -14,6 +14,8 @@
     DIR/episodes/        the replay, one compressed .npz per episode
     DIR/sessions.csv     the processes that trained it: machine, precision, code, steps, wall time
     DIR/done             written when the run has reached its budget: the run is complete
+    DIR/log.txt          the output of the processes that ran it, and the traceback of a fault
+    DIR/final.csv        task,policy,episode,return: its final policy against a random one (ftlkit.evidence)
 Transfer runs add transfer.csv, init.pt and transferred.pt (ftlkit.transfer). The folder is
 written by ftlkit.runs.RunDir.
 """
@@ -35,6 +37,8 @@ EPISODES_DIR = "episodes"
 SESSIONS_FILE = "sessions.csv"
 TRANSFER_FILE = "transfer.csv"
 DONE_FILE = "done"
+LOG_FILE = "log.txt"
+FINAL_EVAL_FILE = "final.csv"
 
 EVAL_COLUMNS = ("step", "task", "episode", "return", "length")
 TRAIN_STEP_COLUMNS = ("step", "updates")  # train.csv's first columns: where each row was written

@@ -1,0 +1,121 @@
+"""The learning check of the code as it is: `python -m ftlkit evidence` trains from-scratch
+baselines of the pixel pendulum swing-up and of halfcheetah with the `cpu` profile, evaluates
+each final policy against a uniform random policy on the same reset seeds, and publishes the
+runs' light files, their final evaluations and the verdict into results/evidence/.
+
+A run has learned when its final policy's mean return closes at least MARGIN of the gap between
+the random policy's mean return and the paper's baseline at the end of its 1e6 steps (Table 2's
+final returns, paper_results.csv): on the pendulum the hanging plateau (about -835, random about
+-900) has not learned, a swing-up has.
+
+    python -m ftlkit evidence run [--seeds 0] [--workers 2]     # resumable; publishes each run
+    python -m ftlkit evidence summary                           # results/evidence/verdict.csv
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ftlkit.errors import ConfigError
+from ftlkit.paths import project_path
+from ftlkit.runfolder import FINAL_EVAL_FILE
+from ftlkit.runset import Job, run_jobs, status_line
+
+TASKS = ("invertedpendulum", "halfcheetah")
+PROFILE = "cpu"
+EPISODES = 10   # final episodes of each policy
+MARGIN = 0.25   # the share of the gap from random to the paper's final baseline return that counts as learning
+OUT, RESULTS = Path("outputs/evidence"), Path("results/evidence")
+VERDICT_FILE = "verdict.csv"
+
+
+def run_name(task: str, seed: int) -> str:
+    return f"{task}_s{seed}"
+
+
+def jobs(seeds: list[int], steps: int | None = None) -> list[Job]:
+    """Per task and seed: train the baseline (one thread), then its final evaluation (final.csv)."""
+    extra = () if steps is None else ("--set", f"steps={steps}")
+    return [Job(run_name(task, seed), (
+        (sys.executable, "-m", "ftlkit", "train", "--params", PROFILE, "--tasks", task, "--seed", str(seed),
+         "--no-progress", "--set", "threads=1", *extra, "--out"),
+        (sys.executable, "-m", "ftlkit.evidence", "final"),
+    )) for seed in seeds for task in TASKS]
+
+
+def write_final(run_dir: str | Path) -> Path:
+    """The run's final policy against a random policy, EPISODES each, into its final.csv."""
+    import pandas as pd
+
+    from ftlkit.experiment import evaluate_run
+
+    path = Path(run_dir) / FINAL_EVAL_FILE
+    pd.DataFrame(evaluate_run(run_dir, EPISODES)).to_csv(path, index=False)
+    return path
+
+
+def paper_final_baseline(task: str) -> float:
+    """The paper's baseline final return of a task (Table 2, final_omega0.2)."""
+    from ftlkit.analysis.comparison import paper_reference
+
+    table = paper_reference("final_omega0.2")
+    return float(table.loc[(table.target == task) & (table.sources == "baseline"), "mean"].iloc[0])
+
+
+def verdict(results: str | Path = RESULTS):
+    """One row per published run: its final and the random policy's mean and std, the threshold,
+    whether it learned, its code commit, CPU and precision."""
+    import pandas as pd
+
+    folder = project_path(results)
+    rows = []
+    for run in sorted(p for p in folder.iterdir() if (p / FINAL_EVAL_FILE).exists()) if folder.is_dir() else []:
+        final = pd.read_csv(run / FINAL_EVAL_FILE)
+        session = pd.read_csv(run / "sessions.csv").iloc[-1]
+        task = final.task.iloc[0]
+        stats = final.groupby("policy")["return"].agg(["mean", "std"])
+        random, dreamer = stats.loc["random"], stats.loc["dreamer"]
+        paper = paper_final_baseline(task)
+        threshold = random["mean"] + MARGIN * (paper - random["mean"])
+        rows.append({"run": run.name, "task": task, "final_mean": dreamer["mean"], "final_std": dreamer["std"],
+                     "random_mean": random["mean"], "random_std": random["std"], "paper_final": paper,
+                     "threshold": threshold, "learned": bool(dreamer["mean"] >= threshold),
+                     "code": session.code, "cpu": session.cpu, "precision": session.precision})
+    if not rows:
+        raise ConfigError(f"results: no run with a {FINAL_EVAL_FILE} in {folder}; run `python -m ftlkit evidence run` first")
+    return pd.DataFrame(rows)
+
+
+def add_arguments(p) -> None:
+    """The options of `python -m ftlkit evidence`."""
+    p.add_argument("action", choices=("run", "summary"), help="run: train, evaluate and publish the baselines; "
+                                                                "summary: the verdict (verdict.csv)")
+    p.add_argument("--seeds", default="0", help="comma-separated seeds (run)")
+    p.add_argument("--workers", type=int, default=2, help="runs at a time, one thread each (run)")
+    p.add_argument("--out", default=str(OUT), help="where the runs train")
+    p.add_argument("--results", default=str(RESULTS), help="where they are published")
+
+
+def command(args) -> int:
+    """`python -m ftlkit evidence run|summary`."""
+    if args.action == "run":
+        try:
+            seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+        except ValueError:
+            raise ConfigError(f"seeds: expected comma-separated integers; got {args.seeds!r}") from None
+        if not seeds:
+            raise ConfigError(f"seeds: expected comma-separated integers; got {args.seeds!r}")
+        status = run_jobs(jobs(seeds), project_path(args.out), project_path(args.results), args.workers)
+        print(status_line("evidence", status))
+        if "failed" in status.values():
+            return 1
+    table = verdict(args.results)
+    table.to_csv(project_path(args.results) / VERDICT_FILE, index=False)
+    print(table.drop(columns=["cpu"]).round(1).to_string(index=False))
+    return 0
+
+
+if __name__ == "__main__":  # python -m ftlkit.evidence final RUN: a job's second command
+    if sys.argv[1:2] != ["final"] or len(sys.argv) != 3:
+        sys.exit("usage: python -m ftlkit.evidence final RUN_FOLDER")
+    write_final(sys.argv[2])

@@ -1,0 +1,90 @@
+"""The pendulum plateau factorial (ftlkit.plateau): its runs, their read-out and the command."""
+import csv
+
+import pytest
+
+from ftlkit import plateau
+from ftlkit.__main__ import main
+from ftlkit.errors import ConfigError
+from ftlkit.plateau import Stage
+
+
+def test_the_collapse_stage_is_the_full_factorial_seed_by_seed():
+    runs = plateau.planned_runs("collapse")
+    assert len(runs) == 8 * 5 and len({name for name, _, _ in runs}) == 40
+    assert [seed for _, _, seed in runs[:8]] == [0] * 8        # every cell of a seed before the next seed
+    assert {tuple(cell.values()) for _, cell, _ in runs[:8]} == {
+        (i, e, t) for i in ("keras", "torch") for e in (1e-7, 1e-4) for t in (50, 100)}
+    assert runs[0][0] == "keras_eps1e-07_ts50_s0" and runs[0][1] == plateau.DEFAULT_CELL
+    assert [dict(c) for c in plateau.STAGES["long"].cells] == [plateau.DEFAULT_CELL, plateau.FAITHFUL_CELL]
+
+
+def test_a_run_is_the_cpu_profile_on_the_pendulum_with_the_cell_s_factors():
+    command = plateau.train_command({"init": "torch", "adam_eps": 1e-4, "train_steps": 100}, 3, 6000)
+    text = " ".join(command)
+    assert "train --params cpu --tasks invertedpendulum --seed 3 --no-progress" in text and command[-1] == "--out"
+    for item in ("init=torch", "adam_eps=0.0001", "train_steps=100", "steps=6000", "threads=1"):
+        assert f"--set {item}" in text
+
+
+def test_bad_stage_and_workers_are_refused_before_any_run(tmp_path):
+    with pytest.raises(ConfigError, match="stage: unknown stage 'x'; allowed: collapse, long"):
+        plateau.run_stage("x", out=tmp_path / "o", results=tmp_path / "r")
+    with pytest.raises(ConfigError, match="workers: must be a positive integer; got 0"):
+        plateau.run_stage("collapse", 0, tmp_path / "o", tmp_path / "r")
+    assert not (tmp_path / "o").exists()
+
+
+def write_run(folder, saturated, action, returns):
+    """A published run with train.csv's last round and eval.csv's returns at 0, 5000 and 6000 steps."""
+    folder.mkdir(parents=True)
+    (folder / "done").write_text("")
+    with open(folder / "train.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["step", "updates", "actor_grad_norm", "policy_mean_abs", "policy_std", "policy_saturated",
+                    "episode_action"])
+        w.writerow([2000, 50, 1.0, 0.5, 4.0, 0.6, 0.0])
+        w.writerow([5000, 200, 0.001, 4.9, 0.1, saturated, action])
+    with open(folder / "eval.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["step", "task", "episode", "return", "length"])
+        for step, ret in zip((0, 5000, 6000), returns):
+            w.writerow([step, "invertedpendulum", 0, ret, 1000])
+
+
+def test_the_summary_counts_the_seeds_whose_actor_pushes_against_one_end(tmp_path):
+    cell = plateau.cell_name(plateau.DEFAULT_CELL)
+    write_run(tmp_path / "collapse" / f"{cell}_s0", 0.98, -0.88, (-900, -835, -836))  # pinned at -1
+    write_run(tmp_path / "collapse" / f"{cell}_s1", 0.98, 0.1, (-900, -400, -200))    # saturated, both ways
+    write_run(tmp_path / "collapse" / f"{cell}_s2", 0.5, 0.9, (-900, -700, -600))     # one side, not saturated
+    runs, cells = plateau.summary("collapse", tmp_path)
+    assert list(runs.collapsed) == [True, False, False]
+    row = cells.loc[cell]
+    assert (row.seeds, row.collapsed) == (3, 1)
+    assert row.return_5000 == pytest.approx((-835 - 400 - 700) / 3)
+    assert row.return_final == pytest.approx((-836 - 200 - 600) / 3) and row.best == -200
+    assert main(["plateau", "summary", "--stage", "collapse", "--results", str(tmp_path)]) == 0
+    assert {"runs.csv", "cells.csv", "curves.png"} <= {p.name for p in (tmp_path / "collapse").iterdir()}
+
+
+def test_the_summary_of_no_run_is_one_line_naming_the_folder(tmp_path, capsys):
+    assert main(["plateau", "summary", "--stage", "collapse", "--results", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"no complete run of stage 'collapse' in {tmp_path / 'collapse'}" in err
+
+
+@pytest.mark.slow
+def test_a_stage_trains_publishes_and_skips_what_is_published(tmp_path, monkeypatch):
+    monkeypatch.setattr(plateau, "PROFILE", "smoke")
+    monkeypatch.setitem(plateau.STAGES, "collapse", Stage(200, (0,), ((("init", "torch"), ("adam_eps", 1e-4),
+                                                                       ("train_steps", 2)),)))
+    published = []
+    status = plateau.run_stage("collapse", 1, tmp_path / "out", tmp_path / "results", published.append)
+    name = "torch_eps1e-04_ts2_s0"
+    assert status == {name: "done"} and published == [tmp_path / "results" / "collapse" / name]
+    dest = published[0]
+    assert (dest / "done").exists() and not (dest / "episodes").exists() and not (dest / "checkpoint.pt").exists()
+    header = (dest / "train.csv").read_text().splitlines()[0].split(",")
+    assert {"policy_mean_abs", "policy_std", "policy_saturated", "episode_return", "episode_action"} <= set(header)
+    assert "init: torch" in (dest / "params.yaml").read_text()
+    assert plateau.run_stage("collapse", 1, tmp_path / "out", tmp_path / "results") == {name: "skipped"}
