@@ -143,7 +143,11 @@ def coerce(name: str, value: Any, kind: str, optional: bool = False) -> Any:
             return None
         raise ConfigError(f"{name}: a value is required ({_KIND_NAMES[kind]})")
     if kind in ("list", "dict") and isinstance(value, str):
-        value = yaml.safe_load(value)
+        try:
+            value = yaml.safe_load(value)
+        except yaml.YAMLError:
+            text = " (YAML or comma-separated text)" if kind == "list" else " (YAML)"
+            raise ConfigError(f"{name}: {value!r} is not valid YAML; expected {_KIND_NAMES[kind]}{text}") from None
         if kind == "list" and isinstance(value, str):
             value = [v.strip() for v in value.split(",") if v.strip()]
     if kind in ("int", "float") and isinstance(value, str):

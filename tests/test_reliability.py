@@ -124,6 +124,7 @@ def test_unknown_key_in_yaml_profile(tmp_path):
 
 @pytest.mark.parametrize("args, needle", [
     (["train", "--tasks", "hopper,pong"], "tasks: unknown task 'pong'"),
+    (["train", "--tasks", ","], "tasks: ',' is not valid YAML; expected a list"),
     (["train", "--tasks", "hopper", "--set", "steps=0"], "steps: must be a positive integer"),
     (["train", "--tasks", "hopper", "--set", "steps=-10"], "steps: must be a positive integer"),
     (["train", "--tasks", "hopper", "--set", "batchsize=3"], "unknown config key 'batchsize'"),
