@@ -55,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("publish", help="copy the light files of a study's complete runs into a results folder")
     p.add_argument("--study", required=True, help="the study folder, e.g. outputs/cpu")
     p.add_argument("--to", required=True, help="the results folder, e.g. results/cpu")
+    p = sub.add_parser("manifest", help="give the runs of a results folder published without a manifest theirs")
+    p.add_argument("--root", required=True, help="the results folder, e.g. results/cpu")
     p = sub.add_parser("report", help="render a study folder's (or a published study's) report")
     p.add_argument("--profile", required=True, help="the grid section whose report parameters apply")
     p.add_argument("--root", required=True, help="the study or results folder, e.g. results/cpu")
@@ -65,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command in ("study", "sweep"):
         return _study(args)
-    if args.command in ("publish", "report"):
+    if args.command in ("publish", "manifest", "report"):
         return _publish_or_report(args)
 
     from ftlkit import experiment  # after parsing: --help stays fast
@@ -82,9 +84,12 @@ def main(argv: list[str] | None = None) -> int:
     except NonFiniteError as err:
         return _fault(err, NON_FINITE_EXIT_CODE, getattr(args, "out", None))
     except tuple(EXIT_CODES) as err:
-        code = next(c for kind, c in EXIT_CODES.items() if isinstance(err, kind))
-        return _fault(err, code, getattr(args, "out", None))
+        return _fault(err, _exit_code(err), getattr(args, "out", None))
     return 0
+
+
+def _exit_code(err: Exception) -> int:
+    return next(c for kind, c in EXIT_CODES.items() if isinstance(err, kind))
 
 
 def _fault(err: Exception, code: int, out: str | None) -> int:
@@ -145,14 +150,21 @@ def _publish_or_report(args: argparse.Namespace) -> int:
             names = publish.publish_study(args.study, args.to)
             print(f"published {len(names)} run(s) into {args.to}" + "".join(f"\n  {n}" for n in names))
             return 0
+        if args.command == "manifest":
+            names = publish.seal_study(args.root)
+            print(f"wrote the manifest of {len(names)} run(s) in {args.root}" + "".join(f"\n  {n}" for n in names))
+            return 0
+        from ftlkit.analysis import load_evals
+
         run = study.report_run(args.grid, args.profile)
         root = Path(args.root).resolve()
         if not root.is_dir():
             raise ConfigError(f"root: {args.root} is not a folder")
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    ok = study.execute_run(run, root)
+        with publish.results_lock(root):
+            load_evals(root)  # every run checked first: its manifest, its eval.csv
+            ok = study.execute_run(run, root)
+    except tuple(EXIT_CODES) as err:
+        return _fault(err, _exit_code(err), None)
     print(f"report: {root / 'report.html'}" if ok else f"report failed: see {root / run.log}")
     return 0 if ok else 1
 
@@ -173,6 +185,9 @@ def _study_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--results", default=None, metavar="DIR",
                    help="the published study (default: the grid section's `results`, if any): runs complete "
                         "there are skipped, runs that complete are published there, the report is made there")
+    p.add_argument("--rerun-changed", action="store_true",
+                   help="remove a run folder (local or published) that holds another configuration than the grid "
+                        "asks, and run it again; without it such a folder stops the study (exit 2)")
     p.add_argument("--dry-run", action="store_true", help="print the runs, dependencies and compute; run nothing")
     p.add_argument("--json", default=None, metavar="FILE", help="write the list of runs to FILE as JSON")
     p.add_argument("--bench", default=None, metavar="FILE",
@@ -194,9 +209,10 @@ def _study(args: argparse.Namespace) -> int:
             return 0
         results = args.results or section.get("results")
         status = study.run_study(runs, args.out or f"outputs/{args.profile}", max_parallel, args.retries,
-                                 args.backend, args.address, None if results is None else project_path(results))
-    except ConfigError as err:
-        return _fault(err, EXIT_CODES[ConfigError], None)
+                                 args.backend, args.address, None if results is None else project_path(results),
+                                 args.rerun_changed)
+    except tuple(EXIT_CODES) as err:
+        return _fault(err, _exit_code(err), None)
     counts = {s: sum(v == s for v in status.values()) for s in ("done", "skipped", "failed", "blocked")}
     print("study: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
     return 1 if counts["failed"] or counts["blocked"] else 0

@@ -4,49 +4,155 @@ repository keeps (results/<profile>/), so that a study outlives the machine that
     results/<profile>/<run>/   params.yaml, eval.csv, train.csv, sessions.csv, done; transfer.csv
                                for a transfer; notebook.ipynb when under NOTEBOOK_LIMIT; a source's
                                weights.pt (the agent's weights only, under WEIGHTS_LIMIT), from
-                               which later transfers start on another machine
+                               which later transfers start on another machine; manifest.json last
     results/<profile>/report.html, tables/, figures/   the report, rendered from this folder alone
 
 Never published: the replay (episodes/), checkpoints and optimiser states, init.pt, transferred.pt.
+A published run is complete only if its files match its manifest (names, sizes, sha256), written
+last: an interrupted publish leaves no manifest, and a file damaged later is refused by name. The
+published text files hold no absolute path of the machine: paths below the project root, the
+study folder, the results folder or a source's folder are written relative to it (portable_text).
 The study runner treats a published complete run as complete (ftlkit.study.run_study).
 """
 from __future__ import annotations
 
-import shutil
+import contextlib
+import errno
+import json
+import re
+import zipfile
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
-from ftlkit.errors import ConfigError
-from ftlkit.runfolder import (DONE_FILE, EVAL_FILE, PARAMS_FILE, SESSIONS_FILE, TRAIN_FILE, TRANSFER_FILE,
-                              WEIGHTS_FILE, is_complete, read_params)
+from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError
+from ftlkit.paths import REPO
+from ftlkit.runfolder import (DONE_FILE, EVAL_FILE, MANIFEST_FILE, PARAMS_FILE, SESSIONS_FILE, STUDY_LOCK_FILE,
+                              TRAIN_FILE, TRANSFER_FILE, WEIGHTS_FILE, check_manifest, file_entries, has_manifest,
+                              is_complete, read_params)
 
 LIGHT_FILES = (PARAMS_FILE, EVAL_FILE, TRAIN_FILE, TRANSFER_FILE, SESSIONS_FILE)
+NOTEBOOK_FILE = "notebook.ipynb"  # a run's executed notebook (ftlkit.study.RunSpec.executed)
+TEXT_FILES = (PARAMS_FILE, NOTEBOOK_FILE)  # the published files that may name paths
 NOTEBOOK_LIMIT = 2 * 2**20   # bytes: an executed run notebook is published below this size
 WEIGHTS_LIMIT = 20 * 2**20   # bytes: a source's weights are published below this size
+# What a publish that cannot write its folder raises: a full disk, or a folder it may not write.
+FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+READ_ONLY_ERRNOS = (errno.EROFS, errno.EACCES, errno.EPERM)
 
 
 def is_published(folder: str | Path) -> bool:
-    """A complete published run: its done marker beside its params.yaml."""
-    return is_complete(folder) and (Path(folder) / PARAMS_FILE).exists()
+    """A run published whole: its manifest exists and its files match it. A published run whose files
+    differ from its manifest is refused (CorruptFileError naming the file), not taken as unpublished."""
+    if not has_manifest(folder):
+        return False
+    check_manifest(folder)
+    return True
+
+
+def portable_params(params: dict[str, Any]) -> dict[str, Any]:
+    """A run's params as published and as a study compares them: a transfer's source by its folder's
+    name (a study's sources lie directly in its study folder, or in its published one)."""
+    source = params.get("source")
+    return params if source is None else {**params, "source": Path(source).name}
+
+
+def portable_text(text: str, bases: Iterable[str | Path]) -> str:
+    """text with each absolute path below one of the bases written relative to it (the longest base
+    first): BASE/x becomes x, BASE itself '.'."""
+    for base in sorted({str(b) for b in bases if Path(b).is_absolute() and str(b) != "/"}, key=len, reverse=True):
+        text = re.sub(re.escape(base) + r"(?:/|(?![\w.+-]))", lambda m: "" if m.group().endswith("/") else ".", text)
+    return text
+
+
+def path_bases(folder: Path) -> set[Path]:
+    """The folders whose absolute paths a run's text files may hold: the project root, the run's study
+    folder, its source's, and those of its executed notebook (notebook_bases)."""
+    bases = {REPO, folder.resolve().parent}
+    source = read_params(folder).get("source")
+    if source is not None:
+        bases.add(Path(source).parent)
+    return bases | notebook_bases(folder / NOTEBOOK_FILE)
+
+
+def notebook_bases(path: Path) -> set[Path]:
+    """The folders that an executed notebook's papermill metadata names, on the machine that executed
+    it: the project root (above notebooks/), the study folder (above `out`, or `root` itself) and a
+    source's study folder."""
+    meta = _notebook(path).get("metadata", {}).get("papermill", {})
+    parameters = meta.get("parameters") or {}
+    folders = {"out": lambda p: p.parent, "source": lambda p: p.parent, "root": lambda p: p}
+    bases = {folders[k](Path(parameters[k])) for k in folders if isinstance(parameters.get(k), str)}
+    return bases | ({Path(meta["input_path"]).parents[1]} if meta.get("input_path") else set())
+
+
+def _notebook(path: Path) -> dict[str, Any]:
+    """An executed notebook's JSON; {} where it is missing or not whole (it is then not published)."""
+    try:
+        notebook = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return notebook if isinstance(notebook, dict) else {}
+
+
+def portable_notebook(path: Path) -> None:
+    """Rewrite an executed notebook in place with no absolute path of this machine (the report's)."""
+    from ftlkit.runs import atomic_write_bytes
+
+    bases = {REPO, path.resolve().parent} | notebook_bases(path)
+    atomic_write_bytes(path, portable_text(path.read_text(), bases).encode())
+
+
+@contextlib.contextmanager
+def publishing(dest: Path) -> Iterator[None]:
+    """The faults of writing a published run into dest (write_fault), each saying it is not published."""
+    try:
+        yield
+    except OSError as err:
+        raise write_fault(dest, err, f"{dest} is not published (it has no {MANIFEST_FILE}): the next study run "
+                                     f"with these results, or python -m ftlkit publish, publishes it again") from err
+
+
+def write_fault(folder: Path, err: OSError, survives: str) -> OSError | ConfigError:
+    """The one-line fault of a write into folder that failed: a full disk (DiskFullError), a folder that
+    may not be written (ConfigError), else err itself (a crash); `survives` says what state it leaves."""
+    if isinstance(err, DiskFullError) or err.errno in FULL_ERRNOS:
+        written = str(err) if isinstance(err, DiskFullError) else f"could not write into {folder}: no space left"
+        return DiskFullError(f"{written}; {survives} once there is space")
+    if err.errno in READ_ONLY_ERRNOS:
+        return ConfigError(f"to: cannot write into {folder} ({err.strerror}); {survives} once it is writable")
+    return err
 
 
 def publish_run(run_dir: str | Path, dest: str | Path) -> Path:
-    """Copy a complete run's light files (and a source's weights) into dest; the done marker last."""
+    """Copy a complete run's light files (and a source's weights) into dest, portable (no absolute
+    path), the done marker and then the manifest last; files of an earlier publish that this one does
+    not write are removed."""
     from ftlkit.runs import RunDir, atomic_write_bytes  # torch: only where a run is published
 
     run, dest = RunDir(run_dir), Path(dest)
     if not run.complete:
         raise ConfigError(f"run: {run.path} is not complete (no 'done' marker); only complete runs are published")
-    dest.mkdir(parents=True, exist_ok=True)
-    (dest / DONE_FILE).unlink(missing_ok=True)  # an interrupted publish leaves no complete-looking folder
-    for name in LIGHT_FILES:
-        if (run.path / name).exists():
-            shutil.copyfile(run.path / name, dest / name)
-    notebook = run.path / "notebook.ipynb"
-    if notebook.exists() and notebook.stat().st_size < NOTEBOOK_LIMIT:
-        shutil.copyfile(notebook, dest / notebook.name)
-    if read_params(run.path)["kind"] == "source":
-        _publish_weights(run, dest / WEIGHTS_FILE)
-    atomic_write_bytes(dest / DONE_FILE, b"")
+    bases = path_bases(run.path) | {dest.resolve().parent}
+    with publishing(dest):
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in (MANIFEST_FILE, DONE_FILE):  # an interrupted publish leaves no complete-looking folder
+            (dest / name).unlink(missing_ok=True)
+        names = [n for n in LIGHT_FILES if (run.path / n).exists()]
+        notebook = run.path / NOTEBOOK_FILE
+        if notebook.exists() and notebook.stat().st_size < NOTEBOOK_LIMIT and _notebook(notebook):
+            names.append(NOTEBOOK_FILE)
+        for name in names:
+            data = (run.path / name).read_bytes()
+            atomic_write_bytes(dest / name, portable_text(data.decode(), bases).encode() if name in TEXT_FILES
+                               else data)
+        if read_params(run.path)["kind"] == "source":
+            _publish_weights(run, dest / WEIGHTS_FILE)
+            names.append(WEIGHTS_FILE)
+        for stale in (p for p in dest.iterdir() if p.is_file() and p.name not in names):
+            stale.unlink()
+        atomic_write_bytes(dest / DONE_FILE, b"")
+        write_manifest(dest)
     return dest
 
 
@@ -65,14 +171,76 @@ def _publish_weights(run, path: Path) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
+def write_manifest(folder: Path) -> None:
+    """The manifest of every file in the folder (ftlkit.runfolder.file_entries), written atomically."""
+    from ftlkit.runs import atomic_write_bytes
+
+    text = json.dumps({"files": file_entries(folder)}, indent=1) + "\n"
+    atomic_write_bytes(folder / MANIFEST_FILE, text.encode())
+
+
 def publish_study(study_dir: str | Path, results: str | Path) -> list[str]:
-    """Publish every complete run folder directly below study_dir that results lacks; their names."""
+    """Publish every complete run folder directly below study_dir that results lacks (or holds
+    without a manifest: an interrupted publish); their names. A published run that does not match its
+    manifest is refused (CorruptFileError)."""
     study_dir, results = Path(study_dir), Path(results)
     if not study_dir.is_dir():
         raise ConfigError(f"study: {study_dir} is not a folder")
     done = []
-    for run in sorted(p for p in study_dir.iterdir() if is_complete(p)):
-        if not is_published(results / run.name):
-            publish_run(run, results / run.name)
-            done.append(run.name)
+    with results_lock(results):
+        for run in sorted(p for p in study_dir.iterdir() if is_complete(p)):
+            if not is_published(results / run.name):
+                publish_run(run, results / run.name)
+                done.append(run.name)
     return done
+
+
+@contextlib.contextmanager
+def results_lock(results: Path) -> Iterator[None]:
+    """Hold the results folder's lock: one study, publish or report writes it at a time (RunLockedError)."""
+    from ftlkit.locks import exclusive_lock
+
+    with contextlib.ExitStack() as stack:
+        try:
+            results.mkdir(parents=True, exist_ok=True)
+            stack.enter_context(exclusive_lock(results / STUDY_LOCK_FILE, f"the results folder {results}"))
+        except OSError as err:
+            raise write_fault(results, err, "nothing was written there") from err
+        yield
+
+
+def seal_run(folder: Path) -> None:
+    """Give a run published before manifests existed its manifest, once it is checked complete (its
+    done marker, light files, readable eval.csv, a source's weights); its text files are made portable
+    first."""
+    from ftlkit.analysis.load import read_eval_csv
+    from ftlkit.runs import atomic_write_bytes
+
+    params = read_params(folder)
+    needed = [DONE_FILE, EVAL_FILE, TRAIN_FILE, SESSIONS_FILE] + ([WEIGHTS_FILE] if params["kind"] == "source" else [])
+    missing = [name for name in needed if not (folder / name).is_file()]
+    if missing:
+        raise ConfigError(f"root: {folder} is not a complete published run: it lacks {', '.join(missing)}")
+    read_eval_csv(folder / EVAL_FILE)
+    if params["kind"] == "source" and not zipfile.is_zipfile(folder / WEIGHTS_FILE):
+        raise CorruptFileError(f"{folder / WEIGHTS_FILE}: not a whole torch archive (truncated?)")
+    bases = path_bases(folder)
+    with publishing(folder):
+        for name in (n for n in TEXT_FILES if (folder / n).exists()):
+            text = (folder / name).read_text()
+            portable = portable_text(text, bases)
+            if portable != text:
+                atomic_write_bytes(folder / name, portable.encode())
+        write_manifest(folder)
+
+
+def seal_study(results: str | Path) -> list[str]:
+    """seal_run for every run folder directly below results that has no manifest; their names."""
+    results = Path(results)
+    if not results.is_dir():
+        raise ConfigError(f"root: {results} is not a folder")
+    with results_lock(results):
+        folders = sorted(p for p in results.iterdir() if (p / PARAMS_FILE).exists() and not has_manifest(p))
+        for folder in folders:
+            seal_run(folder)
+    return [f.name for f in folders]

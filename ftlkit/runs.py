@@ -24,7 +24,7 @@ from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunWarni
 from ftlkit.config import Config, config_from_dict
 from ftlkit.locks import exclusive_lock
 from ftlkit import runfolder
-from ftlkit.runfolder import NEWER_KEYS, RUNTIME_KEYS, read_params
+from ftlkit.runfolder import read_params
 
 
 def temporary_path(path: Path) -> Path:
@@ -101,8 +101,7 @@ class RunDir:
         if not self.params_file.exists():
             return
         old = read_params(self.path)
-        differ = sorted(k for k in set(old) | set(params) if k not in RUNTIME_KEYS
-                        and not (k in NEWER_KEYS and k not in old) and old.get(k) != params.get(k))
+        differ = runfolder.config_differences(old, params)
         if differ:
             rows = "; ".join(f"{k}: run has {old.get(k)!r}, asked {params.get(k)!r}" for k in differ)
             raise ConfigError(f"out: {self.path} holds a run with another configuration ({rows}). "

@@ -5,7 +5,9 @@ import os
 os.environ["CUDA_VISIBLE_DEVICES"] = ""
 
 import nbformat  # noqa: E402
+import pandas as pd  # noqa: E402
 import pytest  # noqa: E402
+import yaml  # noqa: E402
 
 from ftlkit.experiment import train_run  # noqa: E402
 
@@ -29,3 +31,21 @@ def tiny_notebook(path, parameters: str, body: str):
                 nbformat.v4.new_code_cell(body)]
     nbformat.write(nb, path)
     return path
+
+
+def write_sweep_run(root, run, by_name, offsets):
+    """A complete run folder as a sweep leaves it; return = target offset + 100 x sources + 1000 x omega
+    + 10 x seed + step / 10, at three evaluations."""
+    folder = root / run.out
+    folder.mkdir(parents=True)
+    source = by_name[run.depends_on[0]] if run.kind == "transfer" else None
+    params = {"kind": run.kind, "tasks": list(run.tasks), "seed": run.seed, "steps": run.steps, "omega": run.omega,
+              "plan": run.plan, "source": run.parameters.get("source"), "profile": "paper", "eval_every": 200,
+              "source_tasks": list(source.tasks) if source else None}
+    (folder / "params.yaml").write_text(yaml.safe_dump(params))
+    level = offsets.get(run.tasks[0], 0) + (100 * len(source.tasks) + 1000 * run.omega if source else 0)
+    rows = [{"step": step, "task": task, "episode": 0, "return": level + 10 * run.seed + step / 10, "length": 9}
+            for task in run.tasks for step in (200, 400, 600)]
+    pd.DataFrame(rows).to_csv(folder / "eval.csv", index=False)
+    for name in ("done", "notebook.ipynb", "log.txt"):
+        (folder / name).touch()

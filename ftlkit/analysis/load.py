@@ -1,15 +1,23 @@
-"""Loading a study: its run folders below a root (ftlkit.runfolder), one row per run and per evaluation."""
+"""Loading a study: its run folders below a root (ftlkit.runfolder), one row per run and per evaluation.
+
+A published run (one with a manifest, ftlkit.publish) is read only if its files match its manifest;
+in a published study every complete run must have one. An eval.csv that is not whole (cut short,
+a row of the wrong length, a value that is not a number) is refused by name, never read as a number.
+"""
 
 from __future__ import annotations
 
+import csv
+import io
 import math
 import os
 from pathlib import Path
 
 import pandas as pd
 
-from ftlkit.errors import ConfigError
-from ftlkit.runfolder import EVAL_COLUMNS, EVAL_FILE, PARAMS_FILE, is_complete, read_params
+from ftlkit.errors import ConfigError, CorruptFileError
+from ftlkit.runfolder import (EVAL_COLUMNS, EVAL_FILE, MANIFEST_FILE, PARAMS_FILE, check_manifest, has_manifest,
+                              is_complete, read_params)
 
 KINDS = ("source", "baseline", "transfer")
 RUN_COLUMNS = [
@@ -23,7 +31,21 @@ def _run_folders(root: Path, complete_only: bool) -> list[Path]:
     if not root.is_dir():
         raise ConfigError(f"root {str(root)!r} is not a directory")
     folders = sorted(p.parent for p in root.rglob(PARAMS_FILE) if (p.parent / EVAL_FILE).is_file())
+    check_published(folders)
     return [f for f in folders if not complete_only or is_complete(f)]
+
+
+def check_published(folders: list[Path]) -> None:
+    """Refuse (CorruptFileError naming the file) a published run whose files differ from its manifest
+    and, where some runs have a manifest (a published study), a complete one without (an interrupted
+    publish)."""
+    published = [f for f in folders if has_manifest(f)]
+    for folder in published:
+        check_manifest(folder)
+    unsealed = [f for f in folders if published and is_complete(f) and not has_manifest(f)]
+    if unsealed:
+        raise CorruptFileError(f"{unsealed[0] / MANIFEST_FILE}: missing, in a published study: the run was not "
+                               f"published whole; publish it again (python -m ftlkit publish)")
 
 
 def _run_row(folder: Path) -> dict:
@@ -66,13 +88,37 @@ def load_runs(root: str | os.PathLike, complete_only: bool = True) -> pd.DataFra
     return pd.DataFrame(rows, columns=RUN_COLUMNS)
 
 
-def _read_evals(folder: Path) -> pd.DataFrame:
-    """A run's eval.csv averaged over evaluation episodes: one row per (task, step)."""
-    path = folder / EVAL_FILE
-    episodes = pd.read_csv(path)
-    missing = sorted(set(EVAL_COLUMNS) - set(episodes.columns))
+def read_eval_csv(path: Path) -> pd.DataFrame:
+    """An eval.csv, whole: every row ends with a line break and has the header's fields, step, episode,
+    return and length are finite numbers; otherwise a CorruptFileError that names the file and line."""
+    text = path.read_text()
+    if text and not text.endswith("\n"):
+        raise CorruptFileError(f"{path}: its last line has no line break: the file was cut short")
+    rows = list(csv.reader(io.StringIO(text)))
+    header = rows[0] if rows else []
+    missing = sorted(set(EVAL_COLUMNS) - set(header))
     if missing:
         raise ConfigError(f"{path}: missing columns {missing}")
+    for line, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise CorruptFileError(f"{path}, line {line}: {len(row)} fields where the header has {len(header)}")
+        for column in ("step", "episode", "return", "length"):
+            value = row[header.index(column)]
+            if not _is_finite_number(value):
+                raise CorruptFileError(f"{path}, line {line}: {column} {value!r} is not a finite number")
+    return pd.read_csv(io.StringIO(text))
+
+
+def _is_finite_number(text: str) -> bool:
+    try:
+        return math.isfinite(float(text))
+    except ValueError:
+        return False
+
+
+def _read_evals(folder: Path) -> pd.DataFrame:
+    """A run's eval.csv averaged over evaluation episodes: one row per (task, step)."""
+    episodes = read_eval_csv(folder / EVAL_FILE)
     per_step = episodes.groupby(["task", "step"], as_index=False).agg(
         **{"return": ("return", "mean"), "length": ("length", "mean"), "episodes": ("episode", "size")}
     )

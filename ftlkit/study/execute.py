@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import ctypes
+import functools
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -12,13 +16,15 @@ from typing import Any
 import yaml
 from tqdm import tqdm
 
-from ftlkit import runfolder
-from ftlkit.errors import RunLockedError
+from ftlkit import publish, runfolder
+from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError
 from ftlkit.locks import exclusive_lock
 from ftlkit.paths import REPO
 from ftlkit.study.spec import PATH_PARAMETERS, RunSpec
 
 KERNEL = "python3"  # the kernelspec of the interpreter that runs papermill (the venv's)
+PR_SET_PDEATHSIG = 1  # prctl(2): the signal a process gets when its parent dies (Linux)
+_LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform == "linux" else None  # loaded before any fork
 
 
 def is_complete(run: RunSpec, root: Path, runs: Mapping[str, RunSpec]) -> bool:
@@ -43,6 +49,15 @@ def papermill_command(run: RunSpec, root: Path) -> list[str]:
             "--log-output", "--no-progress-bar"]
 
 
+def _die_with_parent(parent: int) -> None:
+    """In papermill's process before it starts (Linux): SIGKILL when the study dies, even by SIGKILL; its
+    kernel follows (ipykernel exits when its parent does). A parent already gone: exit at once."""
+    if _LIBC is not None:
+        _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:
+        os._exit(1)
+
+
 def render_html(executed: Path) -> Path:
     """The executed notebook as HTML next to it: code cells and their In/Out prompts hidden, figures and
     videos embedded (one self-contained file)."""
@@ -59,7 +74,8 @@ def execute_run(run: RunSpec, root: Path, retries: int = 1) -> bool:
     """Execute one run (1 + retries attempts), appending to its log; the report is rendered to HTML.
 
     The executed notebook's lock is held meanwhile: a run that another process (a second study, or
-    a Ray retry while the first attempt still runs) executes already fails at once, untouched."""
+    a Ray retry while the first attempt still runs) executes already fails at once, untouched; a run
+    that another process completed meanwhile is not executed again (its notebook is kept)."""
     try:
         with exclusive_lock(root / f"{run.executed}.lock", f"{run.name}: its notebook {root / run.executed}"):
             return _attempts(run, root, retries)
@@ -70,15 +86,19 @@ def execute_run(run: RunSpec, root: Path, retries: int = 1) -> bool:
 
 def _attempts(run: RunSpec, root: Path, retries: int) -> bool:
     """execute_run's attempts, with the notebook's lock held."""
+    if run.kind != "report" and runfolder.is_complete(root / run.out):
+        return True
     (root / run.out).mkdir(parents=True, exist_ok=True)
     log = root / run.log
     for attempt in range(1, retries + 2):
         with open(log, "a") as f:
             f.write(f"== {run.name}: attempt {attempt} of {retries + 1}, {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
             f.flush()
-            ok = subprocess.run(papermill_command(run, root), stdout=f, stderr=subprocess.STDOUT).returncode == 0
+            ok = subprocess.run(papermill_command(run, root), stdout=f, stderr=subprocess.STDOUT,
+                                preexec_fn=functools.partial(_die_with_parent, os.getpid())).returncode == 0
             if ok and run.kind == "report":
                 try:
+                    publish.portable_notebook(root / run.executed)
                     render_html(root / run.executed)
                 except Exception as err:  # noqa: BLE001 - any rendering failure fails the attempt, logged
                     f.write(f"rendering {run.executed} to HTML failed: {err!r}\n")
@@ -95,20 +115,26 @@ def _tail(path: Path, lines: int = 15) -> str:
 class _Progress:
     """Each run's outcome: a progress bar over the runs and a line per run that ran, failed or is blocked."""
 
-    def __init__(self, order: list[RunSpec], root: Path, retries: int):
+    def __init__(self, order: list[RunSpec], root: Path, retries: int, report_root: Path | None = None):
         self.root, self.retries, self.status = root, retries, {}
+        self.report_root = report_root or root  # where the report is executed: the results folder, if any
         self.bar = tqdm(total=len(order), unit="run", desc="study")
-        self.on_done: Callable[[RunSpec], Any] | None = None  # called for each run that completes
+        self.on_done: Callable[[RunSpec], Any] | None = None  # called for each run that completes (publish)
+        self.fault: Exception | None = None  # the first fault of on_done: no run starts after it
 
     def finish(self, run: RunSpec, outcome: str, error: str = "") -> None:
-        if outcome == "done" and run.kind != "report" and self.on_done is not None:
-            self.on_done(run)
+        if outcome == "done" and run.kind != "report" and self.on_done is not None and self.fault is None:
+            try:
+                self.on_done(run)
+            except (ConfigError, CorruptFileError, DiskFullError) as err:
+                self.fault = err
         self.status[run.name] = outcome
         self.bar.update(1)
         self.bar.set_postfix({k: sum(v == k for v in self.status.values()) for k in ("done", "skipped", "failed")})
+        root = self.report_root if run.kind == "report" else self.root
         if outcome == "failed":
-            tqdm.write(f"FAILED {run.name} after {self.retries + 1} attempt(s): folder {self.root / run.out}, "
-                       f"log {self.root / run.log}\n{error or _tail(self.root / run.log)}")
+            tqdm.write(f"FAILED {run.name} after {self.retries + 1} attempt(s): folder {root / run.out}, "
+                       f"log {root / run.log}\n{error or _tail(root / run.log)}")
         elif outcome == "blocked":
             failed = [d for d in run.depends_on if self.status.get(d) in ("failed", "blocked")]
             tqdm.write(f"BLOCKED {run.name}: it depends on {', '.join(failed)}")

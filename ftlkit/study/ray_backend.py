@@ -95,7 +95,8 @@ def _run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retri
     dependencies are finished and its resources are free. With it, at most max_parallel runs are
     handed to Ray at a time, in dependency order, those whose dependencies are finished first.
     A Ray task is retried by Ray only when its worker or node dies (max_retries); a failed
-    notebook is retried by execute_run, each attempt in the run's log.
+    notebook is retried by execute_run, each attempt in the run's log. No run is handed to Ray after
+    a fault of publishing (progress.fault).
     """
     import ray
 
@@ -108,8 +109,8 @@ def _run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retri
         rank = {run.name: i for i, run in enumerate(pending)}
         refs: dict[str, ray.ObjectRef] = {}
         running: dict[ray.ObjectRef, RunSpec] = {}
-        while pending or running:
-            while pending and (max_parallel is None or len(running) < max_parallel):
+        while running or (pending and progress.fault is None):
+            while pending and progress.fault is None and (max_parallel is None or len(running) < max_parallel):
                 run = _next_ray_run(pending, refs, progress)
                 if run is None:
                     break

@@ -2,16 +2,22 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import shutil
 from collections.abc import Iterable, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
 
 from ftlkit import memory, publish, runfolder
 from ftlkit.errors import ConfigError
+from ftlkit.locks import exclusive_lock
 from ftlkit.study.execute import _Progress, execute_run, is_complete
 from ftlkit.study.ray_backend import _run_ray
-from ftlkit.study.spec import RunSpec, dependency_order, run_memory
+from ftlkit.study.spec import RunSpec, dependency_order, run_config, run_memory
 
 BACKENDS = ("local", "ray")
 
@@ -31,7 +37,7 @@ def check_parallel_memory(runs: Iterable[RunSpec], max_parallel: int) -> None:
 
 def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | None = None, retries: int = 1,
               backend: str = "local", address: str | None = None,
-              results: str | Path | None = None) -> dict[str, str]:
+              results: str | Path | None = None, rerun_changed: bool = False) -> dict[str, str]:
     """Execute runs in dependency order into root; returns each run's status.
 
     Statuses: 'skipped' (complete before), 'done', 'failed' (after 1 + retries attempts) and
@@ -41,7 +47,15 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
 
     results: a published study (ftlkit.publish). A run published there complete is skipped, a
     transfer whose source is published there starts from it, every run that completes is
-    published there at once, and the report is made from that folder.
+    published there at once (a complete run that it lacks first: an earlier publish failed), and
+    the report is made from that folder. A published run that does not match its manifest is
+    refused (CorruptFileError); a fault of a publish (a full disk, a folder that cannot be written)
+    starts no further run and is raised once the running ones end.
+
+    One study at a time: the study folder and the results folder are locked for the whole study
+    (RunLockedError). A run folder, local or published, is skipped only if it holds the configuration
+    that the grid asks (the comparison of RunDir.check_compatible); one that holds another is refused
+    (ConfigError naming the keys) or, with rerun_changed, removed and run again.
     """
     if backend not in BACKENDS:
         raise ConfigError(f"backend: '{backend}' is not available; allowed: {', '.join(BACKENDS)}")
@@ -54,12 +68,24 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
     order = dependency_order(runs)
     by_name = {r.name: r for r in order}
     root = Path(root).resolve()
+    results = None if results is None else Path(results).resolve()
     if backend == "local":
         check_parallel_memory([run for run in order if not is_complete(run, root, by_name)], max_parallel or 1)
-    root.mkdir(parents=True, exist_ok=True)
-    progress = _Progress(order, root, retries)
+    with contextlib.ExitStack() as locks:
+        locks.enter_context(exclusive_lock(root / runfolder.STUDY_LOCK_FILE, f"the study folder {root}"))
+        if results is not None:
+            locks.enter_context(publish.results_lock(results))
+        for run in order:
+            if run.kind != "report":
+                _check_existing(run, by_name, root, results, rerun_changed)
+        return _run_all(order, by_name, root, max_parallel, retries, backend, address, results)
+
+
+def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, max_parallel: int | None,
+             retries: int, backend: str, address: str | None, results: Path | None) -> dict[str, str]:
+    """run_study's runs, its folders locked and checked."""
+    progress = _Progress(order, root, retries, results)
     if results is not None:
-        results = Path(results).resolve()
         order = [_from_published(run, by_name, root, results) for run in order]
         progress.on_done = lambda run: publish.publish_run(root / run.out, results / run.out)
     report = [r for r in order if r.kind == "report" and results is not None]
@@ -75,6 +101,8 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
             _run_local(pending, root, max_parallel or 1, retries, progress)
         elif pending:
             _run_ray(pending, root, max_parallel, retries, address, progress)
+        if progress.fault is not None:
+            raise type(progress.fault)(f"{progress.fault}; the study started no run after it") from progress.fault
         for run in report:  # the published study's report, from the results folder alone
             if is_complete(run, results, by_name):
                 progress.finish(run, "skipped")
@@ -83,6 +111,43 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
             else:
                 progress.finish(run, "done" if execute_run(run, results, retries) else "failed")
     return progress.status
+
+
+def asked_params(run: RunSpec, runs: Mapping[str, RunSpec]) -> dict[str, Any] | None:
+    """The params.yaml that the run's notebook writes (ftlkit.runfolder.resolved_params), as published
+    (publish.portable_params); None for a run that trains nothing of ftlkit's (run_config None)."""
+    cfg = run_config(run)
+    if cfg is None:
+        return None
+    source = runs[run.depends_on[0]] if run.kind == "transfer" else None
+    params = runfolder.resolved_params(cfg, None if source is None else list(source.tasks),
+                                       None if source is None else source.kind)
+    return publish.portable_params(params)
+
+
+def _check_existing(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, results: Path | None,
+                    rerun_changed: bool) -> None:
+    """Refuse, or with rerun_changed remove, the run's folders (local, published) that hold another
+    configuration than asked; publish a complete local run that results lacks (its publish failed)."""
+    asked = asked_params(run, runs)
+    folders = [root / run.out] + ([results / run.out] if results is not None else [])
+    for folder in folders:
+        if asked is None or not (folder / runfolder.PARAMS_FILE).exists():
+            continue
+        if folder.parent == results and not publish.is_published(folder):
+            continue  # an interrupted publish: published again below, or when the run completes
+        held = publish.portable_params(runfolder.read_params(folder))
+        differ = runfolder.config_differences(held, asked)
+        if differ and not rerun_changed:
+            rows = "; ".join(f"{k}: folder has {held.get(k)!r}, grid asks {asked.get(k)!r}" for k in differ)
+            raise ConfigError(f"{run.name}: {folder} holds a run with another configuration ({rows}); remove "
+                              f"it, or pass --rerun-changed to run it again as the grid asks")
+        if differ:
+            shutil.rmtree(folder)
+            tqdm.write(f"removed {folder}: it held another configuration ({', '.join(differ)}); {run.name} runs again")
+    if results is not None and runfolder.is_complete(root / run.out) and not publish.is_published(results / run.out):
+        publish.publish_run(root / run.out, results / run.out)
+        tqdm.write(f"published {run.name} (complete in {root}, not in {results})")
 
 
 def _from_published(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, results: Path) -> RunSpec:
@@ -97,11 +162,12 @@ def _from_published(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, resul
 
 
 def _run_local(pending: list[RunSpec], root: Path, max_parallel: int, retries: int, progress: _Progress) -> None:
-    """The pending runs (in dependency order) in a pool of max_parallel papermill processes."""
+    """The pending runs (in dependency order) in a pool of max_parallel papermill processes; none starts
+    after a fault of publishing (progress.fault)."""
     running: dict[Future, RunSpec] = {}
     with ThreadPoolExecutor(max_parallel) as pool:
-        while pending or running:
-            for run in list(pending):
+        while running or (pending and progress.fault is None):
+            for run in list(pending) if progress.fault is None else []:
                 if progress.blocked(run):
                     pending.remove(run)
                     progress.finish(run, "blocked")
