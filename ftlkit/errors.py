@@ -20,7 +20,8 @@ class DiskFullError(OSError):
 
 
 class CorruptFileError(RuntimeError):
-    """A checkpoint that cannot be read (truncated, overwritten); the message names the file."""
+    """A file that is not whole: a checkpoint that cannot be read (truncated, overwritten), a published
+    file that does not match its manifest, an eval.csv cut short; the message names the file."""
 
 
 class RunWarning(UserWarning):
