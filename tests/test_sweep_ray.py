@@ -79,7 +79,8 @@ def kill_halfway(folder):
 
 
 def files(root):
-    return {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file()}
+    """Every file's mtime but the locks' (a study writes its holder into study.lock)."""
+    return {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file() and p.suffix != ".lock"}
 
 
 @pytest.fixture(scope="module")
