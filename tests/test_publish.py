@@ -234,8 +234,8 @@ def test_a_run_published_before_manifests_gets_one_and_portable_paths(smoke_sour
 
 
 def test_the_committed_results_verify_and_hold_no_absolute_path():
-    for results in (study.REPO / "results").iterdir():
-        runs = [p for p in results.iterdir() if (p / "params.yaml").exists()]
+    for results in (study.REPO / "results").iterdir():  # a study, or experiments' stages below it
+        runs = [p.parent for p in results.rglob("params.yaml")]
         assert runs and all(publish.is_published(run) for run in runs), results
         for path, text in text_files(results).items():
             assert not re.search(r"(?<![\w.~])/(work|home|root|tmp|Users|mnt)/", text), path
