@@ -33,12 +33,12 @@ ALL_CELLS = [dict(zip(FACTORS, levels)) for levels in itertools.product(*FACTORS
 # The stage `long` compares the most promising faithful cell (Dreamer v1's init and epsilon; the
 # collapse stage's read-out picks its replay ratio) with the defaults.
 FAITHFUL_CELL = {**DEFAULT_CELL, "train_steps": 100}
-# A run's actor has collapsed when, in its last training round, nearly all its actions at the
-# batch's real states are saturated (policy_saturated; the initial actor's std of 5 saturates
-# about 60%) and its collected episode acts on one side (|episode_action|; a symmetric policy
-# gives about 0, a policy pinned at +-1 under the exploration noise of 0.3 about 0.88): the
-# constant push against one end of the rail.
-COLLAPSE_SATURATED, COLLAPSE_ACTION = 0.9, 0.75
+# A run has collapsed onto the plateau when every episode it collects from COLLAPSE_FROM steps on
+# acts on one side, against one end of the rail or the other (|episode_action| above
+# COLLAPSE_ACTION: a symmetric policy gives about 0, one pinned at +-1 under the exploration noise
+# of 0.3 about 0.88). The policy statistics (policy_saturated, policy_std, actor_grad_norm) show
+# the same as it happens; the initial actor's std of 5 alone saturates about 60% of its actions.
+COLLAPSE_FROM, COLLAPSE_ACTION = 3000, 0.75
 
 
 @dataclass(frozen=True)
@@ -96,9 +96,15 @@ def run_stage(stage_name: str, workers: int = 2, out: str | Path = OUT, results:
     return run_jobs(jobs, project_path(out) / stage_name, project_path(results) / stage_name, workers, on_published)
 
 
+def collapsed(train) -> bool:
+    """Whether every episode collected from COLLAPSE_FROM steps on pushes against one end (train.csv's rows)."""
+    late = train[train.step >= COLLAPSE_FROM]
+    return bool(len(late) and (late.episode_action.abs() > COLLAPSE_ACTION).all())
+
+
 def summary(stage_name: str, results: str | Path = RESULTS):
-    """One row per cell of the published runs: seeds, collapsed seeds, the policy's statistics in
-    the last training round and the evaluation returns at 5e3 steps and at the end."""
+    """One row per cell of the published runs: seeds, collapsed seeds (`collapsed`), the policy's
+    statistics in the last training round and the evaluation returns at 5e3 steps and at the end."""
     import pandas as pd
 
     s = stage(stage_name)
@@ -111,9 +117,7 @@ def summary(stage_name: str, results: str | Path = RESULTS):
         train, evals = pd.read_csv(run / TRAIN_FILE), pd.read_csv(run / EVAL_FILE)
         last = train.iloc[-1]
         at = lambda step: float(evals.loc[evals.step == step, "return"].mean())  # noqa: E731
-        rows.append({"cell": cell_name(cell), **cell, "seed": seed,
-                     "collapsed": bool(last.policy_saturated > COLLAPSE_SATURATED
-                                       and abs(last.episode_action) > COLLAPSE_ACTION),
+        rows.append({"cell": cell_name(cell), **cell, "seed": seed, "collapsed": collapsed(train),
                      "actor_grad_norm": last.actor_grad_norm, "policy_mean_abs": last.policy_mean_abs,
                      "policy_std": last.policy_std, "policy_saturated": last.policy_saturated,
                      "episode_action": last.episode_action, "return_5000": at(5000),

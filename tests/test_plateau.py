@@ -35,16 +35,17 @@ def test_bad_stage_and_workers_are_refused_before_any_run(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def write_run(folder, saturated, action, returns):
-    """A published run with train.csv's last round and eval.csv's returns at 0, 5000 and 6000 steps."""
+def write_run(folder, actions, returns):
+    """A published run: train.csv's rounds at 2000 to 5000 steps with the episodes' mean actions,
+    eval.csv's returns at 0, 5000 and 6000 steps."""
     folder.mkdir(parents=True)
     (folder / "done").write_text("")
     with open(folder / "train.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["step", "updates", "actor_grad_norm", "policy_mean_abs", "policy_std", "policy_saturated",
                     "episode_action"])
-        w.writerow([2000, 50, 1.0, 0.5, 4.0, 0.6, 0.0])
-        w.writerow([5000, 200, 0.001, 4.9, 0.1, saturated, action])
+        for k, action in enumerate(actions):
+            w.writerow([2000 + 1000 * k, 50 * (k + 1), 0.001, 4.9, 0.1, 0.99, action])
     with open(folder / "eval.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["step", "task", "episode", "return", "length"])
@@ -52,11 +53,11 @@ def write_run(folder, saturated, action, returns):
             w.writerow([step, "invertedpendulum", 0, ret, 1000])
 
 
-def test_the_summary_counts_the_seeds_whose_actor_pushes_against_one_end(tmp_path):
+def test_the_summary_counts_the_seeds_that_push_against_one_end_from_3000_steps_on(tmp_path):
     cell = plateau.cell_name(plateau.DEFAULT_CELL)
-    write_run(tmp_path / "collapse" / f"{cell}_s0", 0.98, -0.88, (-900, -835, -836))  # pinned at -1
-    write_run(tmp_path / "collapse" / f"{cell}_s1", 0.98, 0.1, (-900, -400, -200))    # saturated, both ways
-    write_run(tmp_path / "collapse" / f"{cell}_s2", 0.5, 0.9, (-900, -700, -600))     # one side, not saturated
+    write_run(tmp_path / "collapse" / f"{cell}_s0", [0.1, 0.88, 0.87, -0.88], (-900, -835, -836))  # wall to wall
+    write_run(tmp_path / "collapse" / f"{cell}_s1", [0.9, 0.88, 0.2, 0.1], (-900, -400, -200))      # left the wall
+    write_run(tmp_path / "collapse" / f"{cell}_s2", [0.0, 0.5, 0.6, 0.5], (-900, -700, -600))       # never pinned
     runs, cells = plateau.summary("collapse", tmp_path)
     assert list(runs.collapsed) == [True, False, False]
     row = cells.loc[cell]
