@@ -3,7 +3,9 @@
 #
 #   targets       target task: its source sets (each a list of tasks trained together)
 #   omegas        the fractions of the transfer runs (plan 'paper')
-#   seeds         the seeds of every transfer and baseline run
+#   seeds         the seeds of every baseline run and of the transfers at `omegas`
+#   omega_seeds   (optional) further omegas, each with its own seeds, e.g. {0.1: [0, 1, 2]}: an
+#                 omega sweep with fewer seeds beside the main omegas
 #   source_seed   one source run per source set, as in the paper
 #   source_steps  budget of a source run (environment steps, all its tasks together)
 #   target_steps  budget of a transfer and of a from-scratch baseline run
@@ -78,6 +80,27 @@ cpu:
   max_parallel: 2
   resources: {num_cpus: 1, num_gpus: 0}
   results: results/cpu
+
+# The paper's headline target at cpu scale (issue 27): halfcheetah from its 2-task source,
+# stage 1 omega 0.2 against 0.0 and the baseline with 5 seeds, stage 2 the paper's omega sweep
+# 0.1, 0.3, 0.5 with 3 seeds (1 source, 5 baselines, 19 transfers). Its profile is cpu's with 3
+# episodes per evaluation (params/cpu-halfcheetah.yaml).
+cpu-halfcheetah:
+  targets:
+    halfcheetah:
+      - [hopper, ant]
+  omegas: [0.2, 0.0]
+  seeds: [0, 1, 2, 3, 4]
+  omega_seeds: {0.1: [0, 1, 2], 0.3: [0, 1, 2], 0.5: [0, 1, 2]}
+  source_seed: 0
+  source_steps: 100000
+  target_steps: 50000
+  baseline: true
+  report: {omega: 0.2, final_window: 10000}
+  overrides: {threads: 1}
+  max_parallel: 2
+  resources: {num_cpus: 1, num_gpus: 0}
+  results: results/cpu-halfcheetah
 
 # The whole mechanism in minutes: 1 source, 2 baselines, 4 transfers and the report.
 smoke:

@@ -14,9 +14,9 @@ from ftlkit.study.spec import (NOTEBOOKS, OTHER_RESOURCES, REPORT_RESOURCES, Run
                                check_run)
 
 GRID = REPO / "params" / "grid.yaml"
-GRID_KEYS = ("targets", "omegas", "seeds", "source_seed", "source_steps", "target_steps", "baseline", "report",
-             "overrides", "resources", "results", "max_parallel")
-OPTIONAL_GRID_KEYS = ("report", "overrides", "resources", "results", "max_parallel")
+GRID_KEYS = ("targets", "omegas", "seeds", "omega_seeds", "source_seed", "source_steps", "target_steps", "baseline",
+             "report", "overrides", "resources", "results", "max_parallel")
+OPTIONAL_GRID_KEYS = ("omega_seeds", "report", "overrides", "resources", "results", "max_parallel")
 # What a run asks of Ray when its grid section has no `resources`; num_gpus 'auto': 1 where the
 # cluster has a GPU, else 0. The report always asks for 1 CPU.
 DEFAULT_RESOURCES = {"paper": {"num_cpus": 4, "num_gpus": "auto"}, "cpu": {"num_cpus": 2, "num_gpus": 0},
@@ -47,6 +47,7 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
         values = section[key]
         if not isinstance(values, list) or not values or not all(ok(v) for v in values):
             raise ConfigError(f"grid {profile}: {key} must be a non-empty list of {what}; got {values!r}")
+    _check_omega_seeds(section, profile, checks)
     if not isinstance(section["baseline"], bool):
         raise ConfigError(f"grid {profile}: baseline must be true or false")
     if not isinstance(section.get("results", ""), str):
@@ -60,6 +61,27 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
     section["resources"] = check_resources(section.get("resources", DEFAULT_RESOURCES.get(profile, OTHER_RESOURCES)),
                                            f"grid {profile}: resources")
     return section
+
+
+def _check_omega_seeds(section: Mapping, profile: str, checks: Mapping) -> None:
+    """omega_seeds: further omegas, each with its own seeds; an omega is in `omegas` or here, not both."""
+    extra = section.get("omega_seeds", {})
+    (omega_what, omega_ok), (seeds_what, seeds_ok) = checks["omegas"], checks["seeds"]
+    if not isinstance(extra, Mapping) or not all(omega_ok(omega) for omega in extra):
+        raise ConfigError(f"grid {profile}: omega_seeds must map omegas ({omega_what}) to their seeds, "
+                          f"e.g. {{0.1: [0, 1, 2]}}; got {extra!r}")
+    twice = sorted(set(extra) & set(section["omegas"]))
+    if twice:
+        raise ConfigError(f"grid {profile}: omega_seeds: omega {twice} is in omegas too; name it in one of the two")
+    for omega, seeds in extra.items():
+        if not isinstance(seeds, list) or not seeds or not all(seeds_ok(s) for s in seeds):
+            raise ConfigError(f"grid {profile}: omega_seeds.{omega} must be a non-empty list of {seeds_what}; "
+                              f"got {seeds!r}")
+
+
+def _omega_seeds(section: Mapping) -> dict[float, list[int]]:
+    """Each omega of a checked section with its seeds: `omegas` with `seeds`, then `omega_seeds`."""
+    return {**dict.fromkeys(section["omegas"], section["seeds"]), **section.get("omega_seeds", {})}
 
 
 def _source_name(tasks: Iterable[str], seed: int) -> str:
@@ -90,6 +112,8 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
     sources: dict[tuple[frozenset[str], int], RunSpec] = {}
     runs: list[RunSpec] = []
     seed = section["source_seed"]
+    omega_seeds = _omega_seeds(section)
+    every_seed = dict.fromkeys([*section["seeds"], *(s for seeds in omega_seeds.values() for s in seeds)])
     for target, sets in section["targets"].items():
         for tasks in sets:
             key = (frozenset(tasks), seed)
@@ -97,8 +121,8 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
                 sources[key] = _run(_source_name(tasks, seed), "source",
                                     {**common, "tasks": list(tasks), "steps": section["source_steps"], "seed": seed},
                                     tasks=tasks, **every)
-        for s in section["seeds"]:  # seed by seed: a study stopped part-way has comparable conditions
-            if section["baseline"]:
+        for s in every_seed:  # seed by seed: a study stopped part-way has comparable conditions
+            if section["baseline"] and s in section["seeds"]:
                 runs.append(_run(f"baseline_{target}_s{s}", "baseline",
                                  {**common, "tasks": [target], "steps": section["target_steps"], "seed": s},
                                  tasks=[target], **every))
@@ -108,7 +132,7 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
                               {**common, "source": source.out, "target": target, "omega": omega, "plan": "paper",
                                "steps": section["target_steps"], "seed": s},
                               depends_on=[source.name], tasks=[target], omega=omega, **every)
-                         for omega in section["omegas"]]
+                         for omega, seeds in omega_seeds.items() if s in seeds]
     runs = list(sources.values()) + runs
     runs.append(_run("report", "report", section.get("report", {}), depends_on=[r.name for r in runs]))
     for run in runs:
