@@ -25,6 +25,7 @@ OMEGAS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
 SEEDS = 3                  # per transfer and baseline condition; one source run per source set
 SOURCE_STEPS = 2_000_000   # a source run's budget, all its tasks together
 TARGET_STEPS = 1_000_000   # a transfer's and a baseline's budget
+EVAL_EPISODES = 1          # episodes per evaluation and task (Dreamer v1's protocol)
 # The tables of paper_results.csv: mean and std of the overall and final return at omega 0.2
 # and 0.0, and the omega sweeps of three targets.
 TABLES = (

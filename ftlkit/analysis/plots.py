@@ -23,6 +23,9 @@ TASK_TITLES = {
     "inverteddoublependulum": "InvertedDoublePendulum",
     "ant": "Ant",
 }
+# Learning curves, in inches: the figure's least width, a page's at the report's 80 dpi, so that every
+# seed's thin line reads even in one panel; a panel's least width and its height.
+CURVES_WIDTH, PANEL_WIDTH, PANEL_HEIGHT = 13.0, 5.5, 5.0
 
 
 def _curve_style(kind: str, omega: float, n_sources: int, omegas: Sequence[float]) -> tuple[str, str]:
@@ -74,7 +77,8 @@ def plot_learning_curves(
     all_omegas = sorted(set(curves["omega"].dropna()))
     ncols = min(ncols, len(targets))
     nrows = math.ceil(len(targets) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(5.5 * ncols, 3.8 * nrows), squeeze=False)
+    size = (max(CURVES_WIDTH, PANEL_WIDTH * ncols), PANEL_HEIGHT * nrows)
+    fig, axes = plt.subplots(nrows, ncols, figsize=size, squeeze=False)
     for ax, target in zip(axes.flat, targets):
         for key, curve in curves[curves["target"] == target].groupby(CONDITION_COLUMNS, dropna=False, sort=False):
             condition = dict(zip(CONDITION_COLUMNS, key))
@@ -149,7 +153,7 @@ def plot_performance_profile(profile: pd.DataFrame) -> Figure:
         ax.plot(curve["tau"], curve["fraction"], color=color, linestyle=linestyle, label=label)
         ax.fill_between(curve["tau"], curve["fraction_low"], curve["fraction_high"], color=color, alpha=0.2,
                         linewidth=0)
-    ax.set_xlabel("final return / the baseline's mean final return (τ)")
+    ax.set_xlabel("final return against the baseline's mean b: 1 + (final - b) / |b| (τ)")
     ax.set_ylabel("fraction of runs with score > τ")
     ax.set_ylim(-0.02, 1.02)
     ax.legend(fontsize="small")

@@ -64,8 +64,9 @@ def report_tables(
     return tables
 
 
-def scale_note(runs: pd.DataFrame) -> str:
-    """One line for the top of a report: the profiles, budgets and seeds of its runs, beside the paper's."""
+def scale_note(runs: pd.DataFrame, evals: pd.DataFrame | None = None) -> str:
+    """One line for the top of a report: the profiles, budgets and seeds of its runs, beside the paper's;
+    given evals (load_evals), also the episodes per evaluation where they depart from the paper's."""
     if runs.empty:
         raise ConfigError("runs holds no runs (load_runs found no complete run folder)")
     targets = runs[runs["kind"] != "source"]
@@ -78,6 +79,10 @@ def scale_note(runs: pd.DataFrame) -> str:
             f"{paper.SEEDS})")
     if len(sources):
         note += f", source runs of {', '.join(f'{b:,}' for b in sorted(set(sources['steps'])))} steps"
+    episodes = sorted(set(evals["episodes"])) if evals is not None else [paper.EVAL_EPISODES]
+    if episodes != [paper.EVAL_EPISODES]:
+        note += (f". Each evaluation averages {' or '.join(map(str, episodes))} episodes, where the paper's protocol "
+                 f"has {paper.EVAL_EPISODES}: a departure from the paper that cuts the variance of single episodes")
     if set(targets["steps"]) != {paper.TARGET_STEPS} or len(seeds) < paper.SEEDS:
         return note + ". This is not the paper's scale: its numbers do not compare with the paper's."
     return note + "."

@@ -130,14 +130,16 @@ def _negative_transfer(row: dict, baseline: pd.DataFrame, stat: Callable) -> str
 
 
 def normalised_final(per_run: pd.DataFrame) -> pd.DataFrame:
-    """per_run with 'score' = final / the baseline's mean final on its task (1: the baseline's level).
-
-    A task whose baseline mean final is not positive cannot be normalised so: its runs get NaN.
+    """per_run with 'score' = 1 + (final - b) / |b|, b the baseline's mean final on its task, budget and
+    profile: 1 is the baseline's level, 2 a gain of the baseline's own size (for b > 0, final / b).
+    A reward that is negative for poor play (the swing-up pendulums) gives b < 0: dividing by |b|
+    keeps a better final a higher score. A task whose b is 0 cannot be normalised: its runs get NaN.
     """
-    base = per_run[per_run["kind"] == "baseline"].groupby(["task", "steps", "profile"], dropna=False)["final"].mean()
-    scale = base.where(base > 0).rename("_scale").reset_index()
-    merged = per_run.merge(scale, on=["task", "steps", "profile"], how="left")
-    return merged.assign(score=merged["final"] / merged["_scale"]).drop(columns="_scale")
+    keys = ["task", "steps", "profile"]
+    base = per_run[per_run["kind"] == "baseline"].groupby(keys, dropna=False)["final"].mean()
+    merged = per_run.merge(base.rename("_base").reset_index(), on=keys, how="left")
+    scale = merged["_base"].abs().where(merged["_base"] != 0)
+    return merged.assign(score=1 + (merged["final"] - merged["_base"]) / scale).drop(columns="_base")
 
 
 def _groups(per_run: pd.DataFrame) -> list[tuple[dict, pd.DataFrame]]:
