@@ -42,7 +42,7 @@ value_lr: 8.0e-05
 actor_lr: 8.0e-05
 adam_eps: 1.0e-07
 grad_clip: 100.0
-source: /work/study/outputs/cpu/source_halfcheetah+inverteddoublependulum_s0
+source: results/cpu/source_halfcheetah+inverteddoublependulum_s0
 plan: paper
 omega: 0.2
 omega_dynamics: null
