@@ -14,12 +14,20 @@ embed in one self-contained HTML file) to DIR/videos/, for each task of the run:
 
 The episode is the first evaluation episode of `python -m ftlkit evaluate` (its reset seed and
 the policy's mode); the open-loop predictions of both weights use its real frames and actions.
+Every GIF fits in GIF_LIMIT bytes. The final weights are the checkpoint's, or a published source's
+weights.pt. A published transfer has neither: its step-0 weights are rebuilt from its published
+source (`rebuilt_step0`), and its step-0 open loop runs on the step-0 policy's own episode.
+
+`write_publish_videos(DIR)`: the videos of a run of PUBLISH_SEEDS, written before its checkpoint
+is left behind, so that its published copy (DIR/videos/) shows what the agent does.
 """
 from __future__ import annotations
 
-import base64
+import csv
 import html
+import io
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -29,11 +37,15 @@ from PIL import Image, ImageDraw
 from ftlkit.agent import Dreamer, preprocess
 from ftlkit.collect import Episode
 from ftlkit.errors import ConfigError
-from ftlkit.experiment import EVAL_SEED, check_evaluable
-from ftlkit.factory import build_agent, seed_for, task_specs
+from ftlkit.experiment import EVAL_SEED
+from ftlkit.factory import build_agent, seed_everything, seed_for, task_specs
+from ftlkit.paths import project_path
+from ftlkit.relpaths import repo_relative
 from ftlkit.rssm import State
+from ftlkit.runfolder import TRANSFER_FILE
 from ftlkit.runs import RunDir, safe_load
 from ftlkit.tasks import Task
+from ftlkit.transfer import source_state, transfer_into
 
 SCALE = 3  # episode videos: 64x64 frames shown at 192x192
 OPENLOOP_SCALE = 2  # open loop: three panels of 128x128
@@ -41,6 +53,9 @@ MAX_FRAMES = 250  # a longer episode video keeps every k-th decision (k = ceil(l
 CONTEXT, HORIZON = 5, 45  # open loop: observed frames, then imagined ones (Dreamer's)
 FPS = 25
 CAPTION = 14  # pixel rows of the caption band above the frames
+GIF_LIMIT = 2**20  # bytes: a GIF over it keeps every other frame, each shown twice as long, until it fits
+PUBLISH_SEEDS = (0,)  # the runs whose videos are published: seed 0 of every condition
+STEP0_FILE = "transferred.pt"  # a transfer's weights at step 0 (ftlkit.transfer.write_audit)
 
 
 def video_dir(run_dir: str | Path) -> Path:
@@ -147,19 +162,27 @@ def openloop_frames(real: np.ndarray, model: np.ndarray, context: int = CONTEXT,
     return _captioned(side, captions)
 
 
-def write_gif(images: list[Image.Image], path: str | Path, fps: int = FPS) -> Path:
-    """An animated GIF that loops, `fps` frames a second."""
+def write_gif(images: list[Image.Image], path: str | Path, fps: float = FPS, limit: int = GIF_LIMIT) -> Path:
+    """An animated GIF that loops, `fps` frames a second, within `limit` bytes: over it, every other frame
+    is dropped and the rest shown twice as long (the same speed)."""
+    while True:
+        buffer = io.BytesIO()
+        images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps),
+                       loop=0)
+        if buffer.tell() <= limit or len(images) == 1:
+            break
+        images, fps = images[::2], fps / 2
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
+    path.write_bytes(buffer.getvalue())
     return path
 
 
-def gif_html(path: str | Path, title: str = "", width: int | None = None) -> str:
-    """An <img> with the GIF as a base64 data URI (a self-contained page), its title under it."""
-    data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
+def gif_html(src: str, title: str = "", width: int | None = None) -> str:
+    """An <img> of a GIF at src (a path relative to the page: published files are never copied into it),
+    its title under it."""
     size = f' width="{width}"' if width else ""
-    return (f'<figure style="display:inline-block;margin:4px"><img src="data:image/gif;base64,{data}"{size} '
+    return (f'<figure style="display:inline-block;margin:4px"><img src="{html.escape(src)}"{size} '
             f'alt="{html.escape(title)}"><figcaption>{html.escape(title)}</figcaption></figure>')
 
 
@@ -172,12 +195,65 @@ def _agent(cfg, state: dict) -> Dreamer:
     return agent.eval()
 
 
+def final_weights(run: RunDir) -> dict | None:
+    """The trained agent's weights: its checkpoint's, or a published source's weights.pt; None if neither is kept."""
+    if run.has_checkpoint:
+        return run.load_checkpoint()["agent"]
+    return safe_load(run.weights_file) if run.weights_file.exists() else None
+
+
+def rebuilt_step0(run: RunDir) -> dict:
+    """A transfer's step-0 weights as ftlkit.train.train made them (the seeded fresh agent, the plan applied
+    from the source's weights), for a run whose transferred.pt is gone; refused unless every tensor's norms
+    match the run's transfer.csv."""
+    cfg = run.config()
+    source = project_path(cfg.source)
+    if not (RunDir(source).weights_file.exists() or RunDir(source).has_checkpoint):
+        raise ConfigError(f"run: {run.path} has no {STEP0_FILE}, and its source {cfg.source} has no weights "
+                          "to rebuild it from")
+    seed_everything(cfg.seed)
+    agent = build_agent(cfg)
+    rows = transfer_into(agent, cfg, source_state(source))
+    audit = {row["name"]: row for row in _read_audit(run.path / TRANSFER_FILE)}
+    differ = [row["name"] for row in rows for key in ("target_norm", "omega_source_norm")
+              if not _same_norm(row[key], audit.get(row["name"], {}).get(key))]
+    if differ:
+        raise ConfigError(f"run: the step-0 weights rebuilt for {run.path} differ from its {TRANSFER_FILE} in "
+                          f"{', '.join(sorted(set(differ)))}: the code or the source is not the run's")
+    return agent.state_dict()
+
+
+def _read_audit(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _same_norm(ours, theirs) -> bool:
+    """A norm of transfer_into beside transfer.csv's text ('' where there is none), to its 6 decimals."""
+    if theirs is None or (ours == "") != (theirs == ""):
+        return False
+    return ours == "" or math.isclose(float(ours), float(theirs), rel_tol=1e-5, abs_tol=1e-6)
+
+
+def step0_weights(run: RunDir) -> dict | None:
+    """A transfer's weights at step 0: transferred.pt, else rebuilt_step0; None for a source or baseline."""
+    if (run.path / STEP0_FILE).exists():
+        return safe_load(run.path / STEP0_FILE)
+    return rebuilt_step0(run) if run.config().kind == "transfer" else None
+
+
 def check_videoable(run_dir: str | Path) -> RunDir:
-    """The run folder, if it has a checkpoint and sees pixels; else a ConfigError."""
-    run = check_evaluable(run_dir, 1)
-    obs = run.config().obs
-    if obs != "pixels":
-        raise ConfigError(f"run: {run_dir} sees states (obs: {obs}); videos need a pixel run (obs: pixels)")
+    """The run folder, if it sees pixels and keeps weights to show (final_weights, or a transfer's step 0);
+    else a ConfigError."""
+    run = RunDir(run_dir)
+    if not run.params_file.exists():
+        raise ConfigError(f"run: {run_dir} is not a run folder (no params.yaml)")
+    cfg = run.config()
+    if cfg.obs != "pixels":
+        raise ConfigError(f"run: {run_dir} sees states (obs: {cfg.obs}); videos need a pixel run (obs: pixels)")
+    if not (run.has_checkpoint or run.weights_file.exists() or cfg.kind == "transfer"):
+        raise ConfigError(f"run: {run_dir} has no checkpoint.pt (nor a published source's weights.pt): no weights "
+                          "to show")
     return run
 
 
@@ -187,20 +263,20 @@ def write_run_videos(run_dir: str | Path, seed: int = EVAL_SEED, context: int = 
     run = check_videoable(run_dir)
     cfg = run.config()
     torch.manual_seed(seed)
-    final = _agent(cfg, run.load_checkpoint()["agent"])
-    step0_file = run.path / "transferred.pt"
-    step0 = _agent(cfg, safe_load(step0_file)) if step0_file.exists() else None
+    final, step0 = (None if w is None else _agent(cfg, w) for w in (final_weights(run), step0_weights(run)))
     specs = task_specs(cfg)
     written = []
     for task_name in cfg.tasks:
         index = next(i for i, spec in enumerate(specs) if spec.task == task_name)
         task = specs[index].make()
+        player = step0 if final is None else final  # the final policy's episode; without final weights, step 0's
         try:
-            episode, views = record_episode(final, task, seed_for(seed, 0, index), cfg.image_size * SCALE)
+            episode, views = record_episode(player, task, seed_for(seed, 0, index), cfg.image_size * SCALE)
         finally:
             task.close()
-        stride = frame_stride(len(views))
-        written.append(write_gif(episode_frames(episode, views), episode_path(run_dir, task_name), FPS // stride))
+        if final is not None:
+            stride = frame_stride(len(views))
+            written.append(write_gif(episode_frames(episode, views), episode_path(run_dir, task_name), FPS / stride))
         for agent, is_step0 in ((final, False), (step0, True)):
             if agent is not None:
                 real, model = open_loop(agent, episode, context, horizon, seed)
@@ -209,21 +285,32 @@ def write_run_videos(run_dir: str | Path, seed: int = EVAL_SEED, context: int = 
     return written
 
 
+def write_publish_videos(run_dir: str | Path) -> list[Path]:
+    """The study runner's call before a run's checkpoint is left behind: its videos (write_run_videos) if
+    its seed is one of PUBLISH_SEEDS and it sees pixels; the paths written (none otherwise)."""
+    cfg = RunDir(run_dir).config()
+    if cfg.seed not in PUBLISH_SEEDS or cfg.obs != "pixels":
+        return []
+    return write_run_videos(run_dir)
+
+
 # ---------------------------------------------------------------- the study report
 
 
-def _video(run_dir: str, path: Path, title: str, width: int | None = None) -> str:
-    """gif_html of one of a run's videos, making the run's videos where they are missing; a run without a
-    checkpoint (results copied without it) gets a line saying so."""
-    if not path.exists():
-        if not RunDir(run_dir).has_checkpoint:
-            return f"<p>{html.escape(title)}: {html.escape(run_dir)} has no checkpoint.pt, so no video.</p>"
+def _video(run_dir: str, path: Path, title: str, page: str | Path, width: int | None = None) -> str:
+    """gif_html of one of a run's videos, its src relative to the page's folder, made where missing from
+    the run's checkpoint; without one (a published run), a line saying why there is no video."""
+    if not path.exists() and RunDir(run_dir).has_checkpoint:
         write_run_videos(run_dir)
-    return gif_html(path, title, width)
+    if not path.exists():
+        return (f"<p>{html.escape(title)}: no video, {html.escape(repo_relative(run_dir))} kept neither it nor "
+                "its checkpoint.pt to render it from.</p>")
+    return gif_html(os.path.relpath(path, page), title, width)
 
 
-def run_videos_html(run_dir: str | Path) -> str:
-    """All of a run's videos as HTML (made where missing), for a notebook: display(HTML(run_videos_html(out)))."""
+def run_videos_html(run_dir: str | Path, page: str | Path = ".") -> str:
+    """All of a run's videos as HTML (made where missing), for a notebook in the folder page:
+    display(HTML(run_videos_html(out)))."""
     tasks = check_videoable(run_dir).config().tasks
     if not all(episode_path(run_dir, task).exists() for task in tasks):
         write_run_videos(run_dir)
@@ -231,7 +318,7 @@ def run_videos_html(run_dir: str | Path) -> str:
         (episode_path(run_dir, task), f"{task}: final episode"),
         (openloop_path(run_dir, task, True), f"{task}: open loop at step 0 (the source's world model)"),
         (openloop_path(run_dir, task), f"{task}: open loop at the end"))]
-    return "".join(gif_html(path, title) for path, title in videos if path.exists())
+    return "".join(gif_html(os.path.relpath(path, page), title) for path, title in videos if path.exists())
 
 
 def _first(runs, mask):
@@ -240,25 +327,28 @@ def _first(runs, mask):
     return chosen["run"].iloc[0] if len(chosen) else None
 
 
-def report_videos(runs, omega: float, width: int = 384) -> list[tuple[str, str]]:
-    """(heading, HTML) sections of the report: per target the final episode of the baseline and of the
-    transfer at omega (lowest seed, largest source set) side by side, the transfer's open-loop
-    predictions at step 0 (the source's world model) and at the end; per source run its open-loop
-    predictions on each of its tasks. runs: ftlkit.analysis.load_runs. Missing videos are made."""
+def report_videos(runs, omega: float, page: str | Path, width: int = 384) -> list[tuple[str, str]]:
+    """(heading, HTML) sections of the report in the folder page: per target the final episode of the
+    baseline and of the transfer at omega (lowest seed, largest source set) side by side, the transfer's
+    open-loop predictions at step 0 (the source's world model) and at the end; per source run its final
+    episode and open-loop predictions on each of its tasks. runs: ftlkit.analysis.load_runs. Videos
+    missing from a run that keeps its checkpoint are made."""
     sections = []
     for target in sorted(set(runs.loc[runs["kind"] != "source", "target"])):
         baseline = _first(runs, (runs["kind"] == "baseline") & (runs["target"] == target))
         transfers = runs[(runs["kind"] == "transfer") & (runs["target"] == target) & (runs["plan"] == "paper")
                          & np.isclose(runs["omega"].to_numpy(float), omega)]
         transfer = _first(transfers, transfers["n_sources"] == transfers["n_sources"].max())
-        figures = [_video(run, episode_path(run, target), f"{name}: final episode ({run})", width)
+        figures = [_video(run, episode_path(run, target), f"{name}: final episode ({Path(run).name})", page, width)
                    for name, run in (("baseline", baseline), (f"transfer ω={omega:g}", transfer)) if run is not None]
         if transfer is not None:
-            figures += [_video(transfer, openloop_path(transfer, target, step0), title) for step0, title in (
+            figures += [_video(transfer, openloop_path(transfer, target, step0), title, page) for step0, title in (
                 (True, "open loop at step 0 (the source's world model)"), (False, "open loop at the end"))]
         sections.append((target, "".join(figures)))
     for source in runs.loc[runs["kind"] == "source"].sort_values("run").itertuples():
-        figures = [_video(source.run, openloop_path(source.run, task), f"{task}: open loop ({source.run})")
-                   for task in source.tasks.split("+")]
+        name = Path(source.run).name
+        figures = [figure for task in source.tasks.split("+") for figure in (
+            _video(source.run, episode_path(source.run, task), f"{task}: final episode ({name})", page, width),
+            _video(source.run, openloop_path(source.run, task), f"{task}: open loop ({name})", page))]
         sections.append((f"source {source.tasks}", "".join(figures)))
     return sections

@@ -1,4 +1,5 @@
-"""The rendered study report over real smoke runs: videos embedded, captions, scale, no prompts, re-renders."""
+"""The rendered study report over real smoke runs: videos linked, captions, scale, no prompts, no machine paths,
+re-renders."""
 import re
 import shutil
 
@@ -33,17 +34,22 @@ def render(root, name):
 
 
 @pytest.mark.slow
-def test_the_smoke_report_embeds_videos_and_re_renders_the_same_tables(smoke_study):
+def test_the_smoke_report_links_videos_and_re_renders_the_same_tables(smoke_study):
     html, tables = render(smoke_study, "report")
     # the baseline's and the transfer's final episodes, the transfer's open loop at step 0 and at the end,
-    # and the source's open loop on each of its two tasks
-    assert html.count("data:image/gif;base64,") == 2 + 2 + 2
+    # and the source's final episode and open loop on each of its two tasks, linked relative to the report
+    gifs = re.findall(r'<img [^>]*src="([^"]+\.gif)"', html)
+    assert len(gifs) == 2 + 2 + 4 and all((smoke_study / gif).is_file() for gif in gifs)
     assert "open loop at step 0" in html and "open loop at the end" in html
+    assert f"Run folders found below <code>{smoke_study.name}</code>" in html
+    assert str(smoke_study) not in html  # the machine's paths: never in the page
     assert re.search("This is not the paper(&#x27;|')s scale", html)
     assert "Profile smoke: target runs of 400 environment steps" in html
     assert not re.search(r"In(&nbsp;|\s)\[\d*\]|Out\[\d+\]", html)  # no input or output prompts
     assert html.count("<em>") >= 10  # a caption under every table and figure
     assert {"transfer_metrics.csv", "aggregate_metrics.csv", "performance_profile.csv"} <= set(tables)
+    figures = {p.name for p in (smoke_study / "figures").iterdir()}
+    assert {"sweep_walker2d_overall.png", "sweep_walker2d_final.png", "performance_profile.png"} <= figures
     header = tables["transfer_metrics.csv"].decode().splitlines()[0].split(",")
     assert {"poi_baseline", "poi_omega0", "transfer_ratio", "time_to_threshold", "never_reached",
             "negative_transfer"} <= set(header)

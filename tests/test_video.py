@@ -1,9 +1,11 @@
 """Episode and open-loop videos of smoke runs (ftlkit.video, evaluate --video)."""
+import os
 import shutil
 
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 import yaml
 from PIL import Image
 
@@ -99,18 +101,23 @@ def test_a_transfer_has_its_step0_open_loop(transfer):
 
 
 @pytest.mark.slow
-def test_report_videos_embed_gifs_and_name_runs_without_checkpoints(smoke_source, transfer, tmp_path):
+def test_report_videos_link_gifs_and_name_runs_without_checkpoints(smoke_source, transfer, tmp_path):
     runs = pd.concat([load_runs(transfer.parent), load_runs(smoke_source.parent)], ignore_index=True)
     bare = tmp_path / "baseline"
     bare.mkdir()
     shutil.copy(transfer / "params.yaml", bare / "params.yaml")
     runs.loc[len(runs)] = {**runs[runs["kind"] == "transfer"].iloc[0].to_dict(), "run": str(bare),
                            "kind": "baseline", "omega": np.nan}
-    sections = dict(video.report_videos(runs, omega=0.2))
+    page = transfer.parent
+    sections = dict(video.report_videos(runs, omega=0.2, page=page))
     assert list(sections) == ["walker2d", "source hopper+invertedpendulum"]
     walker = sections["walker2d"]
-    assert walker.count("data:image/gif;base64,") == 3 and "has no checkpoint.pt, so no video" in walker
-    assert sections["source hopper+invertedpendulum"].count("data:image/gif;base64,") == 2
+    assert walker.count("<img ") == 3 and "no video, baseline kept neither it nor its checkpoint.pt" in walker
+    assert 'src="transfer/videos/openloop_walker2d_step0.gif"' in walker  # relative to the page's folder
+    source = sections["source hopper+invertedpendulum"]
+    assert source.count("<img ") == 4 and f'src="{os.path.relpath(smoke_source, page)}/videos/episode_hopper.gif"' \
+        in source
+    assert str(tmp_path) not in walker + source and "data:" not in walker + source
 
 
 def test_a_long_episode_keeps_every_kth_frame_and_its_last():
@@ -123,5 +130,47 @@ def test_a_long_episode_keeps_every_kth_frame_and_its_last():
 
 
 def test_run_videos_html_for_the_notebooks(transfer):
-    html = video.run_videos_html(transfer)
-    assert html.count("data:image/gif;base64,") == 3 and "open loop at step 0" in html
+    html = video.run_videos_html(transfer, page=transfer)
+    assert html.count("<img ") == 3 and 'src="videos/episode_walker2d.gif"' in html and "open loop at step 0" in html
+
+
+def test_a_gif_over_the_limit_keeps_every_other_frame_at_the_same_speed(tmp_path):
+    rng = np.random.default_rng(0)
+    palette = rng.integers(0, 256, (16, 3), dtype=np.uint8)  # few colours: the GIF keeps them exactly
+    noise = palette[rng.integers(0, len(palette), (8, 64, 64))]
+    images = [Image.fromarray(frame) for frame in noise]
+    whole = video.write_gif(images, tmp_path / "whole.gif", fps=8)
+    limit = whole.stat().st_size - 1
+    halved = video.write_gif(images, tmp_path / "halved.gif", fps=8, limit=limit)
+    assert halved.stat().st_size <= limit
+    with Image.open(halved) as gif:
+        assert gif.n_frames == 4 and gif.info["duration"] == 250  # 8 frames a second: 4, each twice as long
+    assert np.array_equal(frames(halved)[1], noise[2])
+
+
+def test_a_published_transfer_rebuilds_its_step0_from_the_source(smoke_source, transfer, tmp_path):
+    """A transfer published without checkpoint.pt and transferred.pt: its step-0 weights rebuilt from the
+    source's weights and its params, the same tensors as transferred.pt; its step-0 open loop alone."""
+    published = tmp_path / "published"
+    shutil.copytree(transfer, published, ignore=shutil.ignore_patterns("checkpoint*", "transferred.pt", "videos",
+                                                                       "episodes"))
+    rebuilt = video.rebuilt_step0(RunDir(published))
+    kept = torch.load(transfer / "transferred.pt", weights_only=True)
+    assert rebuilt.keys() == kept.keys() and all(torch.equal(rebuilt[k], kept[k]) for k in kept)
+    paths = video.write_run_videos(published)
+    assert [p.name for p in paths] == ["openloop_walker2d_step0.gif"]
+    params = yaml.safe_load((published / "params.yaml").read_text())
+    (published / "params.yaml").write_text(yaml.safe_dump({**params, "seed": params["seed"] + 1}))
+    with pytest.raises(ValueError, match="differ from its transfer.csv in"):
+        video.rebuilt_step0(RunDir(published))
+
+
+def test_publish_videos_are_those_of_seed_0(transfer, tmp_path):
+    other = tmp_path / "seed1"
+    shutil.copytree(transfer, other, ignore=shutil.ignore_patterns("videos", "episodes"))
+    params = yaml.safe_load((other / "params.yaml").read_text())
+    (other / "params.yaml").write_text(yaml.safe_dump({**params, "seed": 1}))
+    assert video.write_publish_videos(other) == [] and not (other / "videos").exists()
+    assert video.PUBLISH_SEEDS == (0,) and params["seed"] == 0
+    assert {p.name for p in video.write_publish_videos(transfer)} == {
+        "episode_walker2d.gif", "openloop_walker2d.gif", "openloop_walker2d_step0.gif"}
