@@ -5,13 +5,13 @@ input_path and output_path, the parameters out and source, in its metadata and i
 parameters cell), and so does a transfer's params.yaml (source). Publishing rewrites them
 (`published_roots`, `copy_relative`): a path below the study folder names the run's published
 copy (results/<profile>/<run>), a path below the repository names itself relative to it.
-`machine_paths` finds what is left: tests/test_published_paths.py scans results/ with it.
+`machine_paths` finds what is left: tests/test_published_paths.py scans the files of results/ with it.
 """
 from __future__ import annotations
 
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 from ftlkit.paths import REPO
@@ -63,12 +63,12 @@ def copy_relative(source: str | Path, dest: str | Path, roots: Mapping[str, str]
     return dest
 
 
-def machine_paths(folder: str | Path, prefixes: tuple[str, ...] = MACHINE_ROOTS) -> list[str]:
-    """'file: path' for every absolute path starting with one of prefixes in the text files below folder
-    (a file that is not UTF-8 text, e.g. a GIF or weights, is skipped, and so is base64 data)."""
+def machine_paths(files: Iterable[str | Path], prefixes: tuple[str, ...] = MACHINE_ROOTS) -> list[str]:
+    """'file: path' for every absolute path starting with one of prefixes in the files (one that is not
+    UTF-8 text, e.g. a GIF or weights, is skipped, and so is base64 data)."""
     pattern = re.compile("(?<![\\w.])(?:" + "|".join(map(re.escape, prefixes)) + rf")(?:{_NAME_CHARS}|/)*")
     found = []
-    for path in sorted(p for p in Path(folder).rglob("*") if p.is_file()):
+    for path in sorted(map(Path, files)):
         try:
             text = _BASE64.sub("", path.read_text(encoding="utf-8"))
         except UnicodeDecodeError:
