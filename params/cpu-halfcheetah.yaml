@@ -1,7 +1,6 @@
-# The halfcheetah study's profile (params/grid.yaml, section cpu-halfcheetah): params/cpu.yaml's
-# values, copied (a profile cannot inherit another), with 3 episodes per evaluation where the paper
-# has 1: halfcheetah's single episodes swing between about +250 and -1300.
-# tests/test_study_halfcheetah.py checks that it differs from cpu.yaml in eval_episodes alone.
+# The halfcheetah study (params/grid.yaml): the cpu profile's values with 3 episodes per
+# evaluation (the paper: 1), as halfcheetah's single episodes swing between about +250 and -1300.
+# Copied, as a profile cannot inherit: tests/test_study_halfcheetah.py keeps it cpu.yaml's.
 profile: cpu-halfcheetah
 obs: pixels
 steps: 50000
