@@ -5,7 +5,8 @@ repository keeps (results/<profile>/), so that a study outlives the machine that
                                for a transfer, final.csv for an evidence run; notebook.ipynb when
                                under NOTEBOOK_LIMIT; a source's
                                weights.pt (the agent's weights only, under WEIGHTS_LIMIT), from
-                               which later transfers start on another machine; manifest.json last
+                               which later transfers start on another machine; videos/*.gif of
+                               seed 0 of every condition (ftlkit.video); manifest.json last
     results/<profile>/report.html, tables/, figures/   the report, rendered from this folder alone
 
 Never published: the replay (episodes/), checkpoints and optimiser states, init.pt, transferred.pt.
@@ -29,7 +30,7 @@ from typing import Any
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError
 from ftlkit.paths import REPO
 from ftlkit.runfolder import (DONE_FILE, EVAL_FILE, FINAL_EVAL_FILE, MANIFEST_FILE, PARAMS_FILE, SESSIONS_FILE,
-                              STUDY_LOCK_FILE, TRAIN_FILE, TRANSFER_FILE, WEIGHTS_FILE, check_manifest, file_entries, has_manifest,
+                              STUDY_LOCK_FILE, TRAIN_FILE, VIDEOS_DIR, TRANSFER_FILE, WEIGHTS_FILE, check_manifest, file_entries, has_manifest,
                               is_complete, read_params)
 
 LIGHT_FILES = (PARAMS_FILE, EVAL_FILE, TRAIN_FILE, TRANSFER_FILE, SESSIONS_FILE, FINAL_EVAL_FILE)
@@ -150,11 +151,28 @@ def publish_run(run_dir: str | Path, dest: str | Path) -> Path:
         if read_params(run.path)["kind"] == "source":
             _publish_weights(run, dest / WEIGHTS_FILE)
             names.append(WEIGHTS_FILE)
-        for stale in (p for p in dest.iterdir() if p.is_file() and p.name not in names):
+        names += _publish_videos(run, dest)
+        for stale in (p for p in dest.rglob("*") if p.is_file() and p.relative_to(dest).as_posix() not in names):
             stale.unlink()
         atomic_write_bytes(dest / DONE_FILE, b"")
         write_manifest(dest)
     return dest
+
+
+def _publish_videos(run, dest: Path) -> list[str]:
+    """The run's videos (ftlkit.video.write_publish_videos: seed 0 of every condition), made while its
+    checkpoint is there, copied into dest/videos/; their paths relative to dest."""
+    from ftlkit import video
+    from ftlkit.runs import atomic_write_bytes
+
+    if run.has_checkpoint:
+        video.write_publish_videos(run.path)
+    gifs = sorted(video.video_dir(run.path).glob("*.gif"))
+    if gifs:
+        video.video_dir(dest).mkdir(exist_ok=True)
+    for gif in gifs:
+        atomic_write_bytes(video.video_dir(dest) / gif.name, gif.read_bytes())
+    return [f"{VIDEOS_DIR}/{gif.name}" for gif in gifs]
 
 
 def _publish_weights(run, path: Path) -> None:

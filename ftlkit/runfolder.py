@@ -16,6 +16,7 @@
     DIR/done             written when the run has reached its budget: the run is complete
     DIR/log.txt          the output of the processes that ran it, and the traceback of a fault
     DIR/final.csv        task,policy,episode,return: its final policy against a random one (ftlkit.evidence)
+    DIR/videos/          GIFs of its episodes and open-loop predictions (ftlkit.video; published for seed 0)
     DIR/manifest.json    a published run's files, sizes and sha256, written last (ftlkit.publish):
                          a published run is complete only if its files match it
 Transfer runs add transfer.csv, init.pt and transferred.pt (ftlkit.transfer). The folder is
@@ -45,6 +46,7 @@ TRANSFER_FILE = "transfer.csv"
 DONE_FILE = "done"
 LOG_FILE = "log.txt"
 FINAL_EVAL_FILE = "final.csv"
+VIDEOS_DIR = "videos"
 MANIFEST_FILE = "manifest.json"
 
 EVAL_COLUMNS = ("step", "task", "episode", "return", "length")

@@ -13,7 +13,7 @@ import pytest
 import torch
 import yaml
 
-from ftlkit import publish, study
+from ftlkit import publish, study, video
 from ftlkit.__main__ import EXIT_CODES, main
 from ftlkit.analysis import load_evals, load_runs
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError
@@ -148,7 +148,8 @@ def test_a_published_run_verifies_its_manifest_and_holds_no_absolute_path(smoke_
     assert main(["publish", "--study", str(study_dir), "--to", str(results)]) == 0
     for name in ("source", "transfer"):
         manifest = json.loads((results / name / "manifest.json").read_text())["files"]
-        assert set(manifest) == {p.name for p in (results / name).iterdir()} - {"manifest.json"}
+        files = {p.relative_to(results / name).as_posix() for p in (results / name).rglob("*") if p.is_file()}
+        assert set(manifest) == files - {"manifest.json"}
         assert manifest["eval.csv"]["size"] == (results / name / "eval.csv").stat().st_size
         assert publish.is_published(results / name)
     assert read_params(results / "transfer")["source"] == "source"  # the published source, beside it
@@ -233,12 +234,11 @@ def test_a_run_published_before_manifests_gets_one_and_portable_paths(smoke_sour
     assert publish.seal_study(results) == []  # sealed once
 
 
-def test_the_committed_results_verify_and_hold_no_absolute_path():
+def test_the_committed_results_verify():
+    """Every published run verifies against its manifest (tests/test_published_paths.py: no machine path)."""
     for results in (study.REPO / "results").iterdir():  # a study, or experiments' stages below it
         runs = [p.parent for p in results.rglob("params.yaml")]
         assert runs and all(publish.is_published(run) for run in runs), results
-        for path, text in text_files(results).items():
-            assert not re.search(r"(?<![\w.~])/(work|home|root|tmp|Users|mnt)/", text), path
 
 
 @pytest.mark.parametrize("cut, message", [
@@ -291,7 +291,9 @@ def smoke_study(root):
 
 
 @pytest.mark.slow
-def test_a_published_study_end_to_end_publish_corrupt_one_byte_and_the_report_refuses_it(tmp_path, capsys):
+def test_a_published_study_end_to_end_publish_corrupt_one_byte_and_the_report_refuses_it(tmp_path, capsys,
+                                                                                        monkeypatch):
+    monkeypatch.setattr(video, "PUBLISH_SEEDS", ())  # the source's checkpoint is a stand-in: nothing to film
     root, results = tmp_path / "study", tmp_path / "results"
     grid, runs = smoke_study(root)
     assert main(["publish", "--study", str(root), "--to", str(results)]) == 0

@@ -14,7 +14,7 @@ import pytest
 import torch
 import yaml
 
-from ftlkit import paper, publish, study
+from ftlkit import paper, publish, study, video
 from ftlkit.__main__ import main
 from ftlkit.config import read_yaml
 from ftlkit.errors import RunLockedError
@@ -362,6 +362,7 @@ def smoke_runs(monkeypatch):
         object.__setattr__(run, "asked", study.runner.asked_params(run, by_name))
     executed = []
     monkeypatch.setattr(study.runner, "execute_run", fake_execute(executed))
+    monkeypatch.setattr(video, "PUBLISH_SEEDS", ())  # a stand-in checkpoint, not an agent: nothing to film
     return runs, executed
 
 

@@ -18,7 +18,7 @@ from ftlkit.study.spec import RunSpec, _is_number, dependency_order, run_config,
 # `python -m ftlkit.bench --profile cpu|smoke` on this project's 2-core CPU machine, under load
 # (17.8 and 12.3). paper: not measured here; Hafner et al. (Dreamer, 2020) report about 3 hours
 # per 1e6 environment steps on one V100 GPU.
-HOURS_PER_1E6_STEPS = {"paper": 3.0, "cpu": 18.0, "smoke": 12.0}
+HOURS_PER_1E6_STEPS = {"paper": 3.0, "cpu": 18.0, "cpu-halfcheetah": 18.0, "smoke": 12.0}
 
 
 def missing(runs: Iterable[RunSpec], root: str | Path) -> list[str]:
