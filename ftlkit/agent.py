@@ -15,8 +15,8 @@ from torch import Tensor, nn
 
 from ftlkit.errors import ConfigError
 from ftlkit.initialisation import initialise_
-from ftlkit import cpu, losses
-from ftlkit.config import ACTOR_LAYERS, REWARD_LAYERS, VALUE_LAYERS, Config
+from ftlkit import cpu, kernels, losses
+from ftlkit.config import ACTOR_LAYERS, REWARD_LAYERS, STATE_EMBED_SIZE, VALUE_LAYERS, Config
 from ftlkit.networks import MLP, Actor, ConvDecoder, ConvEncoder, StateDecoder, StateEncoder
 from ftlkit.rssm import RSSM, State, kl
 
@@ -59,7 +59,10 @@ def resolve_precision(name: str, device: torch.device) -> torch.dtype:
 
 
 class Dreamer(nn.Module):
-    def __init__(self, cfg: Config, obs_shape: tuple[int, ...], action_size: int):
+    """fast=False keeps the plain networks (ftlkit.reference's update); else kernels.accelerate swaps
+    in their fast drop-ins, the same parameters and values."""
+
+    def __init__(self, cfg: Config, obs_shape: tuple[int, ...], action_size: int, fast: bool = True):
         super().__init__()
         self.cfg, self.obs_shape, self.action_size = cfg, tuple(obs_shape), action_size
         feat = cfg.deter_size + cfg.stoch_size
@@ -67,13 +70,15 @@ class Dreamer(nn.Module):
             self.encoder = ConvEncoder(cfg.cnn_depth)
             self.decoder = ConvDecoder(feat, cfg.cnn_depth)
         else:
-            self.encoder = StateEncoder(obs_shape[0], cfg.units)
+            self.encoder = StateEncoder(obs_shape[0], cfg.units, STATE_EMBED_SIZE)
             self.decoder = StateDecoder(feat, obs_shape[0], cfg.units)
         self.rssm = RSSM(action_size, self.encoder.embed_size, cfg.deter_size, cfg.stoch_size, cfg.hidden_size)
         self.reward = MLP(feat, 1, REWARD_LAYERS, cfg.units)
         self.value = MLP(feat, 1, VALUE_LAYERS, cfg.units)
         self.actor = Actor(feat, action_size, ACTOR_LAYERS, cfg.units, cfg.init_std, cfg.min_std, cfg.mean_scale)
         initialise_(self, cfg.init)
+        if fast:
+            kernels.accelerate(self)
 
         self.device = resolve_device(cfg.device)
         self.dtype = resolve_precision(cfg.precision, self.device)
@@ -194,11 +199,11 @@ class Dreamer(nn.Module):
         at_start: list[Tensor] = []
         with self.autocast():
             n = start.deter.shape[0]
-            actor = self.actor.loop_weights(n, cfg.horizon)                         # per-step views
+            actor = kernels.UnrolledMLP(self.actor, n, cfg.horizon)                 # per-step weight views
             noise = torch.randn(cfg.horizon, n, self.action_size, device=self.device)  # the actor's, [H, N, A]
 
             def act(feat: Tensor, t: int) -> Tensor:
-                mean, std = self.actor.normal(feat, actor[t])                       # [N, A] each, before the tanh
+                mean, std = self.actor.gaussian(actor(feat, t))                     # [N, A] each, before the tanh
                 action = self.actor.squash(mean, std, noise[t])                     # [N, A]: rsample
                 if t == 0:  # at the start states, the batch's posteriors
                     at_start.append(policy_statistics(mean, std, action, mask.reshape(-1)))
@@ -235,10 +240,8 @@ class Dreamer(nn.Module):
         # autograd.grad computes only these parameters' gradients (the actor's loss also
         # flows through the dynamics, whose weight gradients would be wasted work).
         grads = torch.autograd.grad(self.scaler.scale(loss), params)
-        for p, g in zip(params, grads):
-            # Fused Adam reads a gradient as laid out like its parameter: a channels_last weight
-            # whose gradient came back contiguous (PointDeconv's reshape) would be misread.
-            p.grad = g if g.stride() == p.stride() else torch.empty_like(p).copy_(g)
+        for p, g in zip(params, kernels.laid_out_like(params, grads)):
+            p.grad = g
         self.scaler.unscale_(opt)
         norm = nn.utils.clip_grad_norm_(params, self.cfg.grad_clip, foreach=True)
         return norm.detach()

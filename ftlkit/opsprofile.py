@@ -28,7 +28,7 @@ from torch.utils.flop_counter import flop_registry
 from ftlkit import losses
 from ftlkit import agent as agent_module
 from ftlkit.bench import cpu_label
-from ftlkit import rssm
+from ftlkit import kernels
 
 # The update's parts along the pipeline; the GRU cell's share of both RSSM loops is its own
 # part; "other" is what no part's code dispatched.
@@ -129,8 +129,8 @@ def profile_update(agent, batch) -> PartProfile:
             profile.track(module, "forward", part)
         profile.track(agent.rssm, "observe", "observe (RSSM)")
         profile.track(agent.rssm, "imagine", "imagination (RSSM)")
-        for step in ("hidden_gates", "step"):  # in both loops
-            profile.track(rssm.GRUCell, step, "GRU cell (float32)")
+        for step in ("gru_hidden_gates", "gru_step"):  # in both loops
+            profile.track(kernels, step, "GRU cell (float32)")
         for name in [n for n in vars(losses) if not n.startswith("_") and callable(getattr(losses, n))
                      and getattr(getattr(losses, n), "__module__", "") == losses.__name__]:
             profile.track(losses, name, "losses")

@@ -4,20 +4,19 @@ import copy
 import numpy as np
 import pytest
 import torch
-import torch.nn.functional as F
 from torch import nn
-from torch.distributions import Normal, kl_divergence
 
+from ftlkit import kernels, reference
 from ftlkit.agent import METRICS, Dreamer
 from ftlkit.config import make_config
-from ftlkit.networks import ConvTranspose2d, SubPixelConvTranspose2d, WindowConv
+from ftlkit.kernels import SplitBiasConvTranspose2d, SubPixelConvTranspose2d, WindowConv
 
 
-def build(precision="float32", seed=0):
+def build(precision="float32", seed=0, fast=True):
     torch.manual_seed(seed)
     cfg = make_config("smoke", {"tasks": ["hopper"], "threads": 1, "precision": precision,
                                 "batch_size": 3, "batch_length": 6, "horizon": 5})
-    return Dreamer(cfg, (64, 64, 3), 3)
+    return Dreamer(cfg, (64, 64, 3), 3, fast=fast)
 
 
 def arrays(agent, seed=0):
@@ -44,82 +43,16 @@ def no_noise(monkeypatch):
     torch._dynamo.trace_rules.clear_lru_cache()
 
 
-def decode_reference(agent, feat):
-    """The decoder with plain transposed convs (F.conv_transpose2d for PointDeconv and ConvTranspose2d)."""
-    dec = agent.decoder
-    x = dec.dense(feat).reshape(-1, dec.dense.out_features, 1, 1)
-    for layer in dec.deconvs:
-        x = F.conv_transpose2d(x, layer.weight, layer.bias, stride=2) if isinstance(layer, nn.ConvTranspose2d) else layer(x)
-    return x.reshape(*feat.shape[:-1], 3, 64, 64)
-
-
-def reference_update(agent, batch):
-    """The straightforward Dreamer v1 update: obs_step per time step, torch distributions, a Python lambda-return."""
-    cfg, m = agent.cfg, batch.mask
-    embed = agent.encoder(batch.obs.float() / 255.0 - 0.5)
-    state = agent.rssm.initial(batch.obs.shape[0])
-    posts, priors = [], []
-    for t in range(batch.obs.shape[1]):
-        post, prior = agent.rssm.obs_step(state, batch.action[:, t], embed[:, t])
-        posts.append(post)
-        priors.append(prior)
-        state = post
-    feat = torch.stack([p.feat for p in posts], 1)
-    target = batch.obs.permute(0, 1, 4, 2, 3).float() / 255.0 - 0.5
-    image_ll = (Normal(decode_reference(agent, feat), 1.0).log_prob(target).sum((-3, -2, -1)) * m).sum() / m.sum()
-    reward_ll = (Normal(agent.reward(feat).squeeze(-1), 1.0).log_prob(batch.reward) * m).sum() / m.sum()
-    kl = torch.stack([kl_divergence(Normal(p.mean, p.std), Normal(q.mean, q.std)).sum(-1)
-                      for p, q in zip(posts, priors)], 1)
-    kl_value = (kl * m).sum() / m.sum()
-    model_loss = cfg.kl_scale * torch.clamp(kl_value, min=cfg.free_nats) - image_ll - reward_ll
-    model_params = [p for mod in agent.model_modules for p in mod.parameters()]
-    grads = {"model": (model_params, torch.autograd.grad(model_loss, model_params))}
-
-    # Imagination starts from every real posterior state.
-    states = [post.detach() for post in posts]
-    start_state = type(posts[0])(*(torch.stack([getattr(s, f) for s in states], 1)[m.bool()]
-                                   for f in ("deter", "stoch", "mean", "std")))
-    imag, s = [], start_state
-    for _ in range(cfg.horizon):
-        s = agent.rssm.img_step(s, agent.actor.dist(s.feat.detach()).rsample())
-        imag.append(s)
-    feats = torch.stack([x.feat for x in imag], 0)
-    reward = agent.reward(feats).squeeze(-1)
-    value = agent.value(feats).squeeze(-1)
-    H = cfg.horizon - 1
-    returns, nxt = [None] * H, value[-1]
-    for t in reversed(range(H)):
-        nxt = reward[t] + cfg.discount * ((1 - cfg.return_lambda) * value[t + 1] + cfg.return_lambda * nxt)
-        returns[t] = nxt
-    returns = torch.stack(returns, 0)
-    weights = (cfg.discount ** torch.arange(H, dtype=torch.float32))[:, None]
-    actor_loss = -(weights * returns).mean()
-    actor_params = list(agent.actor.parameters())
-    grads["actor"] = (actor_params, torch.autograd.grad(actor_loss, actor_params))
-    value_pred = agent.value(feats.detach()[:-1]).squeeze(-1)
-    value_loss = -(weights * Normal(value_pred, 1.0).log_prob(returns.detach())).mean()
-    value_params = list(agent.value.parameters())
-    grads["value"] = (value_params, torch.autograd.grad(value_loss, value_params))
-    # Dreamer v1: all three losses on the same weights, then the three Adam steps.
-    for name, opt in (("model", agent.model_opt), ("actor", agent.actor_opt), ("value", agent.value_opt)):
-        params, g = grads[name]
-        for p, gp in zip(params, g):
-            p.grad = gp
-        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-        opt.step()
-    return {"image_ll": image_ll.item(), "reward_ll": reward_ll.item(), "kl": kl_value.item(),
-            "model_loss": model_loss.item(), "actor_loss": actor_loss.item(), "value_loss": value_loss.item()}
-
-
 def test_optimised_update_equals_straightforward_in_float32(no_noise):
-    """Among the differences: the update imagines from all B x T states, the padding weighed
-    zero (a window of the batch is padded); the reference selects the real states first."""
-    fast = build()
-    slow = copy.deepcopy(fast)
+    """The fast agent's update against reference.update on the plain networks. Among the
+    differences: the update imagines from all B x T states, the padding weighed zero (a window
+    of the batch is padded); the reference selects the real states first."""
+    fast, slow = build(), build(fast=False)
+    assert isinstance(fast.rssm, kernels.FusedRSSM) and not isinstance(slow.rssm, kernels.FusedRSSM)
     data = arrays(fast)
     for _ in range(3):
         got = dict(zip(METRICS, fast.update(fast.to_batch(data)).tolist()))
-        want = reference_update(slow, slow.to_batch(data))
+        want = reference.update(slow, slow.to_batch(data))
         for key, value in want.items():
             assert got[key] == pytest.approx(value, rel=1e-4, abs=1e-4), key
     for (name, a), b in zip(fast.state_dict().items(), slow.state_dict().values()):
@@ -160,21 +93,45 @@ def test_bf16_training_run_tracks_float32(tmp_path):
     assert abs((a[0] - a[-1]) - (b[0] - b[-1])) < 0.1 * (a[0] - a[-1])
 
 
-def test_gru_cell_equals_torch_gru_cell():
+def test_gru_cell_and_its_fused_step_equal_torch_gru_cell():
     from ftlkit.rssm import GRUCell
     torch.manual_seed(0)
     ours, ref = GRUCell(7, 5), torch.nn.GRUCell(7, 5)
     ours.load_state_dict(ref.state_dict())
     x, h = torch.randn(4, 7), torch.randn(4, 5)
     torch.testing.assert_close(ours(x, h), ref(x, h))
+    gates = kernels.gru_hidden_gates(h, ref.weight_hh.t(), ref.bias_hh)
+    torch.testing.assert_close(kernels.gru_step(x, h, ref.weight_ih.t(), ref.bias_ih, *gates), ref(x, h))
 
 
-def test_observe_equals_obs_step_per_step_with_the_same_noise(monkeypatch):
-    """The loop's restructuring (per-step weight views, one float32 matmul of h_t, noise drawn
-    once per sequence) against obs_step T times, values and gradients in float32."""
+def test_fast_layers_keep_the_plain_parameters_and_the_gradients_layout(no_noise):
+    """accelerate changes no parameter name or value, and every gradient comes back laid out like
+    its parameter (fused Adam reads it so), in float32 and in bf16."""
+    for precision in ("float32", "bfloat16"):
+        fast, slow = build(precision), build(precision, fast=False)
+        assert list(fast.state_dict()) == list(slow.state_dict())
+        for a, b in zip(fast.state_dict().values(), slow.state_dict().values()):
+            assert torch.equal(a, b) and a.stride() == b.stride()
+        fast.update(fast.to_batch(arrays(fast)))
+        for name, p in fast.named_parameters():
+            assert p.grad.stride() == p.stride(), name
+
+
+def test_swap_takes_only_a_drop_in_that_fits():
+    with pytest.raises(ValueError, match="kernel_size 5 must be a multiple of stride 2"):
+        kernels.swap(nn.ConvTranspose2d(6, 3, 5, 2), SubPixelConvTranspose2d)
+    with pytest.raises(TypeError, match="WindowConv is no drop-in for ConvTranspose2d"):
+        kernels.swap(nn.ConvTranspose2d(6, 3, 4, 2), WindowConv)
+
+
+def test_fused_observe_equals_the_plain_loop_with_the_same_noise(monkeypatch):
+    """FusedRSSM.observe's restructuring (per-step weight views, one float32 matmul of h_t, noise
+    drawn once per sequence) against RSSM.observe, obs_step T times, values and gradients in float32."""
     from ftlkit.rssm import RSSM
     torch.manual_seed(0)
-    rssm, B, T, S = RSSM(3, 12, deter=8, stoch=4, hidden=6), 2, 5, 4
+    plain, B, T, S = RSSM(3, 12, deter=8, stoch=4, hidden=6), 2, 5, 4
+    rssm = copy.deepcopy(plain)
+    kernels.swap(rssm, kernels.FusedRSSM)
     embed, action, noise = torch.randn(B, T, 12), torch.randn(B, T, 3), torch.randn(T, B, S)
     params = list(rssm.parameters())
 
@@ -189,13 +146,8 @@ def test_observe_equals_obs_step_per_step_with_the_same_noise(monkeypatch):
 
     draws = iter([n for t in range(T) for n in (noise[t], torch.zeros(B, S))])  # posterior, then prior, per step
     monkeypatch.setattr(torch, "randn_like", lambda x: next(draws))
-    state, posts, priors = rssm.initial(B), [], []
-    for t in range(T):
-        state, p = rssm.obs_step(state, action[:, t], embed[:, t])
-        posts.append(state)
-        priors.append(p)
-    post, prior = type(state).stack(posts, 1), type(state).stack(priors, 1)
-    want = [post, prior, torch.autograd.grad(loss(post, prior), params)]
+    post, prior = plain.observe(embed, action, plain.initial(B))
+    want = [post, prior, torch.autograd.grad(loss(post, prior), list(plain.parameters()))]
     for field in ("deter", "stoch", "mean", "std"):
         for a, b in zip(got[:2], want[:2]):
             torch.testing.assert_close(getattr(a, field), getattr(b, field), rtol=1e-6, atol=1e-6)
@@ -212,7 +164,9 @@ def test_actor_rsample_equals_the_distribution_sample():
     want = actor.dist(feat).rsample()
     torch.manual_seed(1)
     eps = torch.distributions.normal._standard_normal((4, 3), torch.float32, torch.device("cpu"))
-    torch.testing.assert_close(actor.rsample(feat, eps, actor.loop_weights(4, 1)[0]), want, rtol=0, atol=0)
+    torch.testing.assert_close(actor.rsample(feat, eps), want, rtol=0, atol=0)
+    unrolled = kernels.UnrolledMLP(actor, 4, 1)  # imagination's actor: per-step weight views
+    torch.testing.assert_close(actor.squash(*actor.gaussian(unrolled(feat, 0)), eps), want, rtol=1e-6, atol=1e-6)
     assert actor.rsample(feat, noise).shape == (4, 3)
 
 
@@ -250,27 +204,31 @@ def assert_layer_equals_torch_s(mine, ref, x, precision=torch.float32):
 
 
 @pytest.mark.parametrize("precision", [torch.float32, torch.bfloat16])
-@pytest.mark.parametrize("layer, kernel, stride", [(ConvTranspose2d, 6, 2), (SubPixelConvTranspose2d, 6, 2),
+@pytest.mark.parametrize("layer, kernel, stride", [(SplitBiasConvTranspose2d, 6, 2), (SubPixelConvTranspose2d, 6, 2),
                                                    (SubPixelConvTranspose2d, 4, 2), (SubPixelConvTranspose2d, 6, 3)])
 def test_transposed_convs_equal_torch_s_with_their_gradients(layer, kernel, stride, precision):
-    """networks.ConvTranspose2d (the bias's gradient summed apart) and SubPixelConvTranspose2d
+    """kernels.SplitBiasConvTranspose2d (the bias's gradient summed apart) and SubPixelConvTranspose2d
     (a conv per row phase) against nn.ConvTranspose2d."""
     torch.manual_seed(0)
     x = torch.randn(4, 6, 7, 7).contiguous(memory_format=torch.channels_last).requires_grad_()
     assert_layer_equals_torch_s(layer(6, 3, kernel, stride), nn.ConvTranspose2d(6, 3, kernel, stride), x, precision)
 
 
-def test_sub_pixel_transposed_conv_takes_a_kernel_that_is_a_multiple_of_its_stride():
-    with pytest.raises(ValueError, match="kernel_size 5 must be a multiple of stride 2"):
-        SubPixelConvTranspose2d(6, 3, 5, 2)
-
-
 @pytest.mark.parametrize("size", [6, 7])
 def test_window_conv_equals_torch_s_conv_with_its_gradients(size):
-    """networks.WindowConv (one matmul over the input windows) against nn.Conv2d, in float32."""
+    """kernels.WindowConv (one matmul over the input windows) against nn.Conv2d, in float32."""
     torch.manual_seed(0)
     mine, ref = WindowConv(5, 8, 4, 2), nn.Conv2d(5, 8, 4, 2)
     x = torch.randn(3, 5, size, size).contiguous(memory_format=torch.channels_last).requires_grad_()
     assert_layer_equals_torch_s(mine, ref, x)
     with torch.no_grad():  # acting: torch's conv itself
         torch.testing.assert_close(mine(x), ref(x), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("precision", [torch.float32, torch.bfloat16])
+def test_point_deconv_equals_torch_s_on_a_1x1_input(precision):
+    """kernels.PointDeconv (one matmul) against nn.ConvTranspose2d."""
+    torch.manual_seed(0)
+    x = torch.randn(4, 6, 1, 1).contiguous(memory_format=torch.channels_last).requires_grad_()
+    mine = kernels.PointDeconv(6, 3, 5, 2)
+    assert_layer_equals_torch_s(mine, nn.ConvTranspose2d(6, 3, 5, 2), x, precision)
