@@ -34,7 +34,8 @@ from torch.utils.flop_counter import FlopCounterMode
 from ftlkit.errors import ConfigError
 from ftlkit import cpu
 from ftlkit.agent import resolve_device
-from ftlkit.collect import Episode, throughput
+from ftlkit.collect import throughput
+from ftlkit.episode import Episode
 from ftlkit.config import Config, agent_shapes, make_config
 from ftlkit.prefetch import Prefetcher
 from ftlkit.provenance import cpu_model

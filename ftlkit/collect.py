@@ -8,10 +8,7 @@ and one pipe round trip fewer on the path of each round. With
 ``parallel=False`` all envs run in the main process, one after the other; both
 give exactly the same episodes.
 
-An ``Episode`` holds T agent decisions:
-    obs[0] is the reset observation, obs[t] the observation after decision t;
-    action[t] is the (padded) action that led to obs[t], action[0] = 0;
-    reward[t] is the reward received arriving at obs[t], reward[0] = 0 (float32).
+The episodes come back as ``ftlkit.episode.Episode``s.
 
 An error in an env (in a worker or in-process) is raised in the parent as a
 ``WorkerError`` naming the task and carrying the traceback text.
@@ -28,6 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ftlkit.episode import Episode
 from ftlkit.tasks import Task, make_task
 
 
@@ -261,25 +259,6 @@ class RandomPolicy:
 
     def act(self, obs: np.ndarray, active: np.ndarray) -> np.ndarray:
         return self._rng.uniform(-1.0, 1.0, (len(obs), self.action_size)).astype(np.float32)
-
-
-@dataclass
-class Episode:
-    """One episode of T agent decisions (layout in the module docstring)."""
-
-    task: str
-    obs: np.ndarray  # [T+1, *obs_shape]
-    action: np.ndarray  # float32 [T+1, action_size], action[0] = 0
-    reward: np.ndarray  # float32 [T+1], reward[0] = 0
-    env_steps: int  # environment steps = sum of info['env_steps']
-
-    @property
-    def ret(self) -> float:
-        return float(self.reward.sum(dtype=np.float64))
-
-    @property
-    def length(self) -> int:
-        return len(self.reward) - 1
 
 
 class _EpisodeBuilder:

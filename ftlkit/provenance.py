@@ -18,9 +18,10 @@ from pathlib import Path
 
 import torch
 
+from ftlkit.files import atomic_write_bytes
 from ftlkit.paths import REPO
 from ftlkit.runfolder import SESSIONS_FILE
-from ftlkit.runs import RunDir, atomic_write_bytes
+from ftlkit.runs import RunDir
 
 SESSION_COLUMNS = ["started", "host", "cpu", "cores", "threads", "device", "precision", "torch", "code",
                    "start_step", "end_step", "wall_s"]

@@ -16,6 +16,7 @@ import shutil
 from pathlib import Path
 
 from ftlkit.errors import ConfigError
+from ftlkit.files import atomic_write_bytes
 from ftlkit.runfolder import (DONE_FILE, EVAL_FILE, PARAMS_FILE, SESSIONS_FILE, TRAIN_FILE, TRANSFER_FILE,
                               WEIGHTS_FILE, is_complete, read_params)
 
@@ -31,7 +32,7 @@ def is_published(folder: str | Path) -> bool:
 
 def publish_run(run_dir: str | Path, dest: str | Path) -> Path:
     """Copy a complete run's light files (and a source's weights) into dest; the done marker last."""
-    from ftlkit.runs import RunDir, atomic_write_bytes  # torch: only where a run is published
+    from ftlkit.runs import RunDir  # torch: only where a run is published
 
     run, dest = RunDir(run_dir), Path(dest)
     if not run.complete:
@@ -54,8 +55,6 @@ def _publish_weights(run, path: Path) -> None:
     import io
 
     import torch
-
-    from ftlkit.runs import atomic_write_bytes
 
     buffer = io.BytesIO()
     torch.save(run.load_checkpoint()["agent"], buffer)

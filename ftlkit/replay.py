@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ftlkit.collect import Episode
+from ftlkit.episode import Episode
 from ftlkit.errors import RunWarning
-from ftlkit.runs import atomic_write_bytes
+from ftlkit.files import atomic_write_bytes
 
 # What np.load raises for a truncated or damaged .npz (and a missing one).
 EPISODE_READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error)

@@ -6,11 +6,9 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import errno
 import io
 import os
 import pickle
-import socket
 import warnings
 import zipfile
 from collections.abc import Iterator
@@ -22,42 +20,10 @@ import yaml
 
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunWarning
 from ftlkit.config import Config, config_from_dict
+from ftlkit.files import atomic_write_bytes, disk_full
 from ftlkit.locks import exclusive_lock
 from ftlkit import runfolder
 from ftlkit.runfolder import NEWER_KEYS, RUNTIME_KEYS, read_params
-
-
-def temporary_path(path: Path) -> Path:
-    """A temporary name beside path, unique to this process (host and PID)."""
-    return path.with_name(f"{path.name}.{socket.gethostname()}-{os.getpid()}.tmp")
-
-
-def disk_full(path: Path, err: OSError) -> OSError:
-    """The error to raise for a failed write of path: a DiskFullError where the device is full."""
-    if err.errno == errno.ENOSPC:
-        return DiskFullError(f"could not write {path}: no space left on the device")
-    return err
-
-
-def atomic_write_bytes(path: Path, data: bytes, previous: Path | None = None) -> None:
-    """Write to a temporary file, fsync, rename: the old file stays whole until the new one is.
-    A write that fails leaves no partial file behind. With `previous`, the old file keeps that
-    second name (a hard link made before the rename): `path` exists at every moment."""
-    tmp = temporary_path(path)
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        if previous is not None and path.exists():
-            link = temporary_path(previous)
-            link.unlink(missing_ok=True)  # left by a crash of this process between link and rename
-            os.link(path, link)
-            os.replace(link, previous)
-        os.replace(tmp, path)
-    except OSError as err:
-        tmp.unlink(missing_ok=True)
-        raise disk_full(path, err) from err
 
 
 def safe_load(path: Path) -> Any:

@@ -18,7 +18,8 @@ from tqdm import tqdm
 
 from ftlkit import cpu
 from ftlkit.agent import METRICS, Dreamer, NonFiniteError, resolve_device
-from ftlkit.collect import Episode, EnvPool, RandomPolicy, run_episodes
+from ftlkit.collect import EnvPool, RandomPolicy, run_episodes
+from ftlkit.episode import Episode
 from ftlkit.config import Config
 from ftlkit.factory import build_agent, seed_everything, seed_for, task_specs
 from ftlkit.prefetch import Prefetcher

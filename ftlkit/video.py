@@ -27,7 +27,7 @@ import torch
 from PIL import Image, ImageDraw
 
 from ftlkit.agent import Dreamer, preprocess
-from ftlkit.collect import Episode
+from ftlkit.episode import Episode
 from ftlkit.errors import ConfigError
 from ftlkit.experiment import EVAL_SEED, check_evaluable
 from ftlkit.factory import build_agent, seed_for, task_specs

@@ -5,7 +5,8 @@ import pickle
 import numpy as np
 import pytest
 
-from ftlkit.collect import EnvPool, Episode, RandomPolicy, TaskSpec, WorkerError, run_episodes
+from ftlkit.collect import EnvPool, RandomPolicy, TaskSpec, WorkerError, run_episodes
+from ftlkit.episode import Episode
 
 # Two tasks padded to a common action size; short time limits keep the test fast.
 SPECS = [TaskSpec("hopper", time_limit=40, pad_action_to=3),

@@ -1,6 +1,9 @@
+import subprocess
+import sys
+
 import numpy as np
 
-from ftlkit.collect import Episode
+from ftlkit.episode import Episode
 from ftlkit.replay import Replay, load_episode
 
 
@@ -87,3 +90,10 @@ def test_restore_drops_files_after_checkpoint(tmp_path):
     again = Replay(tmp_path)
     again.restore(names[:2])
     assert len(again) == 2 and sorted(p.name for p in tmp_path.iterdir()) == names[:2]
+
+
+def test_the_replay_and_its_episodes_import_neither_torch_nor_pybullet():
+    code = ("import sys, ftlkit.replay, ftlkit.episode; "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'pybullet', 'gymnasium'}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

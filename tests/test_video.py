@@ -10,7 +10,7 @@ from PIL import Image
 from ftlkit import video
 from ftlkit.__main__ import main
 from ftlkit.analysis import load_runs
-from ftlkit.collect import Episode
+from ftlkit.episode import Episode
 from ftlkit.experiment import transfer_run
 from ftlkit.factory import build_agent, task_specs
 from ftlkit.runs import RunDir
