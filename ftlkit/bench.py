@@ -306,12 +306,6 @@ def machine(profile: str, tasks: list[str], cfg: Config) -> dict:
             "torch": torch.__version__}
 
 
-def cpu_label(result: dict) -> str:
-    """The CPU of a result, as the reports print it."""
-    limit = f", limited to {result['isa_limit']} (--isa)" if result["isa_limit"] else ""
-    return f"{result['cpu']}, {result['cpu_kernels']} kernels{limit}"
-
-
 def ops_run(profile: str, tasks: list[str], overrides: dict, repeats: int = 3, warmup: int = 2) -> dict:
     """--ops: one eager update by part and operator (ftlkit.opsprofile) beside the median seconds
     of `repeats` uninstrumented ones, and on a CPU the oneDNN kernels that ran."""
@@ -346,7 +340,8 @@ def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides:
     result["parallel_speedup"] = result["decisions_per_s_parallel"] / result["decisions_per_s_serial"]
     timing = update_timing(cfg, repeats)
     device = torch.device(timing.pop("device"))
-    result["device"] = torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu ({cpu_label(result)})"
+    on_cpu = f"cpu ({cpu.cpu_label(result)})"
+    result["device"] = torch.cuda.get_device_name(device) if device.type == "cuda" else on_cpu
     result["precision"] = timing.pop("dtype")
     result.update(timing)
     result["achieved_flops"] = result["flops_per_update"] / result["update_s"]

@@ -1,5 +1,6 @@
 """Process-wide settings of a training or benchmark process: torch's CPU threads, glibc's malloc
-and, on a GPU, cuDNN's autotuner and TF32 matmuls; what the CPU's instruction set makes fast."""
+and, on a GPU, cuDNN's autotuner and TF32 matmuls; what the CPU's instruction set makes fast;
+the CPU as the benchmark's reports name it."""
 from __future__ import annotations
 
 import ctypes
@@ -64,3 +65,9 @@ def keep_freed_memory() -> bool:
         return False
     libc = ctypes.CDLL("libc.so.6")
     return bool(libc.mallopt(M_MMAP_MAX, 0)) and bool(libc.mallopt(M_TRIM_THRESHOLD, 2 ** 31 - 1))
+
+
+def cpu_label(result: dict) -> str:
+    """The CPU of a result, as the reports print it."""
+    limit = f", limited to {result['isa_limit']} (--isa)" if result["isa_limit"] else ""
+    return f"{result['cpu']}, {result['cpu_kernels']} kernels{limit}"

@@ -25,9 +25,8 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils._pytree import tree_leaves
 from torch.utils.flop_counter import flop_registry
 
-from ftlkit import losses
+from ftlkit import cpu, losses
 from ftlkit import agent as agent_module
-from ftlkit.bench import cpu_label
 from ftlkit import kernels
 
 # The update's parts along the pipeline; the GRU cell's share of both RSSM loops is its own
@@ -197,7 +196,7 @@ def onednn_kernels(agent, batch) -> Counter:
 def report(result: dict) -> str:
     """bench.ops_run's result as text: the machine, the parts, the top operators, oneDNN's kernels."""
     parts, total_ms = result["parts"], sum(r["forward_ms"] + r["backward_ms"] for r in result["parts"])
-    on_cpu = f" ({cpu_label(result)})" if result["device"] == "cpu" else ""
+    on_cpu = f" ({cpu.cpu_label(result)})" if result["device"] == "cpu" else ""
     lines = [f"device {result['device']}{on_cpu}, precision {result['precision']}, threads {result['threads']}, "
              f"profile {result['profile']}, torch {result['torch']}",
              f"one update, its operators timed one by one: {total_ms:.0f} ms in operators; the same update "

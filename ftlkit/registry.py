@@ -24,26 +24,27 @@ class Camera:
 
 
 @dataclass(frozen=True)
-class _TaskInfo:
+class TaskInfo:
     gym_id: str
     action_dim: int
     state_dim: int
     camera: Camera
 
 
-_TASKS: dict[str, _TaskInfo] = {
-    "halfcheetah": _TaskInfo("HalfCheetahBulletEnv-v0", 6, 26, Camera("torso", 1.6, -10.0, -0.2)),
-    "hopper": _TaskInfo("HopperBulletEnv-v0", 3, 15, Camera("torso", 1.9, -10.0, -0.55)),
-    "walker2d": _TaskInfo("Walker2DBulletEnv-v0", 6, 22, Camera("torso", 1.9, -10.0, -0.55)),
-    "ant": _TaskInfo("AntBulletEnv-v0", 8, 28, Camera("torso", 2.6, -25.0, -0.2)),
-    "invertedpendulum": _TaskInfo("InvertedPendulumSwingupBulletEnv-v0", 1, 5, Camera("cart", 1.9, follow_x=False)),
-    "inverteddoublependulum": _TaskInfo("InvertedDoublePendulumBulletEnv-v0", 1, 9, Camera("cart", 2.6, follow_x=False)),
+TASKS: dict[str, TaskInfo] = {
+    "halfcheetah": TaskInfo("HalfCheetahBulletEnv-v0", 6, 26, Camera("torso", 1.6, -10.0, -0.2)),
+    "hopper": TaskInfo("HopperBulletEnv-v0", 3, 15, Camera("torso", 1.9, -10.0, -0.55)),
+    "walker2d": TaskInfo("Walker2DBulletEnv-v0", 6, 22, Camera("torso", 1.9, -10.0, -0.55)),
+    "ant": TaskInfo("AntBulletEnv-v0", 8, 28, Camera("torso", 2.6, -25.0, -0.2)),
+    "invertedpendulum": TaskInfo("InvertedPendulumSwingupBulletEnv-v0", 1, 5, Camera("cart", 1.9, follow_x=False)),
+    "inverteddoublependulum": TaskInfo("InvertedDoublePendulumBulletEnv-v0", 1, 9, Camera("cart", 2.6, follow_x=False)),
 }
-TASK_NAMES: tuple[str, ...] = tuple(_TASKS)
+TASK_NAMES: tuple[str, ...] = tuple(TASKS)
 
 
-def _check_name(task: str, param: str) -> None:
-    if task not in _TASKS:
+def check_name(task: str, param: str) -> None:
+    """A ConfigError naming the parameter `param` unless task is one of TASK_NAMES."""
+    if task not in TASKS:
         raise ConfigError(f"{param}: unknown task {task!r}; allowed: {', '.join(TASK_NAMES)}")
 
 
@@ -54,7 +55,7 @@ def check_tasks(tasks: list[str]) -> None:
     if len(tasks) == 0:
         raise ConfigError(f"tasks: empty list; give one or more of: {', '.join(TASK_NAMES)}")
     for task in tasks:
-        _check_name(task, "tasks")
+        check_name(task, "tasks")
     duplicates = sorted({t for t in tasks if tasks.count(t) > 1})
     if duplicates:
         raise ConfigError(f"tasks: duplicate task(s) {', '.join(duplicates)}; each task may appear once")
@@ -62,11 +63,11 @@ def check_tasks(tasks: list[str]) -> None:
 
 def action_dim(task: str) -> int:
     """The task's true action dimension (without building the env)."""
-    _check_name(task, "task")
-    return _TASKS[task].action_dim
+    check_name(task, "task")
+    return TASKS[task].action_dim
 
 
 def state_dim(task: str) -> int:
     """The dimension of the task's proprioceptive state vector (without building the env)."""
-    _check_name(task, "task")
-    return _TASKS[task].state_dim
+    check_name(task, "task")
+    return TASKS[task].state_dim

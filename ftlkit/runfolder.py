@@ -37,7 +37,6 @@ TRANSFER_FILE = "transfer.csv"
 DONE_FILE = "done"
 
 EVAL_COLUMNS = ("step", "task", "episode", "return", "length")
-TRAIN_STEP_COLUMNS = ("step", "updates")  # train.csv's first columns: where each row was written
 # Keys that may differ when a run is resumed: they change where and how fast, not what, is computed.
 RUNTIME_KEYS = ("device", "parallel", "threads", "malloc_keep", "compile")
 # Derived keys added after runs were written: a params.yaml without them still resumes.

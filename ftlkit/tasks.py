@@ -16,7 +16,7 @@ Camera: pybullet's CPU tiny renderer in DIRECT mode, FOV 60, aspect 1, yaw 0
 (side view), rendered straight at image_size x image_size once per agent
 decision. It follows the torso (locomotion), lowered by a per-task offset, from a
 per-task distance and pitch; for the pendulums it stays on the track's centre, so
-that the whole track and the cart's motion along it are in view (see ``ftlkit.registry._TASKS``
+that the whole track and the cart's motion along it are in view (see ``ftlkit.registry.TASKS``
 and docs/tasks/README.md).
 
 Action repeat sums the rewards of the repeated environment steps and stops
@@ -79,7 +79,7 @@ from pybullet_envs_gymnasium.robot_locomotors import WalkerBase
 from pybullet_envs_gymnasium.robot_pendula import InvertedDoublePendulum
 
 from ftlkit.errors import ConfigError
-from ftlkit.registry import _TASKS, OBS_KINDS, TASK_NAMES, _check_name
+from ftlkit.registry import OBS_KINDS, TASK_NAMES, TASKS, check_name
 
 
 # ---------------------------------------------------------------- double-pendulum swing-up
@@ -131,7 +131,7 @@ def _make_env(task: str) -> MJCFBaseBulletEnv:
     """The bare env: no gymnasium TimeLimit (Task counts steps itself), DIRECT mode."""
     if task == "inverteddoublependulum":
         return InvertedDoublePendulumSwingupBulletEnv()
-    return gym.make(_TASKS[task].gym_id, disable_env_checker=True).unwrapped
+    return gym.make(TASKS[task].gym_id, disable_env_checker=True).unwrapped
 
 
 # ---------------------------------------------------------------- the task the collector steps
@@ -149,13 +149,13 @@ class Task:
                  time_limit: int, action_size: int, state_size: int):
         self.name = task
         self.env = _make_env(task)
-        self.camera = _TASKS[task].camera
+        self.camera = TASKS[task].camera
         self.obs_kind = obs
         self.image_size = image_size
         self.action_repeat = action_repeat
         self.time_limit = time_limit
         self.action_size = action_size
-        self.true_action_size = _TASKS[task].action_dim
+        self.true_action_size = TASKS[task].action_dim
         self.state_size = state_size
         self.obs_shape = (image_size, image_size, 3) if obs == "pixels" else (state_size,)
         self._proj = pybullet.computeProjectionMatrixFOV(fov=60, aspect=1.0, nearVal=0.05, farVal=100.0)
@@ -245,12 +245,12 @@ def make_task(task: str, *, obs: str = "pixels", image_size: int = 64, action_re
               time_limit: int = 1000, pad_action_to: int | None = None,
               pad_state_to: int | None = None) -> Task:
     """Build one task; padding sizes default to the task's true sizes."""
-    _check_name(task, "task")
+    check_name(task, "task")
     if obs not in OBS_KINDS:
         raise ConfigError(f"obs: unknown kind {obs!r}; allowed: {', '.join(OBS_KINDS)}")
     for name, value in [("image_size", image_size), ("action_repeat", action_repeat), ("time_limit", time_limit)]:
         _check_positive(name, value)
-    info = _TASKS[task]
+    info = TASKS[task]
     action_size = info.action_dim if pad_action_to is None else pad_action_to
     if action_size < info.action_dim:
         raise ConfigError(f"pad_action_to: {pad_action_to} is below the {task} action dim {info.action_dim}")

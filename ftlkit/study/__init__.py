@@ -41,7 +41,6 @@ parameters (a notebook's parameters), execute (one run through papermill), runne
 the local pool), ray_backend, estimates (describe, estimate). Every name is importable from
 ftlkit.study itself.
 """
-from ftlkit import paper
 from ftlkit.paths import REPO
 from ftlkit.study.estimates import (HOURS_PER_1E6_STEPS, collect, describe, estimate, hours_per_1e6_steps,
                                     longest_chain, memory_lines, missing, runs_json)
@@ -55,5 +54,3 @@ from ftlkit.study.runner import BACKENDS, check_parallel_memory, run_study
 from ftlkit.study.spec import (KINDS, NOTEBOOKS, OTHER_RESOURCES, PATH_PARAMETERS, REPORT_RESOURCES, RunSpec,
                                check_resources, check_run, dependency_order, notebook_parameter_names, run_config,
                                run_memory)
-
-PAPER_OMEGAS = paper.OMEGAS  # the name this module gave them before ftlkit.paper held them

@@ -92,7 +92,7 @@ def _tail(path: Path, lines: int = 15) -> str:
     return "\n".join(path.read_text(errors="replace").splitlines()[-lines:]) if path.exists() else ""
 
 
-class _Progress:
+class Progress:
     """Each run's outcome: a progress bar over the runs and a line per run that ran, failed or is blocked."""
 
     def __init__(self, order: list[RunSpec], root: Path, retries: int):

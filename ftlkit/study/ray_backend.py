@@ -10,7 +10,7 @@ from typing import Any
 
 from ftlkit.errors import ConfigError
 from ftlkit.memory import size_text
-from ftlkit.study.execute import _Progress, execute_run
+from ftlkit.study.execute import Progress, execute_run
 from ftlkit.study.spec import RunSpec, run_memory
 
 # Ray's own switch for a node that only this machine reaches (its default on macOS and Windows):
@@ -87,8 +87,8 @@ def _check_feasible(options: Mapping[str, dict[str, Any]]) -> None:
                               f"memory is the run's estimate, ftlkit.memory)")
 
 
-def _run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retries: int, address: str | None,
-             progress: _Progress) -> None:
+def run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retries: int, address: str | None,
+            progress: Progress) -> None:
     """The pending runs as Ray tasks, each given the ObjectRefs of the runs it depends on.
 
     Without max_parallel every run is handed to Ray at once and Ray starts each when its
@@ -135,7 +135,7 @@ def _run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retri
             ray.shutdown()
 
 
-def _next_ray_run(pending: list[RunSpec], refs: Mapping[str, Any], progress: _Progress) -> RunSpec | None:
+def _next_ray_run(pending: list[RunSpec], refs: Mapping[str, Any], progress: Progress) -> RunSpec | None:
     """The next run to hand to Ray: a blocked one, else the first whose dependencies are finished,
     else the first whose dependencies are all handed to Ray already (it waits there)."""
     for run in pending:

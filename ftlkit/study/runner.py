@@ -9,8 +9,8 @@ from pathlib import Path
 
 from ftlkit import memory, publish, runfolder
 from ftlkit.errors import ConfigError
-from ftlkit.study.execute import _Progress, execute_run, is_complete
-from ftlkit.study.ray_backend import _run_ray
+from ftlkit.study.execute import Progress, execute_run, is_complete
+from ftlkit.study.ray_backend import run_ray
 from ftlkit.study.spec import RunSpec, dependency_order, run_memory
 
 BACKENDS = ("local", "ray")
@@ -57,7 +57,7 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
     if backend == "local":
         check_parallel_memory([run for run in order if not is_complete(run, root, by_name)], max_parallel or 1)
     root.mkdir(parents=True, exist_ok=True)
-    progress = _Progress(order, root, retries)
+    progress = Progress(order, root, retries)
     if results is not None:
         results = Path(results).resolve()
         order = [_from_published(run, by_name, root, results) for run in order]
@@ -74,7 +74,7 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
         if pending and backend == "local":
             _run_local(pending, root, max_parallel or 1, retries, progress)
         elif pending:
-            _run_ray(pending, root, max_parallel, retries, address, progress)
+            run_ray(pending, root, max_parallel, retries, address, progress)
         for run in report:  # the published study's report, from the results folder alone
             if is_complete(run, results, by_name):
                 progress.finish(run, "skipped")
@@ -96,7 +96,7 @@ def _from_published(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, resul
     return dataclasses.replace(run, parameters={**run.parameters, "source": str(results / source.out)})
 
 
-def _run_local(pending: list[RunSpec], root: Path, max_parallel: int, retries: int, progress: _Progress) -> None:
+def _run_local(pending: list[RunSpec], root: Path, max_parallel: int, retries: int, progress: Progress) -> None:
     """The pending runs (in dependency order) in a pool of max_parallel papermill processes."""
     running: dict[Future, RunSpec] = {}
     with ThreadPoolExecutor(max_parallel) as pool:
