@@ -9,7 +9,7 @@ from ftlkit import publish, study
 from ftlkit.errors import ConfigError
 from ftlkit.experiment import transfer_run
 from ftlkit.provenance import SESSION_COLUMNS
-from ftlkit.study.runner import _from_published
+from ftlkit.study.runner import from_published
 
 from conftest import FAST, tiny_notebook
 
@@ -82,7 +82,7 @@ def test_a_transfer_starts_from_a_source_published_elsewhere(tmp_path):
     (results / source.out / "params.yaml").write_text("kind: source\n")
     (results / source.out / "done").touch()
     by_name = {r.name: r for r in runs}
-    moved = [_from_published(r, by_name, tmp_path / "study", results) for r in runs]
+    moved = [from_published(r, by_name, tmp_path / "study", results) for r in runs]
     transfers = [r for r in moved if r.kind == "transfer"]
     assert transfers and all(r.parameters["source"] == str(results / source.out) for r in transfers)
     report = next(r for r in moved if r.kind == "report")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 
 from ftlkit import paper
-from ftlkit.analysis.conditions import _target_rank
+from ftlkit.analysis.conditions import target_rank
 from ftlkit.errors import ConfigError
 
 IDP_NOTE = "our swing-up reward differs from the authors' unpublished one: scores are not comparable"
@@ -81,7 +81,7 @@ def comparison_table(ours_numeric: pd.DataFrame, table: str) -> pd.DataFrame:
     merged = theirs.merge(ours, on=key, how="outer")
     merged = merged.assign(omega=merged["_omega"].where(merged["_omega"] >= 0))
     merged = merged.assign(note=merged.apply(_comparison_note, axis=1))
-    merged = merged.assign(_t=merged["target"].map(_target_rank), _b=merged["column"] == "Baseline")
+    merged = merged.assign(_t=merged["target"].map(target_rank), _b=merged["column"] == "Baseline")
     merged = merged.sort_values(["_t", "target", "_b", "_omega", "column"]).reset_index(drop=True)
     return merged[[
         "target", "omega", "column", "ours_mean", "ours_std", "ours_pooled_std", "n_seeds", "steps",

@@ -12,10 +12,10 @@ from ftlkit import paper
 CONDITION_COLUMNS = [
     "target", "task", "kind", "plan", "omega", "omega_dynamics", "n_sources", "source_tasks", "steps", "profile",
 ]
-_KIND_ORDER = {"transfer": 0, "baseline": 1, "source": 2}
+KIND_ORDER = {"transfer": 0, "baseline": 1, "source": 2}
 
 
-def _omega_label(omega: float) -> str:
+def omega_label(omega: float) -> str:
     """0.0, 0.2, 0.25 as the paper writes them."""
     text = f"{omega:g}"
     return text if "." in text else text + ".0"
@@ -28,43 +28,43 @@ def condition_label(
     if kind != "transfer":
         return kind
     parts = ["transfer"] + ([plan] if isinstance(plan, str) and plan != "paper" else [])
-    parts += [f"{name}={_omega_label(value)}" for name, value in (("ω", omega), ("ω_dyn", omega_dynamics))
+    parts += [f"{name}={omega_label(value)}" for name, value in (("ω", omega), ("ω_dyn", omega_dynamics))
               if not pd.isna(value)]
     return " ".join(parts) + f" ({n_sources} task{'' if n_sources == 1 else 's'})"
 
 
-def _label(condition: dict) -> str:
+def row_label(condition: dict) -> str:
     """condition_label of a mapping with the CONDITION_COLUMNS."""
     keys = ("kind", "omega", "n_sources", "plan", "omega_dynamics")
     return condition_label(*(condition[k] for k in keys))
 
 
-def _column_label(kind: str, n_sources: int) -> str:
+def column_label(kind: str, n_sources: int) -> str:
     """Table column of a condition: 'Baseline' or e.g. '2 Tasks'."""
     if kind == "baseline":
         return "Baseline"
     return f"{n_sources} Task{'' if n_sources == 1 else 's'}"
 
 
-def _target_rank(target: str) -> int:
+def target_rank(target: str) -> int:
     """Position of a target in the paper's tables (unknown targets last)."""
     return paper.TARGETS.index(target) if target in paper.TARGETS else len(paper.TARGETS)
 
 
-def _ordered_targets(targets: Iterable[str]) -> list[str]:
+def ordered_targets(targets: Iterable[str]) -> list[str]:
     """Distinct targets in the paper's order."""
-    return sorted(set(targets), key=lambda t: (_target_rank(t), t))
+    return sorted(set(targets), key=lambda t: (target_rank(t), t))
 
 
-def _ordered_columns(columns: Iterable[str]) -> list[str]:
+def ordered_columns(columns: Iterable[str]) -> list[str]:
     """Distinct table columns: '1 Task', '2 Tasks', ... then 'Baseline'."""
     return sorted(set(columns), key=lambda c: (c == "Baseline", 0 if c == "Baseline" else int(c.split()[0])))
 
 
-def _sort_conditions(frame: pd.DataFrame, then: Sequence[str] = ()) -> pd.DataFrame:
+def sort_conditions(frame: pd.DataFrame, then: Sequence[str] = ()) -> pd.DataFrame:
     """Rows in the paper's order: target, then transfer (by omega and sources) before the baseline, then `then`."""
     if frame.empty:
         return frame.reset_index(drop=True)
-    ranked = frame.assign(_t=frame["target"].map(_target_rank), _k=frame["kind"].map(_KIND_ORDER))
+    ranked = frame.assign(_t=frame["target"].map(target_rank), _k=frame["kind"].map(KIND_ORDER))
     by = ["_t", "target", "task", "_k", "plan", "omega", "omega_dynamics", "n_sources", "source_tasks", *then]
     return ranked.sort_values(by, na_position="last").drop(columns=["_t", "_k"]).reset_index(drop=True)

@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ftlkit.analysis.conditions import CONDITION_COLUMNS, _label, _sort_conditions
-from ftlkit.analysis.load import _check_evals
-from ftlkit.analysis.metrics import _boundary_steps
+from ftlkit.analysis.conditions import CONDITION_COLUMNS, row_label, sort_conditions
+from ftlkit.analysis.load import check_evals
+from ftlkit.analysis.metrics import boundary_steps
 
 
 def seed_curves(evals: pd.DataFrame) -> pd.DataFrame:
     """Per (condition, run, step): the run's mean evaluation return, each evaluation at its eval_every boundary."""
-    _check_evals(evals)
-    aligned = evals.assign(step=_boundary_steps(evals))
+    check_evals(evals)
+    aligned = evals.assign(step=boundary_steps(evals))
     return aligned.groupby(CONDITION_COLUMNS + ["run", "step"], dropna=False, sort=False)["return"].mean().reset_index()
 
 
@@ -30,10 +30,10 @@ def learning_curves(evals: pd.DataFrame) -> pd.DataFrame:
         .agg(mean="mean", std="std", n_seeds="size")
         .reset_index()
     )
-    curves.insert(1, "group", [_label(c) for c in curves[CONDITION_COLUMNS].to_dict("records")])
-    return _sort_conditions(curves, then=["step"])
+    curves.insert(1, "group", [row_label(c) for c in curves[CONDITION_COLUMNS].to_dict("records")])
+    return sort_conditions(curves, then=["step"])
 
 
-def _same(column: pd.Series, value) -> np.ndarray:
+def matches(column: pd.Series, value) -> np.ndarray:
     """column == value, with NaN equal to NaN."""
     return column.isna().to_numpy() if pd.isna(value) else (column == value).to_numpy()

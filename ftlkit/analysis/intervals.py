@@ -58,21 +58,21 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray, axis: int = -1) -> 
     return ((x > y) + 0.5 * (x == y)).mean(axis=(-2, -1))
 
 
-def _mean_poi(*pairs: np.ndarray, axis: int = -1) -> np.ndarray:
+def mean_poi(*pairs: np.ndarray, axis: int = -1) -> np.ndarray:
     """The mean over tasks of probability_of_improvement; pairs = x_1, y_1, x_2, y_2, ..."""
     return np.mean([probability_of_improvement(x, y, axis) for x, y in zip(pairs[::2], pairs[1::2])], axis=0)
 
 
-def _ratio_of_means(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+def ratio_of_means(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
     return np.mean(x, axis=axis) / np.mean(y, axis=axis)
 
 
-def _pooled_iqm(*samples: np.ndarray, axis: int = -1) -> np.ndarray:
+def pooled_iqm(*samples: np.ndarray, axis: int = -1) -> np.ndarray:
     """IQM of all runs of all tasks together."""
     return iqm(np.concatenate([np.moveaxis(s, axis, -1) for s in samples], axis=-1), axis=-1)
 
 
-def _fraction_above(taus: np.ndarray):
+def fraction_above(taus: np.ndarray):
     """statistic(*samples): per tau, the fraction of all runs with a score above it -> [len(taus), ...]."""
     def statistic(*samples: np.ndarray, axis: int = -1) -> np.ndarray:
         scores = np.concatenate([np.moveaxis(s, axis, -1) for s in samples], axis=-1)  # [..., runs]

@@ -88,7 +88,7 @@ def load_evals(root: str | os.PathLike, complete_only: bool = True) -> pd.DataFr
     return runs.merge(evals, on="run").sort_values(["run", "task", "step"]).reset_index(drop=True)
 
 
-def _check_evals(evals: pd.DataFrame) -> None:
+def check_evals(evals: pd.DataFrame) -> None:
     """Raise if evals lacks the columns that load_evals writes."""
     missing = sorted(set(RUN_COLUMNS + ["task", "step", "return"]) - set(evals.columns))
     if missing:

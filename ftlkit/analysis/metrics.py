@@ -8,21 +8,21 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
-from ftlkit.analysis.load import RUN_COLUMNS, _check_evals
+from ftlkit.analysis.load import RUN_COLUMNS, check_evals
 from ftlkit.errors import ConfigError
 
 METRICS = ("overall", "final")
 
 
-def _per_run(evals: pd.DataFrame, name: str, fn: Callable[[pd.DataFrame], float]) -> pd.DataFrame:
+def per_run_metric(evals: pd.DataFrame, name: str, fn: Callable[[pd.DataFrame], float]) -> pd.DataFrame:
     """fn applied to each (run, task) curve sorted by step; one row per (run, task) with the run columns."""
-    _check_evals(evals)
+    check_evals(evals)
     values = {key: fn(curve.sort_values("step")) for key, curve in evals.groupby(["run", "task"], sort=False)}
     meta = evals.drop_duplicates(["run", "task"])[RUN_COLUMNS + ["task"]].reset_index(drop=True)
     return meta.assign(**{name: [values[key] for key in zip(meta["run"], meta["task"])]})
 
 
-def _mean_return(curve: pd.DataFrame) -> float:
+def mean_return(curve: pd.DataFrame) -> float:
     """Mean evaluation return of a curve."""
     return float(curve["return"].mean())
 
@@ -33,12 +33,12 @@ def _final_rows(evals: pd.DataFrame, window: float) -> pd.DataFrame:
     window holds the same number of evaluations."""
     if not window > 0:
         raise ConfigError(f"window must be > 0 environment steps, got {window}")
-    boundary = pd.Series(_boundary_steps(evals), index=evals.index)
+    boundary = pd.Series(boundary_steps(evals), index=evals.index)
     last = boundary.groupby([evals["run"], evals["task"]]).transform("max")
     return evals[boundary > last - window]
 
 
-def _metric_rows(evals: pd.DataFrame, metric: str, window: float) -> pd.DataFrame:
+def metric_rows(evals: pd.DataFrame, metric: str, window: float) -> pd.DataFrame:
     """The evaluations that enter a table metric ('overall': all; 'final': the final window)."""
     if metric not in METRICS:
         raise ConfigError(f"metric must be one of {METRICS}, got {metric!r}")
@@ -47,12 +47,12 @@ def _metric_rows(evals: pd.DataFrame, metric: str, window: float) -> pd.DataFram
 
 def overall_performance(evals: pd.DataFrame) -> pd.DataFrame:
     """Per run: mean of all its evaluation returns, column 'overall'."""
-    return _per_run(evals, "overall", _mean_return)
+    return per_run_metric(evals, "overall", mean_return)
 
 
 def final_performance(evals: pd.DataFrame, window: float = 100_000) -> pd.DataFrame:
     """Per run: mean of the evaluations with step > last step - window, column 'final'."""
-    return _per_run(_final_rows(evals, window), "final", _mean_return)
+    return per_run_metric(_final_rows(evals, window), "final", mean_return)
 
 
 def _baseline_mean(per_run: pd.DataFrame, column: str) -> np.ndarray:
@@ -67,7 +67,7 @@ def jumpstart(evals: pd.DataFrame, first_k: int = 1) -> pd.DataFrame:
     """Per run: 'jumpstart_return' = mean of the first k evaluations; 'jumpstart' = that minus the baseline's."""
     if first_k < 1:
         raise ConfigError(f"first_k must be >= 1, got {first_k}")
-    per_run = _per_run(evals, "jumpstart_return", lambda curve: float(curve["return"].iloc[:first_k].mean()))
+    per_run = per_run_metric(evals, "jumpstart_return", lambda curve: float(curve["return"].iloc[:first_k].mean()))
     return per_run.assign(jumpstart=per_run["jumpstart_return"] - _baseline_mean(per_run, "jumpstart_return"))
 
 
@@ -80,7 +80,7 @@ def _normalised_auc(curve: pd.DataFrame) -> float:
 
 def area_under_curve(evals: pd.DataFrame) -> pd.DataFrame:
     """Per run: normalised trapezoid area under the evaluation curve, column 'auc' (return units)."""
-    return _per_run(evals, "auc", _normalised_auc)
+    return per_run_metric(evals, "auc", _normalised_auc)
 
 
 def time_to_threshold(evals: pd.DataFrame, threshold: float) -> pd.DataFrame:
@@ -90,10 +90,10 @@ def time_to_threshold(evals: pd.DataFrame, threshold: float) -> pd.DataFrame:
         hits = curve["step"][curve["return"] >= threshold]
         return float(hits.iloc[0]) if len(hits) else math.nan
 
-    return _per_run(evals, "time_to_threshold", first_hit)
+    return per_run_metric(evals, "time_to_threshold", first_hit)
 
 
-def _boundary_steps(evals: pd.DataFrame) -> np.ndarray:
+def boundary_steps(evals: pd.DataFrame) -> np.ndarray:
     """Each evaluation's step floored to a multiple of its run's eval_every (the step itself if unknown)."""
     steps = evals["step"].to_numpy(float)
     every = evals["eval_every"].to_numpy(float)

@@ -8,8 +8,8 @@ from typing import Sequence, TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from ftlkit.analysis.conditions import CONDITION_COLUMNS, _ordered_targets
-from ftlkit.analysis.curves import _same, learning_curves, seed_curves
+from ftlkit.analysis.conditions import CONDITION_COLUMNS, ordered_targets
+from ftlkit.analysis.curves import matches, learning_curves, seed_curves
 from ftlkit.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -64,7 +64,7 @@ def plot_learning_curves(
         transfer = curves["kind"] == "transfer"
     if n_sources is not None:
         curves = curves[~transfer | curves["n_sources"].isin(n_sources)]
-    available = _ordered_targets(curves["target"])
+    available = ordered_targets(curves["target"])
     targets = available if targets is None else list(targets)
     if not targets:
         raise ConfigError("evals holds no baseline or transfer runs to plot")
@@ -83,7 +83,7 @@ def plot_learning_curves(
             ax.plot(curve["step"], curve["mean"], color=color, linestyle=linestyle, label=curve["group"].iloc[0])
             ax.fill_between(curve["step"], low, high, color=color, alpha=0.2, linewidth=0)
             if per_seed:
-                runs = seeds[np.logical_and.reduce([_same(seeds[c], condition[c]) for c in CONDITION_COLUMNS])]
+                runs = seeds[np.logical_and.reduce([matches(seeds[c], condition[c]) for c in CONDITION_COLUMNS])]
                 for _, run in runs.groupby("run", sort=True):
                     ax.plot(run["step"], run["return"], color=color, linestyle=linestyle, linewidth=0.6, alpha=0.5)
         ax.set_title(TASK_TITLES.get(target, target))
@@ -110,7 +110,7 @@ def plot_policy_evaluation(curves: pd.DataFrame, final: pd.DataFrame) -> Figure:
         {"run", "task", "policy", "return"} - set(final.columns))
     if missing:
         raise ConfigError(f"curves and final need the columns {sorted(missing)}")
-    tasks = _ordered_targets(final["task"])
+    tasks = ordered_targets(final["task"])
     if not tasks:
         raise ConfigError("final holds no evaluation rows to plot")
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.4), squeeze=False)

@@ -8,7 +8,7 @@ import pandas as pd
 
 from ftlkit import paper
 from ftlkit.analysis.comparison import comparison_table, paper_reference
-from ftlkit.analysis.conditions import _omega_label, _ordered_targets
+from ftlkit.analysis.conditions import omega_label, ordered_targets
 from ftlkit.analysis.intervals import STATISTICS
 from ftlkit.analysis.metrics import METRICS
 from ftlkit.analysis.tables import omega_table_numeric, paper_table_numeric
@@ -42,8 +42,8 @@ def report_tables(
     tables: dict[str, pd.DataFrame] = {}
     for w in dict.fromkeys((omega, 0.0)):
         for metric in METRICS:
-            tables[f"{metric}_omega{_omega_label(w)}"] = paper_table_numeric(evals, w, metric, window)
-    targets = _ordered_targets(evals.loc[evals["kind"] == "transfer", "target"])
+            tables[f"{metric}_omega{omega_label(w)}"] = paper_table_numeric(evals, w, metric, window)
+    targets = ordered_targets(evals.loc[evals["kind"] == "transfer", "target"])
     for target in targets:
         for metric in METRICS:
             tables[f"sweep_{target}_{metric}"] = omega_table_numeric(evals, target, metric, window)
@@ -103,7 +103,7 @@ def style_table(table: pd.DataFrame, decimals: int = 1):
     omegas as the paper writes them), missing values blank, no index. Returns a pandas Styler."""
     def number_format(column: str):
         if column.startswith("omega"):
-            return _omega_label
+            return omega_label
         return "{:,.0f}" if (table[column].dropna() % 1 == 0).all() else f"{{:,.{decimals}f}}"
 
     formats = {c: number_format(c) for c in table.select_dtypes("number").columns}

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ftlkit.analysis.conditions import (CONDITION_COLUMNS, _column_label, _label, _omega_label, _ordered_columns,
-                                        _ordered_targets, _sort_conditions)
-from ftlkit.analysis.metrics import _mean_return, _metric_rows, _per_run
+from ftlkit.analysis.conditions import (CONDITION_COLUMNS, column_label, row_label, omega_label, ordered_columns,
+                                        ordered_targets, sort_conditions)
+from ftlkit.analysis.metrics import mean_return, metric_rows, per_run_metric
 from ftlkit.errors import ConfigError
 
 TABLE_COLUMNS = [
@@ -18,8 +18,8 @@ TABLE_COLUMNS = [
 
 def condition_summary(evals: pd.DataFrame, metric: str = "overall", window: float = 100_000) -> pd.DataFrame:
     """Per condition: across-seed mean and sample std (ddof=1) of the per-run metric, pooled std, n_seeds."""
-    rows_in = _metric_rows(evals, metric, window)
-    per_run = _per_run(rows_in, "value", _mean_return)
+    rows_in = metric_rows(evals, metric, window)
+    per_run = per_run_metric(rows_in, "value", mean_return)
     out = []
     for key, group in per_run.groupby(CONDITION_COLUMNS, dropna=False, sort=False):
         condition = dict(zip(CONDITION_COLUMNS, key))
@@ -29,14 +29,14 @@ def condition_summary(evals: pd.DataFrame, metric: str = "overall", window: floa
         pooled = rows_in[rows_in["run"].isin(group["run"]) & (rows_in["task"] == condition["task"])]["return"]
         out.append({
             **condition,
-            "label": _label(condition),
+            "label": row_label(condition),
             "metric": metric,
             "mean": group["value"].mean(),
             "std": group["value"].std(ddof=1),
             "pooled_std": float(np.std(pooled.to_numpy(float))),  # ddof=0, as np.std in the authors' script
             "n_seeds": len(group),
         })
-    return _sort_conditions(pd.DataFrame(out))
+    return sort_conditions(pd.DataFrame(out))
 
 
 def pooled_std(evals: pd.DataFrame, metric: str = "overall", window: float = 100_000) -> pd.DataFrame:
@@ -47,7 +47,7 @@ def pooled_std(evals: pd.DataFrame, metric: str = "overall", window: float = 100
 def _table_cells(summary: pd.DataFrame, unique: list[str]) -> pd.DataFrame:
     """Baseline and transfer conditions as table cells, refusing two conditions in one cell."""
     cells = summary[summary["kind"].isin(["baseline", "transfer"])]
-    cells = cells.assign(column=[_column_label(k, n) for k, n in zip(cells["kind"], cells["n_sources"])])
+    cells = cells.assign(column=[column_label(k, n) for k, n in zip(cells["kind"], cells["n_sources"])])
     clashes = cells[cells.duplicated(unique, keep=False)]
     if len(clashes):
         cells_text = sorted(set(map(str, clashes[unique].itertuples(index=False, name=None))))
@@ -117,15 +117,15 @@ def format_table(
     cells = numeric.assign(cell=[format_cell(m, s, decimals) for m, s in zip(numeric["mean"], numeric[std])])
     if rows == "target":
         wide = cells.pivot(index="target", columns="column", values="cell")
-        wide = wide.reindex(index=_ordered_targets(cells["target"]), columns=_ordered_columns(cells["column"]))
+        wide = wide.reindex(index=ordered_targets(cells["target"]), columns=ordered_columns(cells["column"]))
     else:
         if cells["target"].nunique() > 1:
             raise ConfigError("rows='omega' needs a table of one target; filter numeric by target")
         transfer = cells[cells["column"] != "Baseline"]
         omegas = sorted(set(transfer["omega"]))
-        transfer = transfer.assign(row=transfer["omega"].map(_omega_label))
+        transfer = transfer.assign(row=transfer["omega"].map(omega_label))
         wide = transfer.pivot(index="row", columns="column", values="cell")
-        wide = wide.reindex(index=[_omega_label(o) for o in omegas], columns=_ordered_columns(transfer["column"]))
+        wide = wide.reindex(index=[omega_label(o) for o in omegas], columns=ordered_columns(transfer["column"]))
         baseline = cells[cells["column"] == "Baseline"]["cell"]
         if len(baseline):
             wide.loc["Baseline"] = baseline.iloc[0]

@@ -8,11 +8,11 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from ftlkit.analysis.conditions import CONDITION_COLUMNS, _KIND_ORDER, _label, _ordered_targets, _sort_conditions
-from ftlkit.analysis.curves import _same
-from ftlkit.analysis.intervals import (STATISTICS, _fraction_above, _mean_poi, _pooled_iqm, _ratio_of_means, interval,
+from ftlkit.analysis.conditions import CONDITION_COLUMNS, KIND_ORDER, row_label, ordered_targets, sort_conditions
+from ftlkit.analysis.curves import matches
+from ftlkit.analysis.intervals import (STATISTICS, fraction_above, mean_poi, pooled_iqm, ratio_of_means, interval,
                                        probability_of_improvement)
-from ftlkit.analysis.metrics import _per_run, area_under_curve, final_performance, jumpstart, time_to_threshold
+from ftlkit.analysis.metrics import per_run_metric, area_under_curve, final_performance, jumpstart, time_to_threshold
 from ftlkit.errors import ConfigError
 
 GROUP_COLUMNS = ["kind", "plan", "omega", "omega_dynamics", "n_sources", "steps", "profile"]  # a condition, any target
@@ -25,7 +25,7 @@ def per_run_metrics(evals: pd.DataFrame, first_k: int = 1, window: float = 100_0
     keys = ["run", "task"]
     per_run = jumpstart(runs, first_k)
     per_run = per_run.merge(area_under_curve(runs)[keys + ["auc"]], on=keys)
-    raw = _per_run(runs, "auc_raw", lambda c: float(np.trapezoid(c["return"], c["step"])))
+    raw = per_run_metric(runs, "auc_raw", lambda c: float(np.trapezoid(c["return"], c["step"])))
     per_run = per_run.merge(raw[keys + ["auc_raw"]], on=keys)
     return per_run.merge(final_performance(runs, window)[keys + ["final"]], on=keys)
 
@@ -34,7 +34,7 @@ def _conditions(per_run: pd.DataFrame) -> list[tuple[dict, pd.DataFrame]]:
     """(condition, its runs) for every condition of per_run, in the paper's order."""
     groups = [(dict(zip(CONDITION_COLUMNS, key)), group)
               for key, group in per_run.groupby(CONDITION_COLUMNS, dropna=False, sort=False)]
-    order = _sort_conditions(pd.DataFrame([c for c, _ in groups]).assign(_i=range(len(groups))))["_i"]
+    order = sort_conditions(pd.DataFrame([c for c, _ in groups]).assign(_i=range(len(groups))))["_i"]
     return [groups[i] for i in order]
 
 
@@ -44,7 +44,7 @@ def _matching(per_run: pd.DataFrame, condition: dict, kind: str, omega: float | 
     columns = ["task", "steps", "profile"] if kind == "baseline" else _MATCH_COLUMNS
     mask = (per_run["kind"] == kind).to_numpy().copy()
     for column in columns:
-        mask &= _same(per_run[column], condition[column])
+        mask &= matches(per_run[column], condition[column])
     if omega is not None:
         mask &= np.isclose(per_run["omega"].to_numpy(float), omega)
     return per_run[mask]
@@ -86,7 +86,7 @@ def transfer_metrics_table(
     per_run = per_run.assign(first_step=[first.get(key, math.nan) for key in zip(per_run["run"], per_run["task"])])
     rows = []
     for condition, group in _conditions(per_run):
-        row = {**condition, "label": _label(condition), "n_seeds": len(group)}
+        row = {**condition, "label": row_label(condition), "n_seeds": len(group)}
         for metric in ("jumpstart", "auc", "final"):
             values = group[metric].to_numpy(float)
             row[metric] = float(stat(values))
@@ -94,7 +94,7 @@ def transfer_metrics_table(
         baseline = _matching(per_run, condition, "baseline")
         omega0 = _matching(per_run, condition, "transfer", 0.0)
         comparisons = {
-            "transfer_ratio": (_ratio_of_means, "auc_raw", baseline),
+            "transfer_ratio": (ratio_of_means, "auc_raw", baseline),
             "poi_baseline": (probability_of_improvement, "final", baseline),
             "poi_omega0": (probability_of_improvement, "final", omega0),
         }
@@ -144,7 +144,7 @@ def _groups(per_run: pd.DataFrame) -> list[tuple[dict, pd.DataFrame]]:
     """(condition across targets, its runs), baseline last."""
     groups = [(dict(zip(GROUP_COLUMNS, key)), group)
               for key, group in per_run.groupby(GROUP_COLUMNS, dropna=False, sort=False)]
-    return sorted(groups, key=lambda g: (_KIND_ORDER[g[0]["kind"]], str(g[0]["plan"]), g[0]["omega"],
+    return sorted(groups, key=lambda g: (KIND_ORDER[g[0]["kind"]], str(g[0]["plan"]), g[0]["omega"],
                                          g[0]["n_sources"], g[0]["steps"], str(g[0]["profile"])))
 
 
@@ -165,13 +165,13 @@ def aggregate_metrics(evals: pd.DataFrame, window: float = 100_000, n_boot: int 
     per_run = normalised_final(per_run_metrics(evals, window=window))
     rows = []
     for condition, group in _groups(per_run):
-        row = {**condition, "label": _label(condition), "n_runs": len(group),
-               "targets": "+".join(_ordered_targets(group["target"]))}
+        row = {**condition, "label": row_label(condition), "n_runs": len(group),
+               "targets": "+".join(ordered_targets(group["target"]))}
         scores = _task_samples(group, "score")
-        row["score_targets"] = "+".join(_ordered_targets(group.loc[group["score"].notna(), "target"]))
-        row["iqm_score"] = float(_pooled_iqm(*scores)) if scores else math.nan
+        row["score_targets"] = "+".join(ordered_targets(group.loc[group["score"].notna(), "target"]))
+        row["iqm_score"] = float(pooled_iqm(*scores)) if scores else math.nan
         row["iqm_score_low"], row["iqm_score_high"] = (
-            map(float, interval(scores, _pooled_iqm, n_boot, seed)) if scores else (math.nan, math.nan))
+            map(float, interval(scores, pooled_iqm, n_boot, seed)) if scores else (math.nan, math.nan))
         for name, omega in (("poi_baseline", None), ("poi_omega0", 0.0)):
             pairs = []
             if condition["kind"] == "transfer" and not (omega == 0 and condition["omega"] == 0):
@@ -180,9 +180,9 @@ def aggregate_metrics(evals: pd.DataFrame, window: float = 100_000, n_boot: int 
                     other = _matching(per_run, reference, "baseline" if omega is None else "transfer", omega)
                     if len(other):
                         pairs += [task_runs["final"].to_numpy(float), other["final"].to_numpy(float)]
-            row[name] = float(_mean_poi(*pairs)) if pairs else math.nan
+            row[name] = float(mean_poi(*pairs)) if pairs else math.nan
             row[f"{name}_low"], row[f"{name}_high"] = (
-                map(float, interval(pairs, _mean_poi, n_boot, seed)) if pairs else (math.nan, math.nan))
+                map(float, interval(pairs, mean_poi, n_boot, seed)) if pairs else (math.nan, math.nan))
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -201,9 +201,9 @@ def performance_profile(evals: pd.DataFrame, window: float = 100_000, taus: Sequ
         samples = _task_samples(group, "score")
         if not samples or not len(taus):
             continue
-        statistic = _fraction_above(taus)
+        statistic = fraction_above(taus)
         low, high = interval(samples, statistic, n_boot, seed)
-        label = _label(condition)
+        label = row_label(condition)
         rows += [{**condition, "label": label, "tau": tau, "fraction": frac, "fraction_low": lo, "fraction_high": hi}
                  for tau, frac, lo, hi in zip(taus, statistic(*samples), low, high)]
     return pd.DataFrame(rows, columns=GROUP_COLUMNS + ["label", "tau", "fraction", "fraction_low", "fraction_high"])

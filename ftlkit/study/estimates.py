@@ -12,7 +12,7 @@ from ftlkit import memory
 from ftlkit.config import make_config
 from ftlkit.errors import ConfigError
 from ftlkit.study.execute import is_complete
-from ftlkit.study.spec import RunSpec, _is_number, dependency_order, run_config, run_memory
+from ftlkit.study.spec import RunSpec, is_number, dependency_order, run_config, run_memory
 
 # Hours per 1e6 environment steps when no benchmark JSON is given (--bench). cpu and smoke:
 # `python -m ftlkit.bench --profile cpu|smoke` on this project's 2-core CPU machine, under load
@@ -50,7 +50,7 @@ def hours_per_1e6_steps(profile: str, bench: str | Path | None = None) -> tuple[
         except (OSError, json.JSONDecodeError) as err:
             raise ConfigError(f"bench: cannot read {path}: {err}") from None
         rate = data.get("hours_per_1e6_steps") if isinstance(data, dict) else None
-        if not (_is_number(rate) and rate > 0):
+        if not (is_number(rate) and rate > 0):
             raise ConfigError(f"bench: {path} has no positive hours_per_1e6_steps; write it with "
                               f"python -m ftlkit.bench --profile {profile} --json FILE")
         note = f"measured: the benchmark {path}, profile {data.get('profile')} on {data.get('device', '?')}"

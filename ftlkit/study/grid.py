@@ -10,7 +10,7 @@ from ftlkit import paper
 from ftlkit.config import make_config, read_yaml
 from ftlkit.errors import ConfigError
 from ftlkit.paths import REPO
-from ftlkit.study.spec import (NOTEBOOKS, OTHER_RESOURCES, REPORT_RESOURCES, RunSpec, _is_number, check_resources,
+from ftlkit.study.spec import (NOTEBOOKS, OTHER_RESOURCES, REPORT_RESOURCES, RunSpec, is_number, check_resources,
                                check_run)
 
 GRID = REPO / "params" / "grid.yaml"
@@ -41,8 +41,8 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
     for target, sets in targets.items():
         if not isinstance(sets, list) or not all(isinstance(s, list) and len(s) > 1 for s in sets):
             raise ConfigError(f"grid {profile}: targets.{target} must be a list of source sets of 2 or more tasks")
-    checks = {"omegas": ("numbers in [0, 1]", lambda v: _is_number(v) and 0 <= v <= 1),
-              "seeds": ("integers >= 0", lambda v: _is_number(v, integer=True) and v >= 0)}
+    checks = {"omegas": ("numbers in [0, 1]", lambda v: is_number(v) and 0 <= v <= 1),
+              "seeds": ("integers >= 0", lambda v: is_number(v, integer=True) and v >= 0)}
     for key, (what, ok) in checks.items():
         values = section[key]
         if not isinstance(values, list) or not values or not all(ok(v) for v in values):
@@ -52,7 +52,7 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
     if not isinstance(section.get("results", ""), str):
         raise ConfigError(f"grid {profile}: results must be a folder path (relative to the project root)")
     max_parallel = section.get("max_parallel", 1)
-    if not (_is_number(max_parallel, integer=True) and max_parallel >= 1):
+    if not (is_number(max_parallel, integer=True) and max_parallel >= 1):
         raise ConfigError(f"grid {profile}: max_parallel must be an integer >= 1; got {max_parallel!r}")
     for key in ("report", "overrides"):
         if not isinstance(section.get(key, {}), Mapping):

@@ -60,7 +60,7 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
     progress = Progress(order, root, retries)
     if results is not None:
         results = Path(results).resolve()
-        order = [_from_published(run, by_name, root, results) for run in order]
+        order = [from_published(run, by_name, root, results) for run in order]
         progress.on_done = lambda run: publish.publish_run(root / run.out, results / run.out)
     report = [r for r in order if r.kind == "report" and results is not None]
     with progress.bar:
@@ -85,7 +85,7 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
     return progress.status
 
 
-def _from_published(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, results: Path) -> RunSpec:
+def from_published(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, results: Path) -> RunSpec:
     """A transfer whose source is complete only in the published study starts from the published source.
     (The report needs nothing: executed in the results folder, its root "." is that folder.)"""
     if run.kind != "transfer":

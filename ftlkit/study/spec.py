@@ -57,15 +57,15 @@ def check_resources(resources: Any, where: str = "resources") -> dict[str, Any]:
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(OTHER_RESOURCES)}")
     resources = {**OTHER_RESOURCES, **resources}
-    if not (_is_number(resources["num_cpus"]) and resources["num_cpus"] > 0):
+    if not (is_number(resources["num_cpus"]) and resources["num_cpus"] > 0):
         raise ConfigError(f"{where}: num_cpus must be a number > 0; got {resources['num_cpus']!r}")
     gpus = resources["num_gpus"]
-    if not (gpus == "auto" or (_is_number(gpus) and gpus >= 0)):
+    if not (gpus == "auto" or (is_number(gpus) and gpus >= 0)):
         raise ConfigError(f"{where}: num_gpus must be a number >= 0 or 'auto'; got {gpus!r}")
     return resources
 
 
-def _is_number(value: Any, integer: bool = False) -> bool:
+def is_number(value: Any, integer: bool = False) -> bool:
     return isinstance(value, int if integer else (int, float)) and not isinstance(value, bool)
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from analysis_runs import STEPS, WINDOW, evals, root, write_run  # noqa: F401 (fixtures)
 from ftlkit import analysis as A
-from ftlkit.analysis.intervals import _pooled_iqm
+from ftlkit.analysis.intervals import pooled_iqm
 
 
 def test_learning_curves(evals):
@@ -58,7 +58,7 @@ def test_interval_is_seeded_and_stratified():
     assert all(math.isnan(v) for v in A.interval([[5.0]], A.STATISTICS["mean"], n_boot=100))  # one seed: none
     assert A.iqm([1, 2, 3, 4, 100, 0, 2, 3]) == pytest.approx(np.mean([2, 2, 3, 3]))
     # stratified: each sample resampled on its own, so an interval of two constant samples is a point
-    assert A.interval([[1.0, 1.0], [3.0, 3.0]], _pooled_iqm, n_boot=200) == (2.0, 2.0)
+    assert A.interval([[1.0, 1.0], [3.0, 3.0]], pooled_iqm, n_boot=200) == (2.0, 2.0)
     with pytest.raises(ValueError, match="ci"):
         A.interval([values], A.iqm, ci=1.5)
     with pytest.raises(ValueError, match="n_boot"):
