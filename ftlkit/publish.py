@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError
+from ftlkit.files import atomic_write_bytes
 from ftlkit.paths import REPO
 from ftlkit.runfolder import (DONE_FILE, EVAL_FILE, FINAL_EVAL_FILE, MANIFEST_FILE, PARAMS_FILE, SESSIONS_FILE,
                               STUDY_LOCK_FILE, TRAIN_FILE, VIDEOS_DIR, TRANSFER_FILE, WEIGHTS_FILE, check_manifest, file_entries, has_manifest,
@@ -99,8 +100,6 @@ def _notebook(path: Path) -> dict[str, Any]:
 
 def portable_notebook(path: Path) -> None:
     """Rewrite an executed notebook in place with no absolute path of this machine (the report's)."""
-    from ftlkit.runs import atomic_write_bytes
-
     bases = {REPO, path.resolve().parent} | notebook_bases(path)
     atomic_write_bytes(path, portable_text(path.read_text(), bases).encode())
 
@@ -130,7 +129,7 @@ def publish_run(run_dir: str | Path, dest: str | Path) -> Path:
     """Copy a complete run's light files (and a source's weights) into dest, portable (no absolute
     path), the done marker and then the manifest last; files of an earlier publish that this one does
     not write are removed."""
-    from ftlkit.runs import RunDir, atomic_write_bytes  # torch: only where a run is published
+    from ftlkit.runs import RunDir  # torch: only where a run is published
 
     run, dest = RunDir(run_dir), Path(dest)
     if not run.complete:
@@ -163,8 +162,6 @@ def _publish_videos(run, dest: Path) -> list[str]:
     """The run's videos (ftlkit.video.write_publish_videos: seed 0 of every condition), made while its
     checkpoint is there, copied into dest/videos/; their paths relative to dest."""
     from ftlkit import video
-    from ftlkit.runs import atomic_write_bytes
-
     if run.has_checkpoint:
         video.write_publish_videos(run.path)
     gifs = sorted(video.video_dir(run.path).glob("*.gif"))
@@ -180,8 +177,6 @@ def _publish_weights(run, path: Path) -> None:
 
     import torch
 
-    from ftlkit.runs import atomic_write_bytes
-
     buffer = io.BytesIO()
     torch.save(run.load_checkpoint()["agent"], buffer)
     if buffer.tell() >= WEIGHTS_LIMIT:
@@ -192,8 +187,6 @@ def _publish_weights(run, path: Path) -> None:
 
 def write_manifest(folder: Path) -> None:
     """The manifest of every file in the folder (ftlkit.runfolder.file_entries), written atomically."""
-    from ftlkit.runs import atomic_write_bytes
-
     text = json.dumps({"files": file_entries(folder)}, indent=1) + "\n"
     atomic_write_bytes(folder / MANIFEST_FILE, text.encode())
 
@@ -233,8 +226,6 @@ def seal_run(folder: Path) -> None:
     done marker, light files, readable eval.csv, a source's weights); its text files are made portable
     first."""
     from ftlkit.analysis.load import read_eval_csv
-    from ftlkit.runs import atomic_write_bytes
-
     params = read_params(folder)
     needed = [DONE_FILE, EVAL_FILE, TRAIN_FILE, SESSIONS_FILE] + ([WEIGHTS_FILE] if params["kind"] == "source" else [])
     missing = [name for name in needed if not (folder / name).is_file()]
