@@ -4,7 +4,7 @@ import pytest
 from ftlkit import analysis as A
 from ftlkit import paper
 
-from test_analysis import write_run
+from analysis_runs import write_run
 
 SOURCES = ["halfcheetah", "inverteddoublependulum"]
 WINDOW = 20_000  # final window: steps 40k and 50k
