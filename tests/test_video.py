@@ -62,7 +62,7 @@ def test_the_command_writes_every_task_s_videos(smoke_source, tmp_path, capsys):
 
 def test_a_state_run_is_refused_before_anything_is_made(smoke_source, tmp_path, capsys):
     run = tmp_path / "state"
-    shutil.copytree(smoke_source, run)
+    shutil.copytree(smoke_source, run, ignore=shutil.ignore_patterns("videos"))  # publishing made its videos
     params = yaml.safe_load((run / "params.yaml").read_text())
     (run / "params.yaml").write_text(yaml.safe_dump({**params, "obs": "state"}))
     assert main(["evaluate", "--run", str(run), "--video"]) == 2
