@@ -15,8 +15,8 @@ from tqdm import tqdm
 from ftlkit import memory, publish, runfolder
 from ftlkit.errors import ConfigError
 from ftlkit.locks import exclusive_lock
-from ftlkit.study.execute import _Progress, execute_run, is_complete
-from ftlkit.study.ray_backend import _run_ray
+from ftlkit.study.execute import Progress, execute_run, is_complete
+from ftlkit.study.ray_backend import run_ray
 from ftlkit.study.spec import RunSpec, dependency_order, run_config, run_memory
 
 BACKENDS = ("local", "ray")
@@ -84,9 +84,9 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
 def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, max_parallel: int | None,
              retries: int, backend: str, address: str | None, results: Path | None) -> dict[str, str]:
     """run_study's runs, its folders locked and checked."""
-    progress = _Progress(order, root, retries, results)
+    progress = Progress(order, root, retries, results)
     if results is not None:
-        order = [_from_published(run, by_name, root, results) for run in order]
+        order = [from_published(run, by_name, root, results) for run in order]
         progress.on_done = lambda run: publish.publish_run(root / run.out, results / run.out)
     report = [r for r in order if r.kind == "report" and results is not None]
     with progress.bar:
@@ -100,7 +100,7 @@ def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, m
         if pending and backend == "local":
             _run_local(pending, root, max_parallel or 1, retries, progress)
         elif pending:
-            _run_ray(pending, root, max_parallel, retries, address, progress)
+            run_ray(pending, root, max_parallel, retries, address, progress)
         if progress.fault is not None:
             raise type(progress.fault)(f"{progress.fault}; the study started no run after it") from progress.fault
         for run in report:  # the published study's report, from the results folder alone
@@ -150,7 +150,7 @@ def _check_existing(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, resul
         tqdm.write(f"published {run.name} (complete in {root}, not in {results})")
 
 
-def _from_published(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, results: Path) -> RunSpec:
+def from_published(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, results: Path) -> RunSpec:
     """A transfer whose source is complete only in the published study starts from the published source.
     (The report needs nothing: executed in the results folder, its root "." is that folder.)"""
     if run.kind != "transfer":
@@ -161,7 +161,7 @@ def _from_published(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, resul
     return dataclasses.replace(run, parameters={**run.parameters, "source": str(results / source.out)})
 
 
-def _run_local(pending: list[RunSpec], root: Path, max_parallel: int, retries: int, progress: _Progress) -> None:
+def _run_local(pending: list[RunSpec], root: Path, max_parallel: int, retries: int, progress: Progress) -> None:
     """The pending runs (in dependency order) in a pool of max_parallel papermill processes; none starts
     after a fault of publishing (progress.fault)."""
     running: dict[Future, RunSpec] = {}
