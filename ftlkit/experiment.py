@@ -13,7 +13,7 @@ from ftlkit.errors import ConfigError
 from ftlkit.plans import PLANS, omega_keys
 from ftlkit.config import MODEL_KEYS, make_config
 from ftlkit.runs import RunDir
-from ftlkit.factory import build_agent, seed_for, task_specs
+from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, task_specs
 from ftlkit.train import train
 from ftlkit import memory, transfer
 
@@ -60,9 +60,6 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
                  source_tasks=source_params["tasks"], progress=progress, source_kind=source_params["kind"])
 
 
-EVAL_SEED = 10_000  # the seed of a run's final evaluation: its reset seeds and policy noise
-
-
 def check_evaluable(run_dir: str | Path, episodes: int) -> RunDir:
     """The run folder, if it has a checkpoint to evaluate and episodes is positive; else a ConfigError."""
     run = RunDir(run_dir)
@@ -73,7 +70,7 @@ def check_evaluable(run_dir: str | Path, episodes: int) -> RunDir:
     return run
 
 
-def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = EVAL_SEED) -> list[dict[str, Any]]:
+def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = FINAL_EVAL_SEED) -> list[dict[str, Any]]:
     """A run's checkpointed policy (its mode, as in evaluation) against a uniform random policy:
     `episodes` episodes of each of the run's tasks each, on the same reset seeds."""
     import torch
@@ -90,7 +87,7 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = EVAL_SEED)
         policies = {"dreamer": agent.policy(explore=False, seed=seed), "random": RandomPolicy(agent.action_size, seed)}
         for name, policy in policies.items():
             for k in range(episodes):
-                seeds = [seed_for(seed, k, i) for i in range(len(pool))]
+                seeds = [seed_for(seed, Stream.FINAL_EVAL, k, i) for i in range(len(pool))]
                 for episode in run_episodes(pool, policy, seeds):
                     rows.append({"task": episode.task, "policy": name, "episode": k, "return": episode.ret})
     return rows

@@ -3,6 +3,7 @@ evaluation, the videos and the benchmark build theirs alike)."""
 from __future__ import annotations
 
 import random
+from enum import IntEnum
 
 import numpy as np
 import torch
@@ -31,6 +32,18 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def seed_for(*keys: int) -> int:
-    """A reset or noise seed derived from (run seed, stream, index): independent streams, reproducible."""
-    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
+FINAL_EVAL_SEED = 10_000  # the base seed of a run's final evaluation and videos (not its training seed)
+
+
+class Stream(IntEnum):
+    """The independent random streams a run draws from: seed_for(base seed, stream, index...)."""
+    COLLECT_RESET = 0  # reset seed of each collected episode (index: episode number)
+    EVAL_RESET = 1     # reset seed of each evaluation episode (index: evaluation round, environment)
+    EXPLORE = 2        # the exploring policy's noise (index: episode number at the round's start)
+    REPLAY = 3         # the replay's batch sampling
+    FINAL_EVAL = 4     # reset seed of a final evaluation's episodes (index: episode, environment)
+
+
+def seed_for(base: int, stream: Stream, *index: int) -> int:
+    """A reset or noise seed derived from (base seed, stream, index): independent streams, reproducible."""
+    return int(np.random.SeedSequence([base, int(stream), *index]).generate_state(1)[0])

@@ -21,7 +21,7 @@ from ftlkit.agent import METRICS, Dreamer, NonFiniteError, resolve_device
 from ftlkit.collect import EnvPool, RandomPolicy, run_episodes
 from ftlkit.episode import Episode
 from ftlkit.config import Config
-from ftlkit.factory import build_agent, seed_everything, seed_for, task_specs
+from ftlkit.factory import build_agent, Stream, seed_everything, seed_for, task_specs
 from ftlkit.prefetch import Prefetcher
 from ftlkit.provenance import Session
 from ftlkit.registry import action_dim
@@ -70,7 +70,7 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer,
     run.check_compatible(params)  # again: another writer may have started the folder meanwhile
     if run.complete:
         return run
-    rng = np.random.default_rng(seed_for(cfg.seed, 3))
+    rng = np.random.default_rng(seed_for(cfg.seed, Stream.REPLAY))
     replay = Replay(run.episodes_dir)
     run.start(params)
     if run.has_checkpoint:
@@ -91,14 +91,14 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer,
         if counters.step == 0:
             evaluate(pool, agent, cfg, counters, run)  # before any update: the initial (or transferred) agent
             prefill_steps = 0 if multi_task else cfg.prefill
-            policy = RandomPolicy(agent.action_size, seed_for(cfg.seed, 2, 0))
+            policy = RandomPolicy(agent.action_size, seed_for(cfg.seed, Stream.EXPLORE, 0))
             collect(pool, policy, prefill_steps, replay, counters, cfg, bar)
             checkpoint(run, agent, replay, rng, counters)
             session.update(counters.step)
 
         while counters.step < cfg.steps:
             row = train_agent(agent, replay, rng, cfg, counters, run, started)
-            policy = agent.policy(explore=True, seed=seed_for(cfg.seed, 2, counters.episodes))
+            policy = agent.policy(explore=True, seed=seed_for(cfg.seed, Stream.EXPLORE, counters.episodes))
             episodes = collect(pool, policy, steps_per_round(cfg), replay, counters, cfg, bar)
             run.append_rows(run.train_file, [{**row, **episode_statistics(episodes)}])
             if counters.step // cfg.eval_every > counters.evals or counters.step >= cfg.steps:
@@ -115,7 +115,7 @@ def collect(pool: EnvPool, policy, min_steps: int, replay: Replay, counters: Cou
     """One episode in every environment, repeated until at least min_steps environment steps; the episodes."""
     gathered, episodes = 0, []
     while True:
-        seeds = [seed_for(cfg.seed, 0, counters.episodes + i) for i in range(len(pool))]
+        seeds = [seed_for(cfg.seed, Stream.COLLECT_RESET, counters.episodes + i) for i in range(len(pool))]
         for episode in run_episodes(pool, policy, seeds):
             replay.add(episode)
             episodes.append(episode)
@@ -176,7 +176,7 @@ def evaluate(pool: EnvPool, agent: Dreamer, cfg: Config, counters: Counters, run
     """eval_episodes episodes of each task with the policy's mode; rows to eval.csv. Returns mean return per task."""
     done: dict[str, list[Episode]] = {t: [] for t in cfg.tasks}
     while min(len(v) for v in done.values()) < cfg.eval_episodes:
-        seeds = [seed_for(cfg.seed, 1, counters.eval_rounds, i) for i in range(len(pool))]
+        seeds = [seed_for(cfg.seed, Stream.EVAL_RESET, counters.eval_rounds, i) for i in range(len(pool))]
         counters.eval_rounds += 1
         for episode in run_episodes(pool, agent.policy(explore=False, seed=0), seeds):
             done[episode.task].append(episode)

@@ -37,13 +37,11 @@ from PIL import Image, ImageDraw
 from ftlkit.agent import Dreamer, preprocess
 from ftlkit.episode import Episode
 from ftlkit.errors import ConfigError
-from ftlkit.experiment import EVAL_SEED
-from ftlkit.factory import build_agent, seed_everything, seed_for, task_specs
+from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_everything, seed_for, task_specs
 from ftlkit.paths import project_path
 from ftlkit.relpaths import repo_relative
-from ftlkit.runfolder import VIDEOS_DIR
 from ftlkit.rssm import State
-from ftlkit.runfolder import TRANSFER_FILE
+from ftlkit.runfolder import TRANSFER_FILE, VIDEOS_DIR
 from ftlkit.runs import RunDir, safe_load
 from ftlkit.tasks import Task
 from ftlkit.transfer import source_state, transfer_into
@@ -258,7 +256,7 @@ def check_videoable(run_dir: str | Path) -> RunDir:
     return run
 
 
-def write_run_videos(run_dir: str | Path, seed: int = EVAL_SEED, context: int = CONTEXT,
+def write_run_videos(run_dir: str | Path, seed: int = FINAL_EVAL_SEED, context: int = CONTEXT,
                      horizon: int = HORIZON) -> list[Path]:
     """A run's episode and open-loop videos in DIR/videos/ (module docstring). Returns their paths."""
     run = check_videoable(run_dir)
@@ -272,7 +270,7 @@ def write_run_videos(run_dir: str | Path, seed: int = EVAL_SEED, context: int = 
         task = specs[index].make()
         player = step0 if final is None else final  # the final policy's episode; without final weights, step 0's
         try:
-            episode, views = record_episode(player, task, seed_for(seed, 0, index), cfg.image_size * SCALE)
+            episode, views = record_episode(player, task, seed_for(seed, Stream.FINAL_EVAL, index, 0), cfg.image_size * SCALE)
         finally:
             task.close()
         if final is not None:
