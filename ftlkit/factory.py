@@ -45,5 +45,6 @@ class Stream(IntEnum):
 
 
 def seed_for(base: int, stream: Stream, *index: int) -> int:
-    """A reset or noise seed derived from (base seed, stream, index): independent streams, reproducible."""
+    """A reset or noise seed derived from (base seed, stream, index): independent streams, reproducible.
+    Each stream's index has a fixed length: SeedSequence gives (..., i) and (..., i, 0) one seed."""
     return int(np.random.SeedSequence([base, int(stream), *index]).generate_state(1)[0])

@@ -3,6 +3,10 @@ import os
 # The suite runs on the CPU, also on a GPU machine: `device: auto` would otherwise put the
 # exact-equality tests on CUDA. Set before torch looks for a device; subprocesses inherit it.
 os.environ["CUDA_VISIBLE_DEVICES"] = ""
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # One of several pytest-xdist workers: one thread each (and for its subprocesses), so that the
+    # workers do not oversubscribe the cores (OpenMP threads that wait on each other spin).
+    os.environ["OMP_NUM_THREADS"] = "1"
 
 import nbformat  # noqa: E402
 import pandas as pd  # noqa: E402
@@ -12,6 +16,15 @@ import yaml  # noqa: E402
 from ftlkit.experiment import train_run  # noqa: E402
 
 FAST = {"parallel": False, "threads": 1}
+RAY_FILES = {"test_study.py", "test_sweep_ray.py"}  # they start local Ray instances: one at a time on a machine
+
+
+def pytest_collection_modifyitems(items):
+    """For pytest-xdist's `--dist loadgroup` (README's command): a file's tests run on one worker,
+    where its module fixtures are built once, and the files that start Ray on the same worker."""
+    for item in items:
+        name = item.path.name
+        item.add_marker(pytest.mark.xdist_group("ray" if name in RAY_FILES else name))
 
 
 @pytest.fixture(scope="session")

@@ -84,7 +84,12 @@ def test_numerics_hold_on_an_avx2_cpu(tmp_path):
     """tests/test_numerics.py once more with torch's kernels, oneDNN and MKL limited to AVX2 (the
     limits of `bench --isa avx2`): on any machine, the checks of a CPU without AMX or AVX-512
     such as AMD's Zen 2, whose bf16 is emulated."""
+    import torch
+
     from ftlkit import cpu
+    if torch.backends.cpu.get_cpu_capability() == "AVX2" and cpu.isa_limit() is None:
+        pytest.skip("this CPU's own kernels are AVX2 (an AMD Zen 2, say): the suite's own run of "
+                    "tests/test_numerics.py is the AVX2 run")
     env = {**os.environ, **cpu.ISA_LIMITS["avx2"]}
     kernels = subprocess.run([sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
                              env=env, capture_output=True, text=True, check=True).stdout.strip()

@@ -125,3 +125,14 @@ def test_cli_evaluate_tables_and_plots_runs(smoke_source, tmp_path, capsys):
     assert main(["evaluate", "--run", str(smoke_source), "--run", str(tmp_path / "missing")]) == 2
     captured = capsys.readouterr()
     assert "missing has no checkpoint.pt" in captured.err and "dreamer" not in captured.out
+
+
+def test_the_seed_streams_are_fixed_and_independent():
+    """Every published run's resets and noise derive from these stream numbers: renumbering one
+    changes every run. Different streams (and indices) give different seeds."""
+    from ftlkit.factory import Stream, seed_for
+    assert {s.name: int(s) for s in Stream} == {"COLLECT_RESET": 0, "EVAL_RESET": 1, "EXPLORE": 2, "REPLAY": 3,
+                                                "FINAL_EVAL": 4}
+    seeds = {seed_for(0, stream, 7, i) for stream in Stream for i in range(3)}
+    assert len(seeds) == 3 * len(Stream)
+    assert seed_for(3, Stream.EXPLORE, 5) == seed_for(3, Stream.EXPLORE, 5)
