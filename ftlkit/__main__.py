@@ -9,7 +9,7 @@ import warnings
 from pathlib import Path
 
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError, RunWarning
-from ftlkit import evidence, plateau
+from ftlkit import evidence, paper, plateau
 from ftlkit.config import parse_set
 from ftlkit.paths import project_path
 from ftlkit.runfolder import LOG_FILE
@@ -38,7 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("transfer", help="a target run initialised from a finished source run")
     p.add_argument("--source", required=True, help="the source run folder")
     p.add_argument("--target", required=True, help="target task short name")
-    p.add_argument("--omega", type=float, default=0.2, help="fraction omega in [0, 1]")
+    p.add_argument("--omega", type=float, default=None,
+                   help=f"fraction omega in [0, 1] (default: the paper's {paper.HEADLINE_OMEGA})")
     p.add_argument("--plan", default="paper", help="paper | dynamics | full | scratch")
     p.add_argument("--allow-single-source", action="store_true",
                    help="accept a finished single-task run (a baseline or a transfer) as the source")
@@ -90,8 +91,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "train":
             experiment.train_run(args.out, args.params, args.tasks, args.seed, overrides, not args.no_progress)
         else:
-            experiment.transfer_run(args.out, args.source, args.target, args.omega, args.plan, args.params,
-                                    args.seed, overrides, not args.no_progress, args.allow_single_source)
+            omega = {} if args.omega is None else {"omega": args.omega}  # else transfer_run's default
+            experiment.transfer_run(args.out, args.source, args.target, plan=args.plan, profile=args.params,
+                                    seed=args.seed, overrides=overrides, progress=not args.no_progress,
+                                    allow_single_source=args.allow_single_source, **omega)
     except NonFiniteError as err:
         return _fault(err, NON_FINITE_EXIT_CODE, getattr(args, "out", None))
     except tuple(EXIT_CODES) as err:

@@ -22,6 +22,7 @@ from typing import Any
 
 import yaml
 
+from ftlkit import paper
 from ftlkit.errors import ConfigError
 from ftlkit.plans import PLANS, omega_keys
 from ftlkit.registry import OBS_KINDS as OBS_MODES
@@ -50,7 +51,7 @@ class Config:
     profile: str = "paper"  # the profile the values came from: params/<profile>.yaml
     tasks: list[str] = dataclasses.field(default_factory=lambda: ["halfcheetah"])  # several: a multi-task source
     obs: str = "pixels"  # pixels (64x64 RGB, the paper) or state (the proprioceptive vector)
-    steps: int = 1_000_000  # budget in environment steps, all tasks together
+    steps: int = paper.TARGET_STEPS  # budget in environment steps, all tasks together
     seed: int = 0  # seeds torch, numpy and the environment resets
     device: str = "auto"  # auto: CUDA if present, else cpu
     precision: str = "auto"  # auto: bf16 autocast on GPUs and CPUs with AMX/AVX-512-BF16, else float32

@@ -15,7 +15,7 @@ from ftlkit.config import MODEL_KEYS, make_config
 from ftlkit.runs import RunDir
 from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, task_specs
 from ftlkit.train import train
-from ftlkit import memory, transfer
+from ftlkit import memory, paper, transfer
 
 
 def train_run(out: str | Path, profile: str | Path = "smoke", tasks: list[str] | str | None = None,
@@ -33,7 +33,7 @@ def train_run(out: str | Path, profile: str | Path = "smoke", tasks: list[str] |
     return train(cfg, str(out), progress=progress)
 
 
-def transfer_run(out: str | Path, source: str | Path, target: str, omega: float | None = 0.2,
+def transfer_run(out: str | Path, source: str | Path, target: str, omega: float | None = paper.HEADLINE_OMEGA,
                  plan: str = "paper", profile: str | Path | None = None, seed: int | None = None,
                  overrides: dict[str, Any] | None = None, progress: bool = True,
                  allow_single_source: bool = False) -> RunDir:

@@ -5,6 +5,7 @@ given its folder and profile as paths relative to the project root. The report i
 synthetic run folders whose table values are known by hand.
 """
 import ast
+import inspect
 import os
 import sys
 
@@ -17,7 +18,8 @@ import yaml
 from jupyter_client.kernelspec import KernelSpecManager
 from jupyter_client.manager import KernelManager
 
-from ftlkit import study
+from ftlkit import paper, study
+from ftlkit.experiment import transfer_run
 
 from conftest import FAST
 
@@ -50,6 +52,25 @@ def test_committed_notebooks_are_clean_and_declare_their_parameters(path):
     paths = [name for name, p in inspected.items() if p["inferred_type_name"] in ("path", "Optional[path]")]
     assert paths and "A relative path is relative to the project root" in cell.source
     assert set(paths) <= set(study.PATH_PARAMETERS)
+
+
+def parameter_defaults(name):
+    """The literal defaults of a notebook's parameters cell, by parameter name."""
+    (cell,) = [c for c in nbformat.read(FOLDER / name, as_version=4).cells
+               if "parameters" in c.metadata.get("tags", [])]
+    return {n.target.id: ast.literal_eval(n.value) for n in ast.parse(cell.source).body if isinstance(n, ast.AnnAssign)}
+
+
+def test_the_notebooks_literal_defaults_are_the_papers_facts():
+    """papermill needs literals in a parameters cell: each equals its one home in ftlkit.paper (and the
+    transfer notebook's the defaults of transfer_run, which it calls)."""
+    transfer, ablation, report = map(parameter_defaults, ("02_transfer.ipynb", "03_omega_ablation.ipynb",
+                                                          "04_report.ipynb"))
+    assert transfer["omega"] == report["omega"] == paper.HEADLINE_OMEGA
+    assert ablation["omegas"] == list(paper.OMEGAS) and ablation["seeds"] == list(range(paper.SEEDS))
+    assert ablation["final_window"] == report["final_window"] == paper.FINAL_WINDOW
+    defaults = inspect.signature(transfer_run).parameters
+    assert (transfer["omega"], transfer["plan"]) == (defaults["omega"].default, defaults["plan"].default)
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)

@@ -37,6 +37,11 @@ def test_the_grids_paper_section_holds_the_papers_facts():
     assert {k: section[k] for k in paper.grid_section()} == paper.grid_section()
 
 
+def test_every_grid_section_reports_the_papers_headline_omega():
+    for name, section in read_yaml(study.GRID, "grid").items():
+        assert section["report"]["omega"] == paper.HEADLINE_OMEGA and paper.HEADLINE_OMEGA in section["omegas"], name
+
+
 def test_paper_grid_is_the_appendix():
     runs = study.expand(study.GRID, "paper")
     assert Counter(r.kind for r in runs) == {"source": 16, "baseline": 18, "transfer": 324, "report": 1}

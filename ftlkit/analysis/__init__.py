@@ -6,7 +6,8 @@ load           loading the run folders (ftlkit.runfolder) below a root
     load_evals(root, complete_only=True)       one row per (run, task, step); return averaged over episodes
 metrics        per-run metrics: one row per (run, task), with the run columns
     overall_performance(evals)                 mean of all evaluation returns (paper: "average episode return")
-    final_performance(evals, window=100_000)   mean of the evaluations in the last `window` steps (boundaries)
+    final_performance(evals, window)           mean of the evaluations in the last `window` steps (boundaries;
+                                               default paper.FINAL_WINDOW)
     jumpstart(evals, first_k=1)                mean of the first k evaluations, and its excess over the baseline's
     area_under_curve(evals)                    trapezoid area over steps / step span (return units)
     time_to_threshold(evals, threshold)        first step with return >= threshold (NaN if never)

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from ftlkit.analysis.load import RUN_COLUMNS, check_evals
+from ftlkit import paper
 from ftlkit.errors import ConfigError
 
 METRICS = ("overall", "final")
@@ -50,7 +51,7 @@ def overall_performance(evals: pd.DataFrame) -> pd.DataFrame:
     return per_run_metric(evals, "overall", mean_return)
 
 
-def final_performance(evals: pd.DataFrame, window: float = 100_000) -> pd.DataFrame:
+def final_performance(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW) -> pd.DataFrame:
     """Per run: mean of the evaluations with step > last step - window, column 'final'."""
     return per_run_metric(_final_rows(evals, window), "final", mean_return)
 

@@ -21,8 +21,8 @@ def _has_transfer(numeric: pd.DataFrame) -> bool:
 
 
 def report_tables(
-    evals: pd.DataFrame, omega: float = 0.2, window: float = 100_000, statistic: str = "mean", n_boot: int = 10_000,
-    seed: int = 0,
+    evals: pd.DataFrame, omega: float = paper.HEADLINE_OMEGA, window: float = paper.FINAL_WINDOW,
+    statistic: str = "mean", n_boot: int = 10_000, seed: int = 0,
 ) -> dict[str, pd.DataFrame]:
     """Every table of the study report, numeric, by name (the report writes each to tables/<name>.csv).
 

@@ -8,6 +8,7 @@ import pandas as pd
 from ftlkit.analysis.conditions import (CONDITION_COLUMNS, column_label, row_label, omega_label, ordered_columns,
                                         ordered_targets, sort_conditions)
 from ftlkit.analysis.metrics import mean_return, metric_rows, per_run_metric
+from ftlkit import paper
 from ftlkit.errors import ConfigError
 
 TABLE_COLUMNS = [
@@ -16,7 +17,7 @@ TABLE_COLUMNS = [
 ]
 
 
-def condition_summary(evals: pd.DataFrame, metric: str = "overall", window: float = 100_000) -> pd.DataFrame:
+def condition_summary(evals: pd.DataFrame, metric: str = "overall", window: float = paper.FINAL_WINDOW) -> pd.DataFrame:
     """Per condition: across-seed mean and sample std (ddof=1) of the per-run metric, pooled std, n_seeds."""
     rows_in = metric_rows(evals, metric, window)
     per_run = per_run_metric(rows_in, "value", mean_return)
@@ -39,7 +40,7 @@ def condition_summary(evals: pd.DataFrame, metric: str = "overall", window: floa
     return sort_conditions(pd.DataFrame(out))
 
 
-def pooled_std(evals: pd.DataFrame, metric: str = "overall", window: float = 100_000) -> pd.DataFrame:
+def pooled_std(evals: pd.DataFrame, metric: str = "overall", window: float = paper.FINAL_WINDOW) -> pd.DataFrame:
     """Per condition: the authors' std, np.std (ddof=0) of all evaluation returns of its seeds and time points."""
     return condition_summary(evals, metric, window)[CONDITION_COLUMNS + ["pooled_std"]]
 
@@ -59,7 +60,7 @@ def _table_cells(summary: pd.DataFrame, unique: list[str]) -> pd.DataFrame:
 
 
 def paper_table_numeric(
-    evals: pd.DataFrame, omega: float, metric: str = "overall", window: float = 100_000, plan: str = "paper"
+    evals: pd.DataFrame, omega: float, metric: str = "overall", window: float = paper.FINAL_WINDOW, plan: str = "paper"
 ) -> pd.DataFrame:
     """Long table behind the paper's omega tables: one row per (target, column) with mean, std, pooled_std, n_seeds.
 
@@ -81,7 +82,7 @@ def paper_table_numeric(
 
 
 def omega_table_numeric(
-    evals: pd.DataFrame, target: str, metric: str = "overall", window: float = 100_000, plan: str = "paper"
+    evals: pd.DataFrame, target: str, metric: str = "overall", window: float = paper.FINAL_WINDOW, plan: str = "paper"
 ) -> pd.DataFrame:
     """Long table behind an omega-sweep table: one row per (omega, column) of a target's plan, baseline omega NaN."""
     if target not in set(evals["target"]):
@@ -138,7 +139,7 @@ def paper_table(
     evals: pd.DataFrame,
     omega: float,
     metric: str = "overall",
-    window: float = 100_000,
+    window: float = paper.FINAL_WINDOW,
     std: str = "std",
     decimals: int = 0,
     plan: str = "paper",
@@ -151,7 +152,7 @@ def omega_table(
     evals: pd.DataFrame,
     target: str,
     metric: str = "overall",
-    window: float = 100_000,
+    window: float = paper.FINAL_WINDOW,
     std: str = "std",
     decimals: int = 0,
     plan: str = "paper",

@@ -13,13 +13,14 @@ from ftlkit.analysis.curves import matches
 from ftlkit.analysis.intervals import (STATISTICS, fraction_above, mean_poi, pooled_iqm, ratio_of_means, interval,
                                        probability_of_improvement)
 from ftlkit.analysis.metrics import per_run_metric, area_under_curve, final_performance, jumpstart, time_to_threshold
+from ftlkit import paper
 from ftlkit.errors import ConfigError
 
 GROUP_COLUMNS = ["kind", "plan", "omega", "omega_dynamics", "n_sources", "steps", "profile"]  # a condition, any target
 _MATCH_COLUMNS = ["target", "task", "plan", "omega_dynamics", "n_sources", "source_tasks", "steps", "profile"]
 
 
-def per_run_metrics(evals: pd.DataFrame, first_k: int = 1, window: float = 100_000) -> pd.DataFrame:
+def per_run_metrics(evals: pd.DataFrame, first_k: int = 1, window: float = paper.FINAL_WINDOW) -> pd.DataFrame:
     """Per baseline and transfer run: jumpstart (and jumpstart_return), auc (normalised), auc_raw, final."""
     runs = evals[evals["kind"].isin(["baseline", "transfer"])]
     keys = ["run", "task"]
@@ -60,7 +61,7 @@ def _first_steps(evals: pd.DataFrame, thresholds: dict[str, float]) -> dict[tupl
 def transfer_metrics_table(
     evals: pd.DataFrame,
     first_k: int = 1,
-    window: float = 100_000,
+    window: float = paper.FINAL_WINDOW,
     thresholds: dict[str, float] | None = None,
     n_boot: int = 10_000,
     seed: int = 0,
@@ -155,7 +156,7 @@ def _task_samples(group: pd.DataFrame, column: str) -> list[np.ndarray]:
     return [g[column].dropna().to_numpy(float) for _, g in sorted(group.groupby("task")) if g[column].notna().any()]
 
 
-def aggregate_metrics(evals: pd.DataFrame, window: float = 100_000, n_boot: int = 10_000,
+def aggregate_metrics(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW, n_boot: int = 10_000,
                       seed: int = 0) -> pd.DataFrame:
     """Per condition across its targets (rliable's aggregates, stratified bootstrap over each target's runs):
 
@@ -189,7 +190,7 @@ def aggregate_metrics(evals: pd.DataFrame, window: float = 100_000, n_boot: int 
     return pd.DataFrame(rows)
 
 
-def performance_profile(evals: pd.DataFrame, window: float = 100_000, taus: Sequence[float] | None = None,
+def performance_profile(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW, taus: Sequence[float] | None = None,
                         n_boot: int = 10_000, seed: int = 0) -> pd.DataFrame:
     """Per condition across targets and per tau: the fraction of runs whose baseline-normalised final return
     exceeds tau (a performance profile, Agarwal et al. 2021), with its stratified bootstrap interval."""

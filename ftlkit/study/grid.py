@@ -141,7 +141,7 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
 
 
 def omega_ablation(target: str, source_sets: list[list[str]] | None = None,
-                   omegas: Iterable[float] = paper.OMEGAS, seeds: Iterable[int] = (0, 1, 2),
+                   omegas: Iterable[float] = paper.OMEGAS, seeds: Iterable[int] = tuple(range(paper.SEEDS)),
                    profile: str = "smoke", source_steps: int | None = None, target_steps: int | None = None,
                    report: Mapping[str, Any] | None = None) -> list[RunSpec]:
     """The runs of an omega sweep of one target: its source sets (default: the paper's 2, 3 and
