@@ -12,7 +12,7 @@ from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLocke
 from ftlkit import evidence, paper, plateau
 from ftlkit.config import parse_set
 from ftlkit.paths import project_path
-from ftlkit.runfolder import LOG_FILE
+from ftlkit.runfolder import EVAL_FILE, LOG_FILE
 from ftlkit.study import GRID
 
 # Exit codes of the faults reported as one `error: ...` line (docs/reliability.md); a crash exits 1.
@@ -147,7 +147,7 @@ def _evaluate(runs: list[str], episodes: int, plot: str | None, video: bool = Fa
     if plot is not None:
         from ftlkit.analysis import plot_policy_evaluation
 
-        curves = pd.concat([pd.read_csv(Path(run) / "eval.csv").assign(run=name) for run, name in zip(runs, names)])
+        curves = pd.concat([pd.read_csv(Path(run) / EVAL_FILE).assign(run=name) for run, name in zip(runs, names)])
         plot_policy_evaluation(curves, final).savefig(plot, dpi=80)
         print(f"plot: {plot}")
     for run in runs if video else []:

@@ -40,6 +40,7 @@ from ftlkit.config import Config, agent_shapes, make_config
 from ftlkit.prefetch import Prefetcher
 from ftlkit.provenance import cpu_model
 from ftlkit.replay import Replay
+from ftlkit.runfolder import TRAIN_FILE
 from ftlkit.factory import build_agent, task_specs
 from ftlkit.train import steps_per_round, train, updates_per_round
 
@@ -288,7 +289,7 @@ def real_run(cfg: Config, decisions: int) -> dict[str, float]:
     that start-up and prefill are left out; beside it, the projection for the same task."""
     with tempfile.TemporaryDirectory() as out:
         train(cfg, out, progress=False)
-        log = pd.read_csv(Path(out) / "train.csv")
+        log = pd.read_csv(Path(out) / TRAIN_FILE)
     seconds, steps = log["wall_s"].iloc[-1] - log["wall_s"].iloc[0], log["step"].iloc[-1] - log["step"].iloc[0]
     update_s = float(log["update_s"].iloc[1:].median())  # the first round includes warm-up
     agent = build_agent(cfg)

@@ -291,11 +291,6 @@ def make_config(profile: str | Path = "paper", overrides: dict[str, Any] | None 
     return validate(Config(**values))
 
 
-def config_from_dict(values: dict[str, Any]) -> Config:
-    """A config from a resolved params.yaml mapping (extra derived keys are ignored)."""
-    derived = {"kind", "source_tasks", "source_kind"}
-    return make_config(values.get("profile", "paper"), base={k: v for k, v in values.items() if k not in derived})
-
 
 def agent_shapes(cfg: Config) -> tuple[tuple[int, ...], int]:
     """(observation shape, padded action size) of a run's agent."""

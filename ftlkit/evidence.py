@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ftlkit.errors import ConfigError
 from ftlkit.paths import project_path
-from ftlkit.runfolder import FINAL_EVAL_FILE
+from ftlkit.runfolder import FINAL_EVAL_FILE, SESSIONS_FILE
 from ftlkit.runset import Job, run_jobs, status_line
 
 TASKS = ("invertedpendulum", "halfcheetah")
@@ -71,7 +71,7 @@ def verdict(results: str | Path = RESULTS):
     rows = []
     for run in sorted(p for p in folder.iterdir() if (p / FINAL_EVAL_FILE).exists()) if folder.is_dir() else []:
         final = pd.read_csv(run / FINAL_EVAL_FILE)
-        session = pd.read_csv(run / "sessions.csv").iloc[-1]
+        session = pd.read_csv(run / SESSIONS_FILE).iloc[-1]
         task = final.task.iloc[0]
         stats = final.groupby("policy")["return"].agg(["mean", "std"])
         random, dreamer = stats.loc["random"], stats.loc["dreamer"]

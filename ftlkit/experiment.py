@@ -12,6 +12,7 @@ from typing import Any
 from ftlkit.errors import ConfigError
 from ftlkit.plans import PLANS, omega_keys
 from ftlkit.config import MODEL_KEYS, make_config
+from ftlkit.runfolder import FINAL_EVAL_COLUMNS
 from ftlkit.runs import RunDir
 from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, task_specs
 from ftlkit.train import train
@@ -89,5 +90,5 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = FINAL_EVAL
             for k in range(episodes):
                 seeds = [seed_for(seed, Stream.FINAL_EVAL, k, i) for i in range(len(pool))]
                 for episode in run_episodes(pool, policy, seeds):
-                    rows.append({"task": episode.task, "policy": name, "episode": k, "return": episode.ret})
+                    rows.append(dict(zip(FINAL_EVAL_COLUMNS, (episode.task, name, k, episode.ret))))
     return rows

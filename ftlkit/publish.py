@@ -30,12 +30,11 @@ from typing import Any
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError
 from ftlkit.files import atomic_write_bytes
 from ftlkit.paths import REPO
-from ftlkit.runfolder import (DONE_FILE, EVAL_FILE, FINAL_EVAL_FILE, MANIFEST_FILE, PARAMS_FILE, SESSIONS_FILE,
-                              STUDY_LOCK_FILE, TRAIN_FILE, VIDEOS_DIR, TRANSFER_FILE, WEIGHTS_FILE, check_manifest, file_entries, has_manifest,
-                              is_complete, read_params)
+from ftlkit.runfolder import (DONE_FILE, EVAL_FILE, FINAL_EVAL_FILE, MANIFEST_FILE, NOTEBOOK_FILE, PARAMS_FILE,
+                              SESSIONS_FILE, STUDY_LOCK_FILE, TRAIN_FILE, VIDEOS_DIR, TRANSFER_FILE, WEIGHTS_FILE,
+                              check_manifest, file_entries, has_manifest, is_complete, read_params)
 
 LIGHT_FILES = (PARAMS_FILE, EVAL_FILE, TRAIN_FILE, TRANSFER_FILE, SESSIONS_FILE, FINAL_EVAL_FILE)
-NOTEBOOK_FILE = "notebook.ipynb"  # a run's executed notebook (ftlkit.study.RunSpec.executed)
 TEXT_FILES = (PARAMS_FILE, NOTEBOOK_FILE)  # the published files that may name paths
 NOTEBOOK_LIMIT = 2 * 2**20   # bytes: an executed run notebook is published below this size
 WEIGHTS_LIMIT = 20 * 2**20   # bytes: a source's weights are published below this size

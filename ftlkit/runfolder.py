@@ -1,35 +1,19 @@
 """The run folder, a contract that training, the analysis, the notebooks and the study rely on
-(torch-free: the study and the report read it without the training code).
-
-    DIR/params.yaml      the fully resolved config (plus derived `kind`, `source_tasks`, `source_kind`)
-    DIR/eval.csv         step,task,episode,return,length  (one row per evaluation episode)
-    DIR/train.csv        one row per training round: step,updates, the mean of every loss, gradient
-                         norm and policy statistic over its updates (ftlkit.agent.METRICS), update_s,
-                         wall_s, then the mean return and action of the episodes collected after it
-                         (episode_return, episode_action; ftlkit.train)
-    DIR/checkpoint.pt    agent state_dict, optimiser states, counters, RNG states, episode list
-    DIR/checkpoint.prev.pt  the checkpoint before it (a resume falls back to it if the latest is corrupt)
-    DIR/weights.pt       a published source's weights, in place of its checkpoint (ftlkit.publish)
-    DIR/lock             held (an OS lock) by the one process that writes the folder: its PID and host
-    DIR/episodes/        the replay, one compressed .npz per episode
-    DIR/sessions.csv     the processes that trained it: machine, precision, code, steps, wall time
-    DIR/done             written when the run has reached its budget: the run is complete
-    DIR/log.txt          the output of the processes that ran it, and the traceback of a fault
-    DIR/final.csv        task,policy,episode,return: its final policy against a random one (ftlkit.evidence)
-    DIR/videos/          GIFs of its episodes and open-loop predictions (ftlkit.video; published for seed 0)
-    DIR/manifest.json    a published run's files, sizes and sha256, written last (ftlkit.publish):
-                         a published run is complete only if its files match it
-Transfer runs add transfer.csv, init.pt and transferred.pt (ftlkit.transfer). The folder is
-written by ftlkit.runs.RunDir.
+(torch-free: the study and the report read it without the training code): the name of every
+file, what it holds (FILES) and the columns of its CSV files, each in one place here.
+docs/runs.md's table of the run folder is FILES as file_table() writes it (`python -m
+ftlkit.runfolder` updates it; tests/test_runfolder.py checks it). The folder is written by
+ftlkit.runs.RunDir.
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import textwrap
 from pathlib import Path
 from typing import Any
 
-from ftlkit.config import Config, read_yaml
+from ftlkit.config import KEYS, Config, make_config, read_yaml
 from ftlkit.errors import CorruptFileError
 
 PARAMS_FILE = "params.yaml"
@@ -37,19 +21,89 @@ EVAL_FILE = "eval.csv"
 TRAIN_FILE = "train.csv"
 CHECKPOINT_FILE = "checkpoint.pt"
 PREVIOUS_CHECKPOINT_FILE = "checkpoint.prev.pt"
-WEIGHTS_FILE = "weights.pt"
-LOCK_FILE = "lock"
-STUDY_LOCK_FILE = "study.lock"  # held by the one study (or publish, report) that writes a study or results folder
-EPISODES_DIR = "episodes"
 SESSIONS_FILE = "sessions.csv"
-TRANSFER_FILE = "transfer.csv"
+LOCK_FILE = "lock"
+EPISODES_DIR = "episodes"
 DONE_FILE = "done"
+TRANSFER_FILE = "transfer.csv"
+INIT_FILE = "init.pt"
+TRANSFERRED_FILE = "transferred.pt"
+NOTEBOOK_FILE = "notebook.ipynb"
 LOG_FILE = "log.txt"
 FINAL_EVAL_FILE = "final.csv"
 VIDEOS_DIR = "videos"
+WEIGHTS_FILE = "weights.pt"
 MANIFEST_FILE = "manifest.json"
+STUDY_LOCK_FILE = "study.lock"  # held by the one study (or publish, report) that writes a study or results folder
 
 EVAL_COLUMNS = ("step", "task", "episode", "return", "length")
+# transfer.csv: one row per tensor; for a fractional one the norms of W_T and of omega * W_S
+TRANSFER_COLUMNS = ("name", "shape", "treatment", "omega", "target_norm", "omega_source_norm")
+FINAL_EVAL_COLUMNS = ("task", "policy", "episode", "return")
+
+
+def resolved_params(cfg: Config, source_tasks: list[str] | None = None,
+                    source_kind: str | None = None) -> dict[str, Any]:
+    """What params.yaml holds: the config and the keys derived from it and from a transfer's source run."""
+    return {**cfg.to_dict(), "kind": cfg.kind, "source_tasks": source_tasks, "source_kind": source_kind}
+
+
+DERIVED_KEYS = tuple(k for k in resolved_params(Config()) if k not in KEYS)  # kind, source_tasks, source_kind
+
+# What each file holds: docs/runs.md's table of the run folder (file_table).
+FILES = {
+    PARAMS_FILE: f"the resolved config, plus {', '.join(DERIVED_KEYS)}; kind: source | baseline | transfer",
+    EVAL_FILE: f"{','.join(EVAL_COLUMNS)}: one row per evaluation episode (the policy's mode)",
+    TRAIN_FILE: "per training round: environment step, updates, the mean of every loss, gradient norm and "
+                "policy statistic over its updates (ftlkit.agent.METRICS: the policy at the batch's real "
+                "states, policy_mean_abs: mean |pre-tanh mean|, policy_std, policy_saturated: the fraction of "
+                "|a| > 0.99), update_s (seconds per update), wall_s (seconds since the process began the run), "
+                "and the episodes collected after the round: episode_return, episode_action (mean action)",
+    CHECKPOINT_FILE: "weights, optimiser states, counters, RNG states, the replay's episode list",
+    PREVIOUS_CHECKPOINT_FILE: "the checkpoint before it (a corrupt latest falls back to it)",
+    SESSIONS_FILE: "one row per process that trained the run: host, CPU, threads, device, precision, torch, "
+                   "code (git commit), start and end step, wall seconds (ftlkit.provenance)",
+    LOCK_FILE: "the one writer's OS lock: its PID and host (empty when no process holds it)",
+    f"{EPISODES_DIR}/": "the replay, one compressed .npz per episode",
+    DONE_FILE: "written when the run has reached its budget: the run is complete",
+    TRANSFER_FILE: f"transfer runs: {','.join(TRANSFER_COLUMNS)}: the treatment (full, fractional, init) "
+                   "of every tensor (ftlkit.transfer.apply_plan)",
+    INIT_FILE: "transfer runs: the target's own initialisation, before the transfer",
+    TRANSFERRED_FILE: "transfer runs: the target after the transfer, before training",
+    NOTEBOOK_FILE: "in a study: the executed notebook",
+    LOG_FILE: "the output of the processes that ran it (in a study, papermill's log) and the traceback of a fault",
+    FINAL_EVAL_FILE: f"an evidence run: {','.join(FINAL_EVAL_COLUMNS)}: its final policy against a random "
+                     "one (ftlkit.evidence)",
+    f"{VIDEOS_DIR}/": "`evaluate --video`, the report or publishing (seed 0): episode_<task>.gif, "
+                      "openloop_<task>.gif (a transfer also openloop_<task>_step0.gif: the source's model on "
+                      "the target; ftlkit.video)",
+    WEIGHTS_FILE: "a published source (results/): the agent's weights only, in place of its checkpoint",
+    MANIFEST_FILE: "a published run (results/): every file's size and sha256, written last (ftlkit.publish): "
+                   "a published run is complete only if its files match it",
+}
+DOC = Path(__file__).resolve().parent.parent / "docs" / "runs.md"
+TABLE_START, TABLE_END = "<!-- the run folder: python -m ftlkit.runfolder -->", "<!-- end of the run folder -->"
+
+
+def file_table(width: int = 104) -> str:
+    """FILES as docs/runs.md shows them: a code block, one `DIR/name  what it holds` entry per file."""
+    indent = 4 + max(len(f"DIR/{name}") for name in FILES) + 2
+    lines = []
+    for name, text in FILES.items():
+        lines += textwrap.wrap(text, width, initial_indent=f"    DIR/{name}".ljust(indent),
+                               subsequent_indent=" " * indent, break_on_hyphens=False)
+    return "\n".join(lines)
+
+
+def with_file_table(doc: str) -> str:
+    """docs/runs.md's text with file_table() between its markers."""
+    head, start, rest = doc.partition(TABLE_START)
+    _, end, tail = rest.partition(TABLE_END)
+    if not (start and end):
+        raise ValueError(f"{DOC}: the markers {TABLE_START} and {TABLE_END} are missing")
+    return f"{head}{start}\n\n{file_table()}\n\n{end}{tail}"
+
+
 # Keys that may differ when a run is resumed: they change where and how fast, not what, is computed.
 RUNTIME_KEYS = ("device", "parallel", "threads", "malloc_keep", "compile")
 # Derived keys added after runs were written: a params.yaml without them still resumes.
@@ -58,14 +112,9 @@ NEWER_KEYS = ("source_kind",)
 LEGACY_VALUES = {"init": "torch", "replay_sampling": "step"}
 
 
-def resolved_params(cfg: Config, source_tasks: list[str] | None = None,
-                    source_kind: str | None = None) -> dict[str, Any]:
-    """What params.yaml holds: the config and the derived keys."""
-    params = cfg.to_dict()
-    params["kind"] = cfg.kind
-    params["source_tasks"] = source_tasks
-    params["source_kind"] = source_kind
-    return params
+def params_config(params: dict[str, Any]) -> Config:
+    """The config of a params.yaml mapping (resolved_params): its derived keys left out."""
+    return make_config(params.get("profile", "paper"), base={k: v for k, v in params.items() if k not in DERIVED_KEYS})
 
 
 def read_params(directory: str | Path) -> dict[str, Any]:
@@ -114,3 +163,7 @@ def check_manifest(directory: str | Path) -> None:
             what = "size" if actual["size"] != expected.get("size") else "sha256"
             raise CorruptFileError(f"{path}: its {what} differs from the manifest {manifest} (damaged or "
                                    f"changed after publishing: publish it again, or restore it)")
+
+
+if __name__ == "__main__":  # python -m ftlkit.runfolder: docs/runs.md's table of the run folder made current
+    DOC.write_text(with_file_table(DOC.read_text()))

@@ -19,11 +19,11 @@ import torch
 import yaml
 
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunWarning
-from ftlkit.config import Config, config_from_dict
+from ftlkit.config import Config
 from ftlkit.files import atomic_write_bytes, disk_full
 from ftlkit.locks import exclusive_lock
 from ftlkit import runfolder
-from ftlkit.runfolder import read_params
+from ftlkit.runfolder import params_config, read_params
 
 
 def safe_load(path: Path) -> Any:
@@ -95,7 +95,7 @@ class RunDir:
         atomic_write_bytes(self.params_file, yaml.safe_dump(params, sort_keys=False).encode())
 
     def config(self) -> Config:
-        return config_from_dict(read_params(self.path))
+        return params_config(read_params(self.path))
 
     # -- csv logs ---------------------------------------------------------------------------
     def append_rows(self, path: Path, rows: list[dict[str, Any]]) -> None:

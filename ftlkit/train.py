@@ -26,7 +26,7 @@ from ftlkit.prefetch import Prefetcher
 from ftlkit.provenance import Session
 from ftlkit.registry import action_dim
 from ftlkit.replay import Replay
-from ftlkit.runfolder import resolved_params
+from ftlkit.runfolder import EVAL_COLUMNS, resolved_params
 from ftlkit.runs import RunDir
 
 
@@ -180,7 +180,7 @@ def evaluate(pool: EnvPool, agent: Dreamer, cfg: Config, counters: Counters, run
         counters.eval_rounds += 1
         for episode in run_episodes(pool, agent.policy(explore=False, seed=0), seeds):
             done[episode.task].append(episode)
-    rows = [{"step": counters.step, "task": task, "episode": k, "return": ep.ret, "length": ep.env_steps}
+    rows = [dict(zip(EVAL_COLUMNS, (counters.step, task, k, ep.ret, ep.env_steps)))
             for task, episodes in done.items() for k, ep in enumerate(episodes[:cfg.eval_episodes])]
     run.append_rows(run.eval_file, rows)
     counters.evals = counters.step // cfg.eval_every

@@ -17,11 +17,9 @@ from torch import Tensor
 from ftlkit.config import MODEL_KEYS, Config
 from ftlkit.errors import ConfigError
 from ftlkit.plans import PLANS, Rule
-from ftlkit.runfolder import TRANSFER_FILE, read_params
+from ftlkit.runfolder import INIT_FILE, TRANSFER_COLUMNS, TRANSFER_FILE, TRANSFERRED_FILE, read_params
 from ftlkit.runs import RunDir, safe_load
 
-# transfer.csv: one row per tensor; for a fractional one the norms of W_T and of omega * W_S
-AUDIT_COLUMNS = ["name", "shape", "treatment", "omega", "target_norm", "omega_source_norm"]
 
 
 def match_rules(names: list[str], rules: list[Rule]) -> dict[str, Rule]:
@@ -43,7 +41,7 @@ def match_rules(names: list[str], rules: list[Rule]) -> dict[str, Rule]:
 
 def apply_plan(target: dict[str, Tensor], source: dict[str, Tensor], rules: list[Rule],
                omegas: dict[str, float | None]) -> tuple[dict[str, Tensor], list[dict]]:
-    """The transferred state_dict and one audit row per tensor (AUDIT_COLUMNS)."""
+    """The transferred state_dict and one audit row per tensor (TRANSFER_COLUMNS)."""
     matched = match_rules(list(target), rules)
     missing = [n for n, r in matched.items() if r.treatment != "init" and n not in source]
     mismatched = [f"{n}: source {tuple(source[n].shape)}, target {tuple(target[n].shape)}"
@@ -123,10 +121,10 @@ def transfer_into(agent: torch.nn.Module, cfg: Config, source_sd: dict[str, Tens
 
 def write_audit(run: RunDir, init: dict[str, Tensor], transferred: dict[str, Tensor], rows: list[dict]) -> None:
     """transfer.csv, init.pt (the target's own initialisation) and transferred.pt (before training)."""
-    torch.save({k: v.cpu() for k, v in init.items()}, run.path / "init.pt")
-    torch.save({k: v.cpu() for k, v in transferred.items()}, run.path / "transferred.pt")
+    torch.save({k: v.cpu() for k, v in init.items()}, run.path / INIT_FILE)
+    torch.save({k: v.cpu() for k, v in transferred.items()}, run.path / TRANSFERRED_FILE)
     with open(run.path / TRANSFER_FILE, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=AUDIT_COLUMNS)
+        writer = csv.DictWriter(f, fieldnames=TRANSFER_COLUMNS)
         writer.writeheader()
         writer.writerows(rows)
 

@@ -41,7 +41,7 @@ from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_everything
 from ftlkit.paths import project_path
 from ftlkit.relpaths import repo_relative
 from ftlkit.rssm import State
-from ftlkit.runfolder import TRANSFER_FILE, VIDEOS_DIR
+from ftlkit.runfolder import TRANSFER_FILE, TRANSFERRED_FILE, VIDEOS_DIR
 from ftlkit.runs import RunDir, safe_load
 from ftlkit.tasks import Task
 from ftlkit.transfer import source_state, transfer_into
@@ -54,7 +54,6 @@ FPS = 25
 CAPTION = 14  # pixel rows of the caption band above the frames
 GIF_LIMIT = 2**20  # bytes: a GIF over it keeps every other frame, each shown twice as long, until it fits
 PUBLISH_SEEDS = (0,)  # the runs whose videos are published: seed 0 of every condition
-STEP0_FILE = "transferred.pt"  # a transfer's weights at step 0 (ftlkit.transfer.write_audit)
 
 
 def video_dir(run_dir: str | Path) -> Path:
@@ -208,7 +207,7 @@ def rebuilt_step0(run: RunDir) -> dict:
     cfg = run.config()
     source = project_path(cfg.source)
     if not (RunDir(source).weights_file.exists() or RunDir(source).has_checkpoint):
-        raise ConfigError(f"run: {run.path} has no {STEP0_FILE}, and its source {cfg.source} has no weights "
+        raise ConfigError(f"run: {run.path} has no {TRANSFERRED_FILE}, and its source {cfg.source} has no weights "
                           "to rebuild it from")
     seed_everything(cfg.seed)
     agent = build_agent(cfg)
@@ -236,8 +235,8 @@ def _same_norm(ours, theirs) -> bool:
 
 def step0_weights(run: RunDir) -> dict | None:
     """A transfer's weights at step 0: transferred.pt, else rebuilt_step0; None for a source or baseline."""
-    if (run.path / STEP0_FILE).exists():
-        return safe_load(run.path / STEP0_FILE)
+    if (run.path / TRANSFERRED_FILE).exists():
+        return safe_load(run.path / TRANSFERRED_FILE)
     return rebuilt_step0(run) if run.config().kind == "transfer" else None
 
 

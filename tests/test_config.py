@@ -3,7 +3,8 @@ import json
 import pytest
 import yaml
 
-from ftlkit.config import config_from_dict, make_config, parse_set
+from ftlkit.config import make_config, parse_set
+from ftlkit.runfolder import params_config, resolved_params
 
 
 def test_profiles_load_and_paper_matches_study():
@@ -22,7 +23,7 @@ def test_profiles_load_and_paper_matches_study():
 @pytest.mark.parametrize("profile", ["paper", "cpu", "smoke"])
 def test_every_key_survives_params_yaml_and_the_command_line(profile):
     cfg = make_config(profile)
-    assert config_from_dict(yaml.safe_load(yaml.safe_dump(cfg.to_dict()))) == cfg
+    assert params_config(yaml.safe_load(yaml.safe_dump(resolved_params(cfg)))) == cfg
     as_set = [f"{key}={json.dumps(value)}" for key, value in cfg.to_dict().items()]  # --set key=value
     assert make_config("smoke", parse_set(as_set)) == cfg
 

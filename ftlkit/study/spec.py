@@ -11,6 +11,7 @@ from ftlkit import memory
 from ftlkit.config import Config, make_config
 from ftlkit.errors import ConfigError
 from ftlkit.paths import REPO
+from ftlkit.runfolder import LOG_FILE, NOTEBOOK_FILE
 
 NOTEBOOKS = {"source": "notebooks/01_source.ipynb", "baseline": "notebooks/01_source.ipynb",
              "transfer": "notebooks/02_transfer.ipynb", "report": "notebooks/04_report.ipynb"}
@@ -41,12 +42,12 @@ class RunSpec:
     @property
     def executed(self) -> str:
         """The executed notebook, relative to the study folder."""
-        return "report.ipynb" if self.kind == "report" else f"{self.out}/notebook.ipynb"
+        return "report.ipynb" if self.kind == "report" else f"{self.out}/{NOTEBOOK_FILE}"
 
     @property
     def log(self) -> str:
         """Papermill's log (all attempts), relative to the study folder."""
-        return "report.log" if self.kind == "report" else f"{self.out}/log.txt"
+        return "report.log" if self.kind == "report" else f"{self.out}/{LOG_FILE}"
 
 
 def check_resources(resources: Any, where: str = "resources") -> dict[str, Any]:

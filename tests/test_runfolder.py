@@ -1,0 +1,27 @@
+"""The run folder's contract (ftlkit.runfolder): each name in one place, docs/runs.md's table made from it."""
+from __future__ import annotations
+
+from ftlkit import runfolder
+from ftlkit.config import KEYS, make_config
+
+
+def test_runs_md_shows_the_run_folder_as_runfolder_describes_it():
+    text = runfolder.DOC.read_text()
+    assert text == runfolder.with_file_table(text), "regenerate it: python -m ftlkit.runfolder"
+
+
+def test_every_file_of_a_run_folder_has_its_row():
+    names = {value for name, value in vars(runfolder).items() if name.endswith(("_FILE", "_DIR"))}
+    names -= {runfolder.STUDY_LOCK_FILE}  # a study's or results folder's, not a run's
+    assert {name.rstrip("/") for name in runfolder.FILES} == names
+    table = runfolder.file_table()
+    assert all(f"    DIR/{name} " in table for name in runfolder.FILES)
+    assert ",".join(runfolder.EVAL_COLUMNS) in table and ", ".join(runfolder.DERIVED_KEYS) in table
+
+
+def test_params_yaml_adds_the_derived_keys_and_reads_back_as_the_config():
+    cfg = make_config("smoke", {"tasks": ["walker2d"], "source": "/s", "plan": "paper", "omega": 0.2})
+    params = runfolder.resolved_params(cfg, ["hopper", "ant"], "source")
+    assert runfolder.DERIVED_KEYS == ("kind", "source_tasks", "source_kind")
+    assert list(params) == [*KEYS, *runfolder.DERIVED_KEYS] and params["kind"] == "transfer"
+    assert runfolder.params_config(params) == cfg
