@@ -1,8 +1,10 @@
 """The two kinds of run as single calls, shared by the command line and the notebooks.
 
 Both check every input (config keys and values, the source run once, the transfer plan's fit)
-before any environment is built or anything is written into a run folder: the plan is applied
-once, to the run's own fresh agent (ftlkit.train.train's init).
+before any environment is built or anything is written into a run folder. A transfer goes one
+way: the command line or notebooks/02_transfer.ipynb -> transfer_run (omega's default; config
+validation checks it) -> ftlkit.train.train with the source's weights -> ftlkit.transfer.apply_plan
+on the run's own fresh agent, W_T = W_T + omega * W_S, once (a resumed run restores its checkpoint).
 """
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ftlkit.errors import ConfigError
-from ftlkit.plans import PLANS, omega_keys
+from ftlkit.plans import omega_keys
 from ftlkit.config import MODEL_KEYS, make_config
 from ftlkit.runfolder import FINAL_EVAL_COLUMNS
 from ftlkit.runs import RunDir
@@ -46,8 +48,9 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
     """
     source = Path(source)
     source_params = transfer.finished_source(source)
+    # omega goes to the plans that take it (the default serves every plan); make_config validates it
     values = {"tasks": [target], "source": str(source.resolve()), "plan": plan,
-              "omega": omega if plan in PLANS and "omega" in omega_keys(plan) else None}
+              "omega": omega if "omega" in omega_keys(plan) else None}
     if profile is None:
         profile = source_params.get("profile", "paper")
         values.update({k: source_params[k] for k in MODEL_KEYS})
@@ -57,8 +60,8 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
     cfg = make_config(profile, values)
     transfer.check_source(source, source_params, cfg, allow_single_source)
     memory.check_fits(cfg)
-    return train(cfg, str(out), init=transfer.transfer_init(cfg, transfer.source_state(source)),
-                 source_tasks=source_params["tasks"], progress=progress, source_kind=source_params["kind"])
+    return train(cfg, str(out), transfer.source_state(source), source_params["tasks"], progress,
+                 source_params["kind"])
 
 
 def check_evaluable(run_dir: str | Path, episodes: int) -> RunDir:

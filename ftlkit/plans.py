@@ -55,5 +55,6 @@ PLANS: dict[str, list[Rule]] = {
 
 
 def omega_keys(plan: str) -> tuple[str, ...]:
-    """The config keys (omega, omega_dynamics) whose fraction the plan's fractional rules use."""
-    return tuple(sorted({r.omega_key for r in PLANS[plan] if r.treatment == "fractional"}))
+    """The config keys (omega, omega_dynamics) whose fraction the plan's fractional rules use; none for
+    a plan that does not exist (config validation refuses it)."""
+    return tuple(sorted({r.omega_key for r in PLANS.get(plan, []) if r.treatment == "fractional"}))

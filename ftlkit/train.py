@@ -2,21 +2,22 @@
 repeatedly train (world model, imagination, actor and value), collect with exploration,
 evaluate at every eval_every boundary and checkpoint.
 
-One function serves the from-scratch baseline, the multi-task source and (with `init`) the
-transfer target. Rerunning it on the same folder resumes from the last checkpoint; the prefill
-and the transfer happen once, before the first checkpoint.
+One function serves the from-scratch baseline, the multi-task source and (given the source's
+weights) the transfer target, whose fresh agent ftlkit.transfer.apply_plan initialises from
+them. Rerunning it on the same folder resumes from the last checkpoint; the prefill and the
+transfer happen once, before the first checkpoint.
 """
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
+from torch import Tensor
 from tqdm import tqdm
 
-from ftlkit import cpu
+from ftlkit import cpu, transfer
 from ftlkit.agent import METRICS, Dreamer, NonFiniteError, resolve_device
 from ftlkit.collect import EnvPool, RandomPolicy, run_episodes
 from ftlkit.episode import Episode
@@ -39,17 +40,15 @@ class Counters:
     evals: int = 0         # index of the last eval_every boundary evaluated
 
 
-Init = Callable[[Dreamer], Callable[[RunDir], None]]  # ftlkit.transfer.transfer_init
-
-
-def train(cfg: Config, out: str, init: Init | None = None, source_tasks: list[str] | None = None,
-          progress: bool = True, source_kind: str | None = None) -> RunDir:
+def train(cfg: Config, out: str, source_weights: dict[str, Tensor] | None = None,
+          source_tasks: list[str] | None = None, progress: bool = True, source_kind: str | None = None) -> RunDir:
     """Train a run to its budget in folder `out`, resuming it if it has a checkpoint.
 
-    `init` is applied to the fresh agent of a run without a checkpoint before anything is written
-    (a transfer plan that does not fit raises then); what it returns writes into the folder once
-    it is started (the transfer's audit). The process is the folder's one writer meanwhile
-    (RunDir.writer): a second one is refused."""
+    A transfer (source_weights: the source's, ftlkit.transfer.source_state) applies cfg.plan to the
+    fresh agent of a run without a checkpoint before anything is written (a plan that does not fit
+    raises then), and writes its audit once the folder is started; a resumed transfer restores its
+    own checkpoint instead. The process is the folder's one writer meanwhile (RunDir.writer): a
+    second one is refused."""
     run = RunDir(out)
     params = resolved_params(cfg, source_tasks, source_kind)
     run.check_compatible(params)
@@ -59,13 +58,15 @@ def train(cfg: Config, out: str, init: Init | None = None, source_tasks: list[st
     cpu.configure(cfg.threads, cfg.malloc_keep, resolve_device(cfg.device))
     seed_everything(cfg.seed)
     agent = build_agent(cfg)
-    write_init = init(agent) if init is not None and not run.has_checkpoint else None
+    audit = None
+    if source_weights is not None and not run.has_checkpoint:
+        audit = transfer.apply_plan(agent, cfg, source_weights)
     with run.writer():
-        return _train_locked(cfg, run, params, agent, write_init, progress)
+        return _train_locked(cfg, run, params, agent, audit, progress)
 
 
-def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer,
-                  write_init: Callable[[RunDir], None] | None, progress: bool) -> RunDir:
+def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer, audit: transfer.Audit | None,
+                  progress: bool) -> RunDir:
     """train's work, with the run folder's lock held."""
     run.check_compatible(params)  # again: another writer may have started the folder meanwhile
     if run.complete:
@@ -79,8 +80,8 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer,
         counters = Counters()
         replay.restore([])
         run.truncate_logs(-1, -1)
-        if write_init is not None:
-            write_init(run)
+        if audit is not None:
+            transfer.write_audit(run, audit)
     session = Session(run, agent.device, agent.dtype, counters.step)
 
     multi_task = len(cfg.tasks) > 1

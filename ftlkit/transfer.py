@@ -1,5 +1,5 @@
 """Fractional transfer (docs/study.md section 4): a plan of ftlkit.plans applied to a freshly
-initialised target agent, and the audit of every tensor.
+initialised target agent (apply_plan, where W_T = W_T + omega * W_S), and the audit of every tensor.
 
 Every tensor of the target must match exactly one rule. Only weights cross: optimiser state,
 step counters, replay data and RNG states of the source never reach the target.
@@ -7,7 +7,7 @@ step counters, replay data and RNG states of the source never reach the target.
 from __future__ import annotations
 
 import csv
-from collections.abc import Callable
+from dataclasses import dataclass
 from fnmatch import fnmatchcase
 from pathlib import Path
 
@@ -19,7 +19,6 @@ from ftlkit.errors import ConfigError
 from ftlkit.plans import PLANS, Rule
 from ftlkit.runfolder import INIT_FILE, TRANSFER_COLUMNS, TRANSFER_FILE, TRANSFERRED_FILE, read_params
 from ftlkit.runs import RunDir, safe_load
-
 
 
 def match_rules(names: list[str], rules: list[Rule]) -> dict[str, Rule]:
@@ -39,36 +38,47 @@ def match_rules(names: list[str], rules: list[Rule]) -> dict[str, Rule]:
     return out
 
 
-def apply_plan(target: dict[str, Tensor], source: dict[str, Tensor], rules: list[Rule],
-               omegas: dict[str, float | None]) -> tuple[dict[str, Tensor], list[dict]]:
-    """The transferred state_dict and one audit row per tensor (TRANSFER_COLUMNS)."""
-    matched = match_rules(list(target), rules)
+@dataclass
+class Audit:
+    """What a transfer did: the target's own initialisation, its weights after the plan, one row per tensor
+    (TRANSFER_COLUMNS)."""
+    init: dict[str, Tensor]
+    transferred: dict[str, Tensor]
+    rows: list[dict]
+
+
+def apply_plan(agent: torch.nn.Module, cfg: Config, source: dict[str, Tensor]) -> Audit:
+    """cfg.plan applied to the freshly initialised agent from the source's weights, in place, tensor by
+    tensor: W_T = W_S (full), W_T = W_T + omega * W_S (fractional, omega the rule's cfg.omega or
+    cfg.omega_dynamics) or W_T kept (init). A plan that does not fit raises before any tensor changes."""
+    init = {k: v.detach().clone() for k, v in agent.state_dict().items()}
+    matched = match_rules(list(init), PLANS[cfg.plan])
     missing = [n for n, r in matched.items() if r.treatment != "init" and n not in source]
-    mismatched = [f"{n}: source {tuple(source[n].shape)}, target {tuple(target[n].shape)}"
+    mismatched = [f"{n}: source {tuple(source[n].shape)}, target {tuple(init[n].shape)}"
                   for n, r in matched.items() if r.treatment in ("full", "fractional")
-                  and n in source and source[n].shape != target[n].shape]
+                  and n in source and source[n].shape != init[n].shape]
     if missing or mismatched:
         raise ConfigError("source: the source agent does not fit the target; "
                           f"missing tensors: {missing or 'none'}; shape mismatches: {mismatched or 'none'}")
-    out, rows = {}, []
-    for name, w_t in target.items():
+    new, rows = {}, []
+    for name, w_t in init.items():
         rule, omega, norms = matched[name], None, {"target_norm": "", "omega_source_norm": ""}
         treatment = rule.treatment
         if treatment == "compatible":
             treatment = "full" if source[name].shape == w_t.shape else "init"
         if treatment == "full":
-            new = source[name].clone()
+            new[name] = source[name].clone()
         elif treatment == "fractional":
-            omega = omegas[rule.omega_key]
-            added = omega * source[name].to(w_t)  # on the target's device and dtype
-            new = w_t + added
-            norms = {"target_norm": _norm(w_t), "omega_source_norm": _norm(added)}
+            omega = getattr(cfg, rule.omega_key)
+            omega_w_s = omega * source[name].to(w_t)  # on the target's device and dtype
+            new[name] = w_t + omega_w_s
+            norms = {"target_norm": _norm(w_t), "omega_source_norm": _norm(omega_w_s)}
         else:
-            new = w_t.clone()
-        out[name] = new
+            new[name] = w_t.clone()
         rows.append({"name": name, "shape": "x".join(map(str, w_t.shape)), "treatment": treatment,
                      "omega": "" if omega is None else omega, **norms})
-    return out, rows
+    agent.load_state_dict(new)
+    return Audit(init, {k: v.detach().clone() for k, v in agent.state_dict().items()}, rows)
 
 
 def _norm(x: Tensor) -> float:
@@ -111,30 +121,11 @@ def source_state(source: str | Path) -> dict[str, Tensor]:
     return safe_load(run.checkpoint_file)["agent"]
 
 
-def transfer_into(agent: torch.nn.Module, cfg: Config, source_sd: dict[str, Tensor]) -> list[dict]:
-    """Apply cfg.plan from source_sd to the freshly initialised agent, in place. Returns the audit rows."""
-    omegas = {"omega": cfg.omega, "omega_dynamics": cfg.omega_dynamics}
-    new, rows = apply_plan(agent.state_dict(), source_sd, PLANS[cfg.plan], omegas)
-    agent.load_state_dict(new)
-    return rows
-
-
-def write_audit(run: RunDir, init: dict[str, Tensor], transferred: dict[str, Tensor], rows: list[dict]) -> None:
+def write_audit(run: RunDir, audit: Audit) -> None:
     """transfer.csv, init.pt (the target's own initialisation) and transferred.pt (before training)."""
-    torch.save({k: v.cpu() for k, v in init.items()}, run.path / INIT_FILE)
-    torch.save({k: v.cpu() for k, v in transferred.items()}, run.path / TRANSFERRED_FILE)
+    torch.save({k: v.cpu() for k, v in audit.init.items()}, run.path / INIT_FILE)
+    torch.save({k: v.cpu() for k, v in audit.transferred.items()}, run.path / TRANSFERRED_FILE)
     with open(run.path / TRANSFER_FILE, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=TRANSFER_COLUMNS)
         writer.writeheader()
-        writer.writerows(rows)
-
-
-def transfer_init(cfg: Config, source_sd: dict[str, Tensor]) -> Callable[[torch.nn.Module], Callable[[RunDir], None]]:
-    """The `init` hook of ftlkit.train.train for a transfer run: it applies the plan to the fresh agent (a
-    plan that does not fit raises, before anything is written) and returns the writing of the audit."""
-    def init(agent: torch.nn.Module) -> Callable[[RunDir], None]:
-        before = {k: v.detach().clone() for k, v in agent.state_dict().items()}
-        rows = transfer_into(agent, cfg, source_sd)
-        transferred = {k: v.detach().clone() for k, v in agent.state_dict().items()}
-        return lambda run: write_audit(run, before, transferred, rows)
-    return init
+        writer.writerows(audit.rows)

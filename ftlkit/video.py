@@ -44,7 +44,7 @@ from ftlkit.rssm import State
 from ftlkit.runfolder import TRANSFER_FILE, TRANSFERRED_FILE, VIDEOS_DIR
 from ftlkit.runs import RunDir, safe_load
 from ftlkit.tasks import Task
-from ftlkit.transfer import source_state, transfer_into
+from ftlkit.transfer import apply_plan, source_state
 
 SCALE = 3  # episode videos: 64x64 frames shown at 192x192
 OPENLOOP_SCALE = 2  # open loop: three panels of 128x128
@@ -211,7 +211,7 @@ def rebuilt_step0(run: RunDir) -> dict:
                           "to rebuild it from")
     seed_everything(cfg.seed)
     agent = build_agent(cfg)
-    rows = transfer_into(agent, cfg, source_state(source))
+    rows = apply_plan(agent, cfg, source_state(source)).rows
     audit = {row["name"]: row for row in _read_audit(run.path / TRANSFER_FILE)}
     differ = [row["name"] for row in rows for key in ("target_norm", "omega_source_norm")
               if not _same_norm(row[key], audit.get(row["name"], {}).get(key))]
@@ -227,7 +227,7 @@ def _read_audit(path: Path) -> list[dict]:
 
 
 def _same_norm(ours, theirs) -> bool:
-    """A norm of transfer_into beside transfer.csv's text ('' where there is none), to its 6 decimals."""
+    """A norm of apply_plan beside transfer.csv's text ('' where there is none), to its 6 decimals."""
     if theirs is None or (ours == "") != (theirs == ""):
         return False
     return ours == "" or math.isclose(float(ours), float(theirs), rel_tol=1e-5, abs_tol=1e-6)

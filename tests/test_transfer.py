@@ -7,7 +7,7 @@ from ftlkit.agent import Dreamer
 from ftlkit.config import make_config
 from ftlkit.experiment import transfer_run
 from ftlkit.initialisation import glorot_limit
-from ftlkit.transfer import PLANS, Rule, apply_plan, match_rules, transfer_into
+from ftlkit.transfer import PLANS, Rule, apply_plan, match_rules
 
 from conftest import FAST
 
@@ -42,9 +42,10 @@ def test_paper_plan_tensor_by_tensor_with_other_action_size():
     source = small_agent(1, action_size=6)
     target = small_agent(2, action_size=3)
     w_s, w_t = source.state_dict(), {k: v.clone() for k, v in target.state_dict().items()}
-    rows = transfer_into(target, target_cfg(0.3), w_s)
-    after = target.state_dict()
+    audit = apply_plan(target, target_cfg(0.3), w_s)
+    rows, after = audit.rows, target.state_dict()
     assert len(rows) == len(after)
+    assert all(torch.equal(audit.init[k], w_t[k]) and torch.equal(audit.transferred[k], after[k]) for k in after)
     for row in rows:
         name = row["name"]
         assert row["treatment"] == expected_treatment(name), name
@@ -61,7 +62,7 @@ def test_paper_plan_tensor_by_tensor_with_other_action_size():
 def test_omega_zero_keeps_target_init():
     source, target = small_agent(1, 3), small_agent(2, 3)
     w_t = {k: v.clone() for k, v in target.state_dict().items()}
-    transfer_into(target, target_cfg(0.0), source.state_dict())
+    apply_plan(target, target_cfg(0.0), source.state_dict())
     for name in ("reward.out.weight", "value.out.bias"):
         assert torch.equal(target.state_dict()[name], w_t[name])
 
@@ -69,32 +70,34 @@ def test_omega_zero_keeps_target_init():
 def test_dynamics_full_and_scratch_plans():
     source, target = small_agent(1, 6), small_agent(2, 3)
     w_s, w_t = source.state_dict(), {k: v.clone() for k, v in target.state_dict().items()}
-    transfer_into(target, target_cfg(0.2, "dynamics", omega_dynamics=0.5), w_s)
+    apply_plan(target, target_cfg(0.2, "dynamics", omega_dynamics=0.5), w_s)
     sd = target.state_dict()
     assert torch.equal(sd["rssm.gru.weight_hh"], w_t["rssm.gru.weight_hh"] + 0.5 * w_s["rssm.gru.weight_hh"])
     assert torch.equal(sd["rssm.action_in.weight"], w_t["rssm.action_in.weight"])
 
     target = small_agent(2, 3)
-    rows = transfer_into(target, target_cfg(None, "full"), w_s)
+    rows = apply_plan(target, target_cfg(None, "full"), w_s).rows
     by_name = {r["name"]: r["treatment"] for r in rows}
     assert by_name["actor.out.weight"] == "init" and by_name["rssm.action_in.weight"] == "init"  # shapes differ
     assert by_name["reward.out.weight"] == "full"
     assert torch.equal(target.state_dict()["value.out.weight"], w_s["value.out.weight"])
 
     same = small_agent(3, 6)
-    rows = transfer_into(same, target_cfg(None, "full"), w_s)
+    rows = apply_plan(same, target_cfg(None, "full"), w_s).rows
     assert all(r["treatment"] == "full" for r in rows)
 
     target = small_agent(2, 3)
-    transfer_into(target, target_cfg(None, "scratch"), w_s)
+    apply_plan(target, target_cfg(None, "scratch"), w_s)
     assert all(torch.equal(v, w_t[k]) for k, v in target.state_dict().items())
 
 
 def test_mismatched_sizes_list_each_tensor():
     source = small_agent(1, 3, deter_size=24)
     target = small_agent(2, 3)
+    w_t = {k: v.clone() for k, v in target.state_dict().items()}
     with pytest.raises(ValueError, match=r"rssm.gru.weight_hh: source \(72, 24\), target \(48, 16\)"):
-        transfer_into(target, target_cfg(), source.state_dict())
+        apply_plan(target, target_cfg(), source.state_dict())
+    assert all(torch.equal(v, w_t[k]) for k, v in target.state_dict().items())  # refused before any change
 
 
 def test_unmatched_and_double_matches_raise():
@@ -104,12 +107,12 @@ def test_unmatched_and_double_matches_raise():
     with pytest.raises(ValueError, match="matched twice: .*encoder"):
         match_rules(names, PLANS["paper"] + [Rule("encoder.convs.*", "init")])
     with pytest.raises(ValueError, match="missing tensors"):
-        apply_plan(small_agent(1, 3).state_dict(), {}, PLANS["paper"], {"omega": 0.2})
+        apply_plan(small_agent(1, 3), target_cfg(0.2), {})
 
 
 def test_target_optimiser_starts_empty():
     target = small_agent(2, 3)
-    transfer_into(target, target_cfg(), small_agent(1, 3).state_dict())
+    apply_plan(target, target_cfg(), small_agent(1, 3).state_dict())
     assert all(not opt.state for opt in (target.model_opt, target.actor_opt, target.value_opt))
 
 
@@ -186,3 +189,20 @@ def test_transfer_without_profile_takes_the_source_profile_and_sizes(smoke_sourc
     params = yaml.safe_load((out / "params.yaml").read_text())
     assert params["profile"] == "smoke" and params["steps"] == 200 and params["deter_size"] == 16
     assert params["batch_size"] == 4  # the smoke profile's schedule, not the source run's budget
+
+
+def test_omega_has_one_default_and_goes_only_to_plans_that_take_it(smoke_source, tmp_path, monkeypatch):
+    """The command line without --omega, and the notebook, leave omega to transfer_run's default, the
+    paper's; a plan without a fractional rule gets none."""
+    from ftlkit import experiment, paper
+    from ftlkit.__main__ import main
+
+    trained = []
+    monkeypatch.setattr(experiment, "train", lambda cfg, *args: trained.append(cfg))
+    common = ["transfer", "--source", str(smoke_source), "--target", "walker2d", "--params", "smoke", "--no-progress"]
+    assert main([*common, "--out", str(tmp_path / "a")]) == 0
+    assert main([*common, "--plan", "full", "--out", str(tmp_path / "b")]) == 0
+    assert main([*common, "--omega", "0.4", "--plan", "dynamics", "--set", "omega_dynamics=0.1",
+                 "--out", str(tmp_path / "c")]) == 0
+    assert [(cfg.plan, cfg.omega) for cfg in trained] == [("paper", paper.HEADLINE_OMEGA), ("full", None),
+                                                          ("dynamics", 0.4)]
