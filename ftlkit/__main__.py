@@ -12,7 +12,8 @@ from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLocke
 from ftlkit import evidence, paper, plateau
 from ftlkit.config import parse_set
 from ftlkit.paths import project_path
-from ftlkit.runfolder import EVAL_FILE, LOG_FILE
+from ftlkit.plans import PLANS
+from ftlkit.runfolder import EVAL_FILE, LOG_FILE, RunStatus
 from ftlkit.study import GRID
 
 # Exit codes of the faults reported as one `error: ...` line (docs/reliability.md); a crash exits 1.
@@ -40,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--target", required=True, help="target task short name")
     p.add_argument("--omega", type=float, default=None,
                    help=f"fraction omega in [0, 1] (default: the paper's {paper.HEADLINE_OMEGA})")
-    p.add_argument("--plan", default="paper", help="paper | dynamics | full | scratch")
+    p.add_argument("--plan", default=None, choices=tuple(PLANS), help="transfer plan (ftlkit/plans.py; default: paper)")
     p.add_argument("--allow-single-source", action="store_true",
                    help="accept a finished single-task run (a baseline or a transfer) as the source")
     p.add_argument("--params", default=None, help="profile or YAML (default: the source run's profile, with its model sizes)")
@@ -91,10 +92,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "train":
             experiment.train_run(args.out, args.params, args.tasks, args.seed, overrides, not args.no_progress)
         else:
-            omega = {} if args.omega is None else {"omega": args.omega}  # else transfer_run's default
-            experiment.transfer_run(args.out, args.source, args.target, plan=args.plan, profile=args.params,
-                                    seed=args.seed, overrides=overrides, progress=not args.no_progress,
-                                    allow_single_source=args.allow_single_source, **omega)
+            given = {k: v for k, v in (("omega", args.omega), ("plan", args.plan)) if v is not None}
+            experiment.transfer_run(args.out, args.source, args.target, profile=args.params, seed=args.seed,
+                                    overrides=overrides, progress=not args.no_progress,
+                                    allow_single_source=args.allow_single_source, **given)  # else its defaults
     except NonFiniteError as err:
         return _fault(err, NON_FINITE_EXIT_CODE, getattr(args, "out", None))
     except tuple(EXIT_CODES) as err:
@@ -227,9 +228,9 @@ def _study(args: argparse.Namespace) -> int:
                                  args.rerun_changed)
     except tuple(EXIT_CODES) as err:
         return _fault(err, _exit_code(err), None)
-    counts = {s: sum(v == s for v in status.values()) for s in ("done", "skipped", "failed", "blocked")}
+    counts = {s: sum(v == s for v in status.values()) for s in RunStatus}
     print("study: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
-    return 1 if counts["failed"] or counts["blocked"] else 0
+    return 1 if counts[RunStatus.FAILED] or counts[RunStatus.BLOCKED] else 0
 
 
 if __name__ == "__main__":

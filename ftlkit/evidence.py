@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ftlkit.errors import ConfigError
 from ftlkit.paths import project_path
-from ftlkit.runfolder import FINAL_EVAL_FILE, SESSIONS_FILE
+from ftlkit.runfolder import FINAL_EVAL_FILE, SESSIONS_FILE, RunStatus
 from ftlkit.runset import Job, run_jobs, status_line
 
 TASKS = ("invertedpendulum", "halfcheetah")
@@ -107,7 +107,7 @@ def command(args) -> int:
             raise ConfigError(f"seeds: expected comma-separated integers; got {args.seeds!r}")
         status = run_jobs(jobs(seeds), project_path(args.out), project_path(args.results), args.workers)
         print(status_line("evidence", status))
-        if "failed" in status.values():
+        if RunStatus.FAILED in status.values():
             return 1
     table = verdict(args.results)
     table.to_csv(project_path(args.results) / VERDICT_FILE, index=False)

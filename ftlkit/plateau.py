@@ -22,7 +22,7 @@ from pathlib import Path
 
 from ftlkit.errors import ConfigError
 from ftlkit.paths import project_path
-from ftlkit.runfolder import EVAL_FILE, TRAIN_FILE, is_complete
+from ftlkit.runfolder import EVAL_FILE, TRAIN_FILE, RunStatus, is_complete
 from ftlkit.runset import Job, run_jobs, status_line
 
 TASK, PROFILE = "invertedpendulum", "cpu"
@@ -88,7 +88,7 @@ def train_command(cell: dict, seed: int, steps: int) -> tuple[str, ...]:
 
 
 def run_stage(stage_name: str, workers: int = 2, out: str | Path = OUT, results: str | Path = RESULTS,
-              on_published=None) -> dict[str, str]:
+              on_published=None) -> dict[str, RunStatus]:
     """Train every run of the stage not yet published, `workers` at a time, publishing each as it
     completes (on_published(path) then). Returns each run's status (ftlkit.runset.run_jobs)."""
     steps = stage(stage_name).steps
@@ -182,7 +182,7 @@ def command(args) -> int:
     if args.action == "run":
         status = run_stage(args.stage, args.workers, args.out, args.results)
         print(status_line("plateau", status))
-        return 1 if "failed" in status.values() else 0
+        return 1 if RunStatus.FAILED in status.values() else 0
     runs, cells = summary(args.stage, args.results)
     folder = project_path(args.results) / args.stage
     runs.to_csv(folder / "runs.csv", index=False)

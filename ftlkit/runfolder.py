@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import textwrap
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +103,14 @@ def with_file_table(doc: str) -> str:
     if not (start and end):
         raise ValueError(f"{DOC}: the markers {TABLE_START} and {TABLE_END} are missing")
     return f"{head}{start}\n\n{file_table()}\n\n{end}{tail}"
+
+
+class RunStatus(StrEnum):
+    """A run's outcome in a study (ftlkit.study.run_study) or a run set (ftlkit.runset.run_jobs)."""
+    DONE = "done"        # executed to completion
+    SKIPPED = "skipped"  # complete before (or published complete)
+    FAILED = "failed"    # after every attempt
+    BLOCKED = "blocked"  # a run it depends on failed or is blocked (a study)
 
 
 # Keys that may differ when a run is resumed: they change where and how fast, not what, is computed.

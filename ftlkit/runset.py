@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ftlkit.errors import ConfigError
-from ftlkit.runfolder import LOG_FILE
+from ftlkit.runfolder import LOG_FILE, RunStatus
 
 
 @dataclass(frozen=True)
@@ -25,13 +25,13 @@ class Job:
 
 
 def run_jobs(jobs: list[Job], out: Path, results: Path, workers: int,
-             on_published: Callable[[Path], None] | None = None) -> dict[str, str]:
+             on_published: Callable[[Path], None] | None = None) -> dict[str, RunStatus]:
     """Run the jobs not yet published, `workers` at a time; each job's status: skipped, done or failed."""
     from ftlkit.publish import is_published, publish_run
 
     if workers < 1:
         raise ConfigError(f"workers: must be a positive integer; got {workers}")
-    status = {job.name: "skipped" for job in jobs if is_published(results / job.name)}
+    status = {job.name: RunStatus.SKIPPED for job in jobs if is_published(results / job.name)}
 
     def run(job: Job) -> None:
         folder = out / job.name
@@ -40,11 +40,11 @@ def run_jobs(jobs: list[Job], out: Path, results: Path, workers: int,
             with open(folder / LOG_FILE, "a") as log:
                 code = subprocess.run([*command, str(folder)], stdout=log, stderr=subprocess.STDOUT).returncode
             if code != 0:
-                status[job.name] = "failed"
+                status[job.name] = RunStatus.FAILED
                 print(f"FAILED {job.name} (exit {code}; {folder / LOG_FILE})", flush=True)
                 return
         dest = publish_run(folder, results / job.name)
-        status[job.name] = "done"
+        status[job.name] = RunStatus.DONE
         print(f"done {job.name}", flush=True)
         if on_published is not None:
             on_published(dest)
@@ -54,6 +54,7 @@ def run_jobs(jobs: list[Job], out: Path, results: Path, workers: int,
     return status
 
 
-def status_line(what: str, status: dict[str, str]) -> str:
+def status_line(what: str, status: dict[str, RunStatus]) -> str:
     """e.g. 'plateau: 3 done, 37 skipped, 0 failed'."""
-    return f"{what}: " + ", ".join(f"{sum(v == k for v in status.values())} {k}" for k in ("done", "skipped", "failed"))
+    shown = (RunStatus.DONE, RunStatus.SKIPPED, RunStatus.FAILED)  # a run set blocks nothing
+    return f"{what}: " + ", ".join(f"{sum(v == k for v in status.values())} {k}" for k in shown)

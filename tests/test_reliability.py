@@ -132,6 +132,7 @@ def test_unknown_key_in_yaml_profile(tmp_path):
     (["transfer", "--target", "walker2d", "--omega", "2"], "omega: must be a number in [0, 1]"),
     (["transfer", "--target", "walker2d", "--set", "omega=abc"], "omega: expected None or a number"),
     (["transfer", "--target", "chess"], "tasks: unknown task 'chess'"),
+    (["transfer", "--target", "walker2d", "--plan", "half"], "argument --plan: invalid choice: 'half'"),
 ])
 def test_bad_cli_input_is_refused_before_compute(smoke_source, args, needle):
     before = folder_state(smoke_source)

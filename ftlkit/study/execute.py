@@ -17,6 +17,7 @@ import yaml
 from tqdm import tqdm
 
 from ftlkit import publish, runfolder
+from ftlkit.runfolder import RunStatus
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError
 from ftlkit.locks import exclusive_lock
 from ftlkit.paths import REPO
@@ -122,29 +123,30 @@ class Progress:
         self.on_done: Callable[[RunSpec], Any] | None = None  # called for each run that completes (publish)
         self.fault: Exception | None = None  # the first fault of on_done: no run starts after it
 
-    def finish(self, run: RunSpec, outcome: str, error: str = "") -> None:
-        if outcome == "done" and run.kind != "report" and self.on_done is not None and self.fault is None:
+    def finish(self, run: RunSpec, outcome: RunStatus, error: str = "") -> None:
+        if outcome == RunStatus.DONE and run.kind != "report" and self.on_done is not None and self.fault is None:
             try:
                 self.on_done(run)
             except (ConfigError, CorruptFileError, DiskFullError) as err:
                 self.fault = err
         self.status[run.name] = outcome
         self.bar.update(1)
-        self.bar.set_postfix({k: sum(v == k for v in self.status.values()) for k in ("done", "skipped", "failed")})
+        shown = (RunStatus.DONE, RunStatus.SKIPPED, RunStatus.FAILED)
+        self.bar.set_postfix({k: sum(v == k for v in self.status.values()) for k in shown})
         root = self.report_root if run.kind == "report" else self.root
-        if outcome == "failed":
+        if outcome == RunStatus.FAILED:
             tqdm.write(f"FAILED {run.name} after {self.retries + 1} attempt(s): folder {root / run.out}, "
                        f"log {root / run.log}\n{error or _tail(root / run.log)}")
-        elif outcome == "blocked":
-            failed = [d for d in run.depends_on if self.status.get(d) in ("failed", "blocked")]
+        elif outcome == RunStatus.BLOCKED:
+            failed = [d for d in run.depends_on if self.status.get(d) in (RunStatus.FAILED, RunStatus.BLOCKED)]
             tqdm.write(f"BLOCKED {run.name}: it depends on {', '.join(failed)}")
-        elif outcome == "done":
+        elif outcome == RunStatus.DONE:
             tqdm.write(f"done {run.name}")
 
     def blocked(self, run: RunSpec) -> bool:
         """Whether a run it depends on failed or is blocked."""
-        return any(self.status.get(d) in ("failed", "blocked") for d in run.depends_on)
+        return any(self.status.get(d) in (RunStatus.FAILED, RunStatus.BLOCKED) for d in run.depends_on)
 
     def ready(self, run: RunSpec) -> bool:
         """Whether every run it depends on is complete."""
-        return all(self.status.get(d) in ("done", "skipped") for d in run.depends_on)
+        return all(self.status.get(d) in (RunStatus.DONE, RunStatus.SKIPPED) for d in run.depends_on)

@@ -10,6 +10,7 @@ from typing import Any
 
 from ftlkit.errors import ConfigError
 from ftlkit.memory import size_text
+from ftlkit.runfolder import RunStatus
 from ftlkit.study.execute import Progress, execute_run
 from ftlkit.study.spec import RunSpec, run_memory
 
@@ -18,11 +19,11 @@ from ftlkit.study.spec import RunSpec, run_memory
 RAY_LOCAL_ONLY = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
-def _ray_task(run: RunSpec, root: Path, retries: int, *dependencies: str) -> str:
+def _ray_task(run: RunSpec, root: Path, retries: int, *dependencies: RunStatus) -> RunStatus:
     """A run as a Ray task: Ray passes the outcomes of the runs it depends on once they are finished."""
-    if any(outcome != "done" for outcome in dependencies):
-        return "blocked"
-    return "done" if execute_run(run, root, retries) else "failed"
+    if any(outcome != RunStatus.DONE for outcome in dependencies):
+        return RunStatus.BLOCKED
+    return RunStatus.DONE if execute_run(run, root, retries) else RunStatus.FAILED
 
 
 def ray_options(resources: Mapping[str, Any], cluster: Mapping[str, float], memory: int = 0) -> dict[str, Any]:
@@ -116,7 +117,7 @@ def run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retrie
                     break
                 pending.remove(run)
                 if progress.blocked(run):
-                    progress.finish(run, "blocked")
+                    progress.finish(run, RunStatus.BLOCKED)
                     continue
                 dependencies = [refs[d] for d in run.depends_on if d in refs]
                 refs[run.name] = task.options(name=run.name, max_retries=retries, **options[run.name]).remote(
@@ -130,7 +131,8 @@ def run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retrie
                 try:
                     progress.finish(run, ray.get(ref))
                 except ray.exceptions.RayError as err:  # the task itself died, or a dependency's did
-                    progress.finish(run, "blocked" if progress.blocked(run) else "failed", f"Ray: {err}")
+                    outcome = RunStatus.BLOCKED if progress.blocked(run) else RunStatus.FAILED
+                    progress.finish(run, outcome, f"Ray: {err}")
     finally:
         if started:
             ray.shutdown()

@@ -13,6 +13,7 @@ from typing import Any
 from tqdm import tqdm
 
 from ftlkit import memory, publish, runfolder
+from ftlkit.runfolder import RunStatus
 from ftlkit.errors import ConfigError
 from ftlkit.locks import exclusive_lock
 from ftlkit.study.execute import Progress, execute_run, is_complete
@@ -37,12 +38,12 @@ def check_parallel_memory(runs: Iterable[RunSpec], max_parallel: int) -> None:
 
 def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | None = None, retries: int = 1,
               backend: str = "local", address: str | None = None,
-              results: str | Path | None = None, rerun_changed: bool = False) -> dict[str, str]:
+              results: str | Path | None = None, rerun_changed: bool = False) -> dict[str, RunStatus]:
     """Execute runs in dependency order into root; returns each run's status.
 
-    Statuses: 'skipped' (complete before), 'done', 'failed' (after 1 + retries attempts) and
-    'blocked' (a run it depends on failed). Up to max_parallel runs at a time (local: default
-    1; ray: default as many as the cluster's resources hold). address: a running Ray cluster
+    Statuses (ftlkit.runfolder.RunStatus): 'skipped' (complete before), 'done', 'failed' (after
+    1 + retries attempts) and 'blocked' (a run it depends on failed). Up to max_parallel runs at a
+    time (local: default 1; ray: default as many as the cluster's resources hold). address: a running Ray cluster
     (ray backend only); without it a local Ray instance is started and shut down at the end.
 
     results: a published study (ftlkit.publish). A run published there complete is skipped, a
@@ -82,7 +83,7 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
 
 
 def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, max_parallel: int | None,
-             retries: int, backend: str, address: str | None, results: Path | None) -> dict[str, str]:
+             retries: int, backend: str, address: str | None, results: Path | None) -> dict[str, RunStatus]:
     """run_study's runs, its folders locked and checked."""
     progress = Progress(order, root, retries, results)
     if results is not None:
@@ -94,7 +95,7 @@ def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, m
         for run in order:
             if is_complete(run, root, by_name) or (run.kind != "report" and results is not None
                                                    and publish.is_published(results / run.out)):
-                progress.finish(run, "skipped")
+                progress.finish(run, RunStatus.SKIPPED)
             elif run not in report:
                 pending.append(run)
         if pending and backend == "local":
@@ -105,11 +106,11 @@ def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, m
             raise type(progress.fault)(f"{progress.fault}; the study started no run after it") from progress.fault
         for run in report:  # the published study's report, from the results folder alone
             if is_complete(run, results, by_name):
-                progress.finish(run, "skipped")
+                progress.finish(run, RunStatus.SKIPPED)
             elif progress.blocked(run) or not progress.ready(run):
-                progress.finish(run, "blocked")
+                progress.finish(run, RunStatus.BLOCKED)
             else:
-                progress.finish(run, "done" if execute_run(run, results, retries) else "failed")
+                progress.finish(run, RunStatus.DONE if execute_run(run, results, retries) else RunStatus.FAILED)
     return progress.status
 
 
@@ -170,11 +171,11 @@ def _run_local(pending: list[RunSpec], root: Path, max_parallel: int, retries: i
             for run in list(pending) if progress.fault is None else []:
                 if progress.blocked(run):
                     pending.remove(run)
-                    progress.finish(run, "blocked")
+                    progress.finish(run, RunStatus.BLOCKED)
                 elif progress.ready(run) and len(running) < max_parallel:
                     pending.remove(run)
                     running[pool.submit(execute_run, run, root, retries)] = run
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in finished:
                 run = running.pop(future)
-                progress.finish(run, "done" if future.result() else "failed")
+                progress.finish(run, RunStatus.DONE if future.result() else RunStatus.FAILED)

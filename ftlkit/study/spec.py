@@ -128,7 +128,7 @@ def dependency_order(runs: Iterable[RunSpec]) -> list[RunSpec]:
     state: dict[str, str] = {}
 
     def visit(run: RunSpec, path: tuple[str, ...]) -> None:
-        if state.get(run.name) == "done":
+        if state.get(run.name) == "visited":
             return
         if state.get(run.name) == "visiting":
             raise ConfigError(f"runs: dependency cycle {' -> '.join(path + (run.name,))}")
@@ -137,7 +137,7 @@ def dependency_order(runs: Iterable[RunSpec]) -> list[RunSpec]:
             if dep not in by_name:
                 raise ConfigError(f"{run.name}: depends on '{dep}', which is not in the study")
             visit(by_name[dep], path + (run.name,))
-        state[run.name] = "done"
+        state[run.name] = "visited"
         order.append(run)
 
     for run in by_name.values():
