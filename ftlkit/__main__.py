@@ -9,10 +9,11 @@ import warnings
 from pathlib import Path
 
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError, RunWarning
-from ftlkit import evidence, plateau
+from ftlkit import evidence, paper, plateau
 from ftlkit.config import parse_set
 from ftlkit.paths import project_path
-from ftlkit.runfolder import LOG_FILE
+from ftlkit.plans import PLANS
+from ftlkit.runfolder import EVAL_FILE, LOG_FILE, RunStatus
 from ftlkit.study import GRID
 
 # Exit codes of the faults reported as one `error: ...` line (docs/reliability.md); a crash exits 1.
@@ -38,8 +39,9 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("transfer", help="a target run initialised from a finished source run")
     p.add_argument("--source", required=True, help="the source run folder")
     p.add_argument("--target", required=True, help="target task short name")
-    p.add_argument("--omega", type=float, default=0.2, help="fraction omega in [0, 1]")
-    p.add_argument("--plan", default="paper", help="paper | dynamics | full | scratch")
+    p.add_argument("--omega", type=float, default=None,
+                   help=f"fraction omega in [0, 1] (default: the paper's {paper.HEADLINE_OMEGA})")
+    p.add_argument("--plan", default=None, choices=tuple(PLANS), help="transfer plan (ftlkit/plans.py; default: paper)")
     p.add_argument("--allow-single-source", action="store_true",
                    help="accept a finished single-task run (a baseline or a transfer) as the source")
     p.add_argument("--params", default=None, help="profile or YAML (default: the source run's profile, with its model sizes)")
@@ -90,8 +92,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "train":
             experiment.train_run(args.out, args.params, args.tasks, args.seed, overrides, not args.no_progress)
         else:
-            experiment.transfer_run(args.out, args.source, args.target, args.omega, args.plan, args.params,
-                                    args.seed, overrides, not args.no_progress, args.allow_single_source)
+            given = {k: v for k, v in (("omega", args.omega), ("plan", args.plan)) if v is not None}
+            experiment.transfer_run(args.out, args.source, args.target, profile=args.params, seed=args.seed,
+                                    overrides=overrides, progress=not args.no_progress,
+                                    allow_single_source=args.allow_single_source, **given)  # else its defaults
     except NonFiniteError as err:
         return _fault(err, NON_FINITE_EXIT_CODE, getattr(args, "out", None))
     except tuple(EXIT_CODES) as err:
@@ -144,7 +148,7 @@ def _evaluate(runs: list[str], episodes: int, plot: str | None, video: bool = Fa
     if plot is not None:
         from ftlkit.analysis import plot_policy_evaluation
 
-        curves = pd.concat([pd.read_csv(Path(run) / "eval.csv").assign(run=name) for run, name in zip(runs, names)])
+        curves = pd.concat([pd.read_csv(Path(run) / EVAL_FILE).assign(run=name) for run, name in zip(runs, names)])
         plot_policy_evaluation(curves, final).savefig(plot, dpi=80)
         print(f"plot: {plot}")
     for run in runs if video else []:
@@ -224,9 +228,9 @@ def _study(args: argparse.Namespace) -> int:
                                  args.rerun_changed)
     except tuple(EXIT_CODES) as err:
         return _fault(err, _exit_code(err), None)
-    counts = {s: sum(v == s for v in status.values()) for s in ("done", "skipped", "failed", "blocked")}
+    counts = {s: sum(v == s for v in status.values()) for s in RunStatus}
     print("study: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
-    return 1 if counts["failed"] or counts["blocked"] else 0
+    return 1 if counts[RunStatus.FAILED] or counts[RunStatus.BLOCKED] else 0
 
 
 if __name__ == "__main__":

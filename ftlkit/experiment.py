@@ -1,8 +1,10 @@
 """The two kinds of run as single calls, shared by the command line and the notebooks.
 
 Both check every input (config keys and values, the source run once, the transfer plan's fit)
-before any environment is built or anything is written into a run folder: the plan is applied
-once, to the run's own fresh agent (ftlkit.train.train's init).
+before any environment is built or anything is written into a run folder. A transfer goes one
+way: the command line or notebooks/02_transfer.ipynb -> transfer_run (omega's default; config
+validation checks it) -> ftlkit.train.train with the source's weights -> ftlkit.transfer.apply_plan
+on the run's own fresh agent, W_T = W_T + omega * W_S, once (a resumed run restores its checkpoint).
 """
 from __future__ import annotations
 
@@ -10,12 +12,13 @@ from pathlib import Path
 from typing import Any
 
 from ftlkit.errors import ConfigError
-from ftlkit.plans import PLANS, omega_keys
+from ftlkit.plans import omega_keys
 from ftlkit.config import MODEL_KEYS, make_config
+from ftlkit.runfolder import FINAL_EVAL_COLUMNS
 from ftlkit.runs import RunDir
 from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, task_specs
 from ftlkit.train import train
-from ftlkit import memory, transfer
+from ftlkit import memory, paper, transfer
 
 
 def train_run(out: str | Path, profile: str | Path = "smoke", tasks: list[str] | str | None = None,
@@ -33,7 +36,7 @@ def train_run(out: str | Path, profile: str | Path = "smoke", tasks: list[str] |
     return train(cfg, str(out), progress=progress)
 
 
-def transfer_run(out: str | Path, source: str | Path, target: str, omega: float | None = 0.2,
+def transfer_run(out: str | Path, source: str | Path, target: str, omega: float | None = paper.HEADLINE_OMEGA,
                  plan: str = "paper", profile: str | Path | None = None, seed: int | None = None,
                  overrides: dict[str, Any] | None = None, progress: bool = True,
                  allow_single_source: bool = False) -> RunDir:
@@ -45,8 +48,9 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
     """
     source = Path(source)
     source_params = transfer.finished_source(source)
+    # omega goes to the plans that take it (the default serves every plan); make_config validates it
     values = {"tasks": [target], "source": str(source.resolve()), "plan": plan,
-              "omega": omega if plan in PLANS and "omega" in omega_keys(plan) else None}
+              "omega": omega if "omega" in omega_keys(plan) else None}
     if profile is None:
         profile = source_params.get("profile", "paper")
         values.update({k: source_params[k] for k in MODEL_KEYS})
@@ -56,8 +60,8 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
     cfg = make_config(profile, values)
     transfer.check_source(source, source_params, cfg, allow_single_source)
     memory.check_fits(cfg)
-    return train(cfg, str(out), init=transfer.transfer_init(cfg, transfer.source_state(source)),
-                 source_tasks=source_params["tasks"], progress=progress, source_kind=source_params["kind"])
+    return train(cfg, str(out), transfer.source_state(source), source_params["tasks"], progress,
+                 source_params["kind"])
 
 
 def check_evaluable(run_dir: str | Path, episodes: int) -> RunDir:
@@ -89,5 +93,5 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = FINAL_EVAL
             for k in range(episodes):
                 seeds = [seed_for(seed, Stream.FINAL_EVAL, k, i) for i in range(len(pool))]
                 for episode in run_episodes(pool, policy, seeds):
-                    rows.append({"task": episode.task, "policy": name, "episode": k, "return": episode.ret})
+                    rows.append(dict(zip(FINAL_EVAL_COLUMNS, (episode.task, name, k, episode.ret))))
     return rows
