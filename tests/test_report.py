@@ -47,9 +47,11 @@ def test_the_smoke_report_links_videos_and_re_renders_the_same_tables(smoke_stud
     assert "Profile smoke: target runs of 400 environment steps" in html
     assert not re.search(r"In(&nbsp;|\s)\[\d*\]|Out\[\d+\]", html)  # no input or output prompts
     assert html.count("<em>") >= 10  # a caption under every table and figure
-    assert {"transfer_metrics.csv", "aggregate_metrics.csv", "performance_profile.csv"} <= set(tables)
+    assert {"transfer_metrics.csv", "aggregate_metrics.csv", "performance_profile.csv", "sources.csv"} <= set(tables)
+    assert "How each source run did on each of its tasks" in html
     figures = {p.name for p in (smoke_study / "figures").iterdir()}
-    assert {"sweep_walker2d_overall.png", "sweep_walker2d_final.png", "performance_profile.png"} <= figures
+    assert {"sweep_walker2d_overall.png", "sweep_walker2d_final.png", "performance_profile.png",
+            "source_curves.png"} <= figures
     header = tables["transfer_metrics.csv"].decode().splitlines()[0].split(",")
     assert {"poi_baseline", "poi_omega0", "transfer_ratio", "time_to_threshold", "never_reached",
             "negative_transfer"} <= set(header)

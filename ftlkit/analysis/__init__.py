@@ -20,6 +20,7 @@ tables         the paper's tables
     omega_table_numeric(evals, target, ...)    long table behind an omega-sweep table
     omega_table(evals, target, ...)            the same as strings, omegas x sources plus a Baseline row
     format_table(numeric, rows, std, decimals) wide 'mean ± std' strings from a long table
+    source_table(evals, window)                per source run and task: first, final and best return
 comparison     the paper's own numbers (ftlkit.paper, paper_results.csv)
     paper_reference(table=None)                the paper's tables
     comparison_table(ours_numeric, table)      ours beside the paper's, with a note per row
@@ -38,7 +39,7 @@ transfer_metrics   transfer metrics (Taylor and Stone, 2009) and aggregates (Aga
 plots          figures (matplotlib)
     plot_learning_curves(evals, ...)           one panel per target, mean ± 1 std band and each seed
     plot_policy_evaluation(curves, final)      runs' eval curves beside their final and a random policy
-    plot_performance_profile(profile), plot_omega_sweep(numeric)
+    plot_performance_profile(profile), plot_omega_sweep(numeric), plot_source_curves(evals)
 report         the study report (notebooks/04_report.ipynb)
     report_tables(evals, omega, window, ...)   every table of the report by name, numeric
     scale_note(runs)                           the report's first line: profiles, budgets and seeds
@@ -63,10 +64,11 @@ from ftlkit.analysis.load import KINDS, RUN_COLUMNS, load_evals, load_runs
 from ftlkit.analysis.metrics import (METRICS, area_under_curve, final_performance, jumpstart, overall_performance,
                                      time_to_threshold)
 from ftlkit.analysis.plots import (TASK_TITLES, plot_learning_curves, plot_omega_sweep, plot_performance_profile,
-                                   plot_policy_evaluation)
+                                   plot_policy_evaluation, plot_source_curves)
 from ftlkit.analysis.report import format_intervals, report_tables, scale_note, style_table
-from ftlkit.analysis.tables import (TABLE_COLUMNS, condition_summary, format_cell, format_table, omega_table,
-                                    omega_table_numeric, paper_table, paper_table_numeric, pooled_std)
+from ftlkit.analysis.tables import (SOURCE_COLUMNS, TABLE_COLUMNS, condition_summary, format_cell, format_table,
+                                    omega_table, omega_table_numeric, paper_table, paper_table_numeric, pooled_std,
+                                    source_table)
 from ftlkit.analysis.transfer_metrics import (GROUP_COLUMNS, aggregate_metrics, normalised_final,
                                               per_run_metrics, performance_profile, transfer_metrics_table)
 from ftlkit.runfolder import EVAL_COLUMNS

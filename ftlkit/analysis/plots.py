@@ -100,6 +100,28 @@ def plot_learning_curves(
     return fig
 
 
+def plot_source_curves(evals: pd.DataFrame) -> Figure:
+    """Figure with one panel per task of the source runs: each source run's evaluation return against
+    environment steps (all its tasks together)."""
+    import matplotlib.pyplot as plt
+
+    sources = evals[evals["kind"] == "source"]
+    if sources.empty:
+        raise ConfigError("evals holds no source runs to plot")
+    tasks = list(dict.fromkeys(sources.sort_values("task")["task"]))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(max(CURVES_WIDTH, PANEL_WIDTH * len(tasks)), PANEL_HEIGHT),
+                             squeeze=False)
+    for ax, task in zip(axes.flat, tasks):
+        for run, curve in sources[sources["task"] == task].groupby("run", sort=True):
+            ax.plot(curve["step"], curve["return"], label=run)
+        ax.set_title(TASK_TITLES.get(task, task))
+        ax.set_xlabel("environment steps (all the source's tasks)")
+        ax.set_ylabel("episode return")
+        ax.legend(fontsize="small")
+    fig.tight_layout()
+    return fig
+
+
 def plot_policy_evaluation(curves: pd.DataFrame, final: pd.DataFrame) -> Figure:
     """Figure with one panel per task: each run's evaluation curve, its final policy and a random policy.
 

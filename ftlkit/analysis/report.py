@@ -11,7 +11,7 @@ from ftlkit.analysis.comparison import comparison_table, paper_reference
 from ftlkit.analysis.conditions import omega_label, ordered_targets
 from ftlkit.analysis.intervals import STATISTICS
 from ftlkit.analysis.metrics import METRICS
-from ftlkit.analysis.tables import omega_table_numeric, paper_table_numeric
+from ftlkit.analysis.tables import omega_table_numeric, paper_table_numeric, source_table
 from ftlkit.analysis.transfer_metrics import aggregate_metrics, performance_profile, transfer_metrics_table
 from ftlkit.errors import ConfigError
 
@@ -32,6 +32,7 @@ def report_tables(
                          ratio, probabilities of improvement, time to threshold, negative transfer
     aggregate_metrics    aggregate_metrics: IQM and probabilities of improvement across targets
     performance_profile  performance_profile of the baseline-normalised final return
+    sources              source_table: each source run's first, final and best return on each of its tasks
     paper_<table>        comparison_table with each of the paper's tables that covers our runs,
                          restricted to our targets (and, for the sweeps, the paper's omegas)
     A table without transfer runs of ours is left out. Every interval is seeded (seed): the
@@ -53,6 +54,8 @@ def report_tables(
             evals, window=window, n_boot=n_boot, seed=seed, statistic=statistic)
         tables["aggregate_metrics"] = aggregate_metrics(evals, window, n_boot, seed)
         tables["performance_profile"] = performance_profile(evals, window, n_boot=n_boot, seed=seed)
+        if (evals["kind"] == "source").any():
+            tables["sources"] = source_table(evals, window)
     for name in paper.TABLES:
         ref = paper_reference(name)
         ours = tables.get(name) if not name.startswith("sweep_") else tables.get(f"{name}_overall")

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 
 from ftlkit.analysis.conditions import (CONDITION_COLUMNS, column_label, row_label, omega_label, ordered_columns,
                                         ordered_targets, sort_conditions)
-from ftlkit.analysis.metrics import mean_return, metric_rows, per_run_metric
+from ftlkit.analysis.metrics import final_performance, mean_return, metric_rows, per_run_metric
 from ftlkit import paper
 from ftlkit.errors import ConfigError
 
@@ -159,3 +161,22 @@ def omega_table(
 ) -> pd.DataFrame:
     """The paper's omega-sweep table of one target: omegas x sources plus a Baseline row, 'mean ± std'."""
     return format_table(omega_table_numeric(evals, target, metric, window, plan), "omega", std, decimals)
+
+
+SOURCE_COLUMNS = ["run", "tasks", "seed", "steps", "task", "first", "final", "best"]
+
+
+def source_table(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW) -> pd.DataFrame:
+    """How each source run did on each of its tasks: the return of its first evaluation (step 0), its
+    final performance (the mean over the last `window` steps) and its best evaluation (SOURCE_COLUMNS)."""
+    sources = evals[evals["kind"] == "source"]
+    if sources.empty:
+        return pd.DataFrame(columns=SOURCE_COLUMNS)
+    first = per_run_metric(sources, "first", lambda curve: float(curve["return"].iloc[0]))
+    best = per_run_metric(sources, "best", lambda curve: float(curve["return"].max()))
+    final = final_performance(sources, window)
+    table = first.merge(final[["run", "task", "final"]], on=["run", "task"]).merge(
+        best[["run", "task", "best"]], on=["run", "task"])
+    table["tasks"] = table["tasks"].map(lambda tasks: "+".join(tasks) if isinstance(tasks, (list, tuple)) else tasks)
+    table["run"] = table["run"].map(lambda run: Path(run).name)  # the folder's name: no machine path in a table
+    return table[SOURCE_COLUMNS].sort_values(["run", "task"]).reset_index(drop=True)

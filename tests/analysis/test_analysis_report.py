@@ -28,7 +28,7 @@ def test_report_tables(evals):
     assert list(tables) == [
         "overall_omega0.2", "final_omega0.2", "overall_omega0.0", "final_omega0.0",
         "sweep_hopper_overall", "sweep_hopper_final", "transfer_metrics", "aggregate_metrics", "performance_profile",
-        "paper_overall_omega0.2", "paper_final_omega0.2", "paper_overall_omega0.0", "paper_final_omega0.0",
+        "sources", "paper_overall_omega0.2", "paper_final_omega0.2", "paper_overall_omega0.0", "paper_final_omega0.0",
         "paper_sweep_hopper",
     ]
     assert cell(tables["overall_omega0.2"], target="hopper", column="2 Tasks")["mean"] == 118
@@ -40,6 +40,12 @@ def test_report_tables(evals):
     assert (row["ours_mean"], row["paper_mean"]) == (118, 1911)
     assert set(tables["paper_sweep_hopper"]["omega"].dropna()) == {0.0, 0.1, 0.2, 0.3, 0.4, 0.5}
     assert list(A.report_tables(evals[evals["kind"] != "transfer"])) == []
+    sources = tables["sources"]  # the source's returns 1 to 5 on both tasks; the final window: the last two
+    assert sources.columns.tolist() == A.SOURCE_COLUMNS
+    assert sources[["run", "tasks", "task"]].values.tolist() == [["source", "halfcheetah+walker2d", "halfcheetah"],
+                                                                 ["source", "halfcheetah+walker2d", "walker2d"]]
+    assert sources[["first", "final", "best"]].values.tolist() == [[1, 4.5, 5], [1, 4.5, 5]]
+    assert A.source_table(evals[evals["kind"] != "source"]).empty
     with pytest.raises(ValueError, match="statistic"):
         A.report_tables(evals, statistic="median")
 
@@ -101,3 +107,13 @@ def test_doubtful_paper_stds_are_the_final_cells_that_repeat_the_overall_std():
         assert row["table"].startswith("final_") and twin["std"].item() == row["std"]
     assert ref.loc[(ref["table"] == "final_omega0.0") & (ref["target"] == "invertedpendulum")
                    & (ref["sources"] == "2"), "std_doubt"].item() == "repeats the overall table's std"
+
+
+def test_plot_source_curves_one_panel_per_source_task(evals):
+    fig = A.plot_source_curves(evals)
+    assert [ax.get_title() for ax in fig.axes] == ["HalfCheetah", "Walker2D"]
+    assert [len(ax.lines) for ax in fig.axes] == [1, 1]
+    assert fig.axes[0].lines[0].get_ydata().tolist() == [1, 2, 3, 4, 5]
+    plt.close(fig)
+    with pytest.raises(ValueError, match="no source runs"):
+        A.plot_source_curves(evals[evals["kind"] != "source"])
