@@ -28,6 +28,14 @@ TASK_TITLES = {
 CURVES_WIDTH, PANEL_WIDTH, PANEL_HEIGHT = 13.0, 5.5, 5.0
 
 
+def _label_panel(ax, task: str, xlabel: str = "environment steps", legend: str = "small") -> None:
+    """A task panel's title, axis labels and legend."""
+    ax.set_title(TASK_TITLES.get(task, task))
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("episode return")
+    ax.legend(fontsize=legend)
+
+
 def _curve_style(kind: str, omega: float, n_sources: int, omegas: Sequence[float]) -> tuple[str, str]:
     """(colour, linestyle): baseline green, omega=0 orange, other omegas blue first; style by source count."""
     linestyle = {1: "-.", 2: "-", 3: "--", 4: ":"}.get(n_sources, "-")
@@ -90,10 +98,7 @@ def plot_learning_curves(
                 runs = seeds[np.logical_and.reduce([matches(seeds[c], condition[c]) for c in CONDITION_COLUMNS])]
                 for _, run in runs.groupby("run", sort=True):
                     ax.plot(run["step"], run["return"], color=color, linestyle=linestyle, linewidth=0.6, alpha=0.5)
-        ax.set_title(TASK_TITLES.get(target, target))
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel("episode return")
-        ax.legend(fontsize="small")
+        _label_panel(ax, target)
     for ax in axes.flat[len(targets):]:
         fig.delaxes(ax)
     fig.tight_layout()
@@ -114,10 +119,7 @@ def plot_source_curves(evals: pd.DataFrame) -> Figure:
     for ax, task in zip(axes.flat, tasks):
         for run, curve in sources[sources["task"] == task].groupby("run", sort=True):
             ax.plot(curve["step"], curve["return"], label=run)
-        ax.set_title(TASK_TITLES.get(task, task))
-        ax.set_xlabel("environment steps (all the source's tasks)")
-        ax.set_ylabel("episode return")
-        ax.legend(fontsize="small")
+        _label_panel(ax, task, "environment steps (all the source's tasks)")
     fig.tight_layout()
     return fig
 
@@ -153,10 +155,7 @@ def plot_policy_evaluation(curves: pd.DataFrame, final: pd.DataFrame) -> Figure:
         rand = final[(final["task"] == task) & (final["policy"] == "random")]["return"]
         ax.axhline(rand.mean(), color="red", label=f"random policy ({rand.mean():.0f} ± {rand.std():.0f})")
         ax.axhspan(rand.mean() - rand.std(), rand.mean() + rand.std(), color="red", alpha=0.2, linewidth=0)
-        ax.set_title(TASK_TITLES.get(task, task))
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel("episode return")
-        ax.legend(fontsize="x-small")
+        _label_panel(ax, task, legend="x-small")
     fig.tight_layout()
     return fig
 
