@@ -251,7 +251,7 @@ def test_a_moved_study_folder_resumes_and_reports_where_it_is(tmp_path, tiny):
     (moved / "b" / "done").unlink()  # b not finished when the folder moved
     assert study.run_study(runs, moved) == {"a": "skipped", "b": "done", "report": "done"}
     assert (moved / "order.txt").read_text().split() == ["a", "b", ".", "b", "."]  # each below moved/
-    assert (moved / "b" / "done").exists() and study.is_complete(runs[-1], moved, {r.name: r for r in runs})
+    assert (moved / "b" / "done").exists() and study.is_up_to_date(runs[-1], moved, {r.name: r for r in runs})
 
 
 def test_a_failed_run_is_retried_reported_and_stops_only_its_dependents(tmp_path, tiny, capsys):
@@ -308,7 +308,7 @@ def test_the_report_renders_the_paper_tables_from_a_sweep_folder(tmp_path):
     for run in runs[:-1]:
         write_sweep_run(root, run, by_name, offsets)
     report = runs[-1]
-    assert study.execute_run(report, root, retries=0) and study.is_complete(report, root, by_name)
+    assert study.execute_run(report, root, retries=0) and study.is_up_to_date(report, root, by_name)
 
     def read(name):
         return pd.read_csv(root / "tables" / f"{name}.csv")

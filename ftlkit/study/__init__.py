@@ -44,7 +44,7 @@ ftlkit.study itself.
 from ftlkit.paths import REPO
 from ftlkit.study.estimates import (HOURS_PER_1E6_STEPS, collect, describe, estimate, hours_per_1e6_steps,
                                     longest_chain, memory_lines, missing, runs_json)
-from ftlkit.study.execute import (KERNEL, execute_run, is_complete, notebook_arguments, papermill_command,
+from ftlkit.study.execute import (KERNEL, execute_run, is_up_to_date, notebook_arguments, papermill_command,
                                   render_html)
 from ftlkit.study.grid import (DEFAULT_RESOURCES, GRID, GRID_KEYS, OPTIONAL_GRID_KEYS, expand, load_grid,
                                omega_ablation, report_run)

@@ -11,7 +11,7 @@ from typing import Any
 from ftlkit import memory
 from ftlkit.config import make_config
 from ftlkit.errors import ConfigError
-from ftlkit.study.execute import is_complete
+from ftlkit.study.execute import is_up_to_date
 from ftlkit.study.spec import RunSpec, is_number, dependency_order, run_config, run_memory
 
 # Hours per 1e6 environment steps when no benchmark JSON is given (--bench). cpu and smoke:
@@ -25,7 +25,7 @@ def missing(runs: Iterable[RunSpec], root: str | Path) -> list[str]:
     """The names of the runs (the report aside) whose folders below root are not complete."""
     runs = list(runs)
     by_name = {r.name: r for r in runs}
-    return [r.name for r in runs if r.kind != "report" and not is_complete(r, Path(root), by_name)]
+    return [r.name for r in runs if r.kind != "report" and not is_up_to_date(r, Path(root), by_name)]
 
 
 def collect(runs: Iterable[RunSpec], root: str | Path):

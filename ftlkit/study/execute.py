@@ -28,8 +28,9 @@ PR_SET_PDEATHSIG = 1  # prctl(2): the signal a process gets when its parent dies
 _LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform == "linux" else None  # loaded before any fork
 
 
-def is_complete(run: RunSpec, root: Path, runs: Mapping[str, RunSpec]) -> bool:
-    """A run: its done marker exists. The report: report.html is newer than every dependency's marker."""
+def is_up_to_date(run: RunSpec, root: Path, runs: Mapping[str, RunSpec]) -> bool:
+    """A study entry needs no work: a run's done marker exists; the report's report.html is newer than every
+    dependency's marker."""
     if run.kind != "report":
         return runfolder.is_complete(root / run.out)
     html = root / "report.html"

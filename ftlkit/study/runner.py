@@ -16,7 +16,7 @@ from ftlkit import memory, publish, runfolder
 from ftlkit.runfolder import RunStatus
 from ftlkit.errors import ConfigError
 from ftlkit.locks import exclusive_lock
-from ftlkit.study.execute import Progress, execute_run, is_complete
+from ftlkit.study.execute import Progress, execute_run, is_up_to_date
 from ftlkit.study.ray_backend import run_ray
 from ftlkit.study.spec import RunSpec, dependency_order, run_config, run_memory
 
@@ -71,7 +71,7 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
     root = Path(root).resolve()
     results = None if results is None else Path(results).resolve()
     if backend == "local":
-        check_parallel_memory([run for run in order if not is_complete(run, root, by_name)], max_parallel or 1)
+        check_parallel_memory([run for run in order if not is_up_to_date(run, root, by_name)], max_parallel or 1)
     with contextlib.ExitStack() as locks:
         locks.enter_context(exclusive_lock(root / runfolder.STUDY_LOCK_FILE, f"the study folder {root}"))
         if results is not None:
@@ -93,7 +93,7 @@ def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, m
     with progress.bar:
         pending = []
         for run in order:
-            if is_complete(run, root, by_name) or (run.kind != "report" and results is not None
+            if is_up_to_date(run, root, by_name) or (run.kind != "report" and results is not None
                                                    and publish.is_published(results / run.out)):
                 progress.finish(run, RunStatus.SKIPPED)
             elif run not in report:
@@ -105,7 +105,7 @@ def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, m
         if progress.fault is not None:
             raise type(progress.fault)(f"{progress.fault}; the study started no run after it") from progress.fault
         for run in report:  # the published study's report, from the results folder alone
-            if is_complete(run, results, by_name):
+            if is_up_to_date(run, results, by_name):
                 progress.finish(run, RunStatus.SKIPPED)
             elif progress.blocked(run) or not progress.ready(run):
                 progress.finish(run, RunStatus.BLOCKED)
