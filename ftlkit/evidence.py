@@ -9,7 +9,7 @@ final returns, paper_results.csv): on the pendulum the hanging plateau (about -8
 -900) has not learned, a swing-up has.
 
     python -m ftlkit evidence run [--seeds 0] [--workers 2]     # resumable; publishes each run
-    python -m ftlkit evidence summary                           # results/evidence/verdict.csv
+    python -m ftlkit evidence summary                           # results/evidence/verdict.csv, training.png
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ftlkit.errors import ConfigError
 from ftlkit.paths import project_path
-from ftlkit.runfolder import FINAL_EVAL_FILE, SESSIONS_FILE, RunStatus
+from ftlkit.runfolder import EVAL_FILE, FINAL_EVAL_FILE, SESSIONS_FILE, TRAIN_FILE, RunStatus
 from ftlkit.runset import Job, run_jobs, status_line
 
 TASKS = ("invertedpendulum", "halfcheetah")
@@ -27,6 +27,7 @@ EPISODES = 10   # final episodes of each policy
 MARGIN = 0.25   # the share of the gap from random to the paper's final baseline return that counts as learning
 OUT, RESULTS = Path("outputs/evidence"), Path("results/evidence")
 VERDICT_FILE = "verdict.csv"
+TRAINING_FIGURE = "training.png"  # each run's returns, actions and policy statistics against steps
 
 
 def run_name(task: str, seed: int) -> str:
@@ -86,10 +87,42 @@ def verdict(results: str | Path = RESULTS):
     return pd.DataFrame(rows)
 
 
+def plot_training(results: str | Path = RESULTS) -> Path:
+    """TRAINING_FIGURE in results: per published run (a column), the collected episodes' and the
+    evaluations' returns, the collected episodes' mean action, and the actor's policy_std and
+    actor_grad_norm (train.csv), so that a collapse onto one end and an escape show."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    folder = project_path(results)
+    runs = sorted(p for p in folder.iterdir() if (p / FINAL_EVAL_FILE).exists())
+    fig, axes = plt.subplots(3, len(runs), figsize=(6.5 * len(runs), 9), squeeze=False)
+    for column, run in zip(axes.T, runs):
+        train, evals = pd.read_csv(run / TRAIN_FILE), pd.read_csv(run / EVAL_FILE)
+        column[0].plot(train["step"], train["episode_return"], label="collected episode")
+        column[0].plot(evals["step"], evals["return"], "o-", label="evaluation")
+        column[0].set_title(run.name)
+        column[0].set_ylabel("return")
+        column[0].legend(fontsize="small")
+        column[1].plot(train["step"], train["episode_action"])
+        column[1].set_ylabel("collected episode's mean action")
+        column[2].semilogy(train["step"], train["policy_std"], label="policy_std")
+        column[2].semilogy(train["step"], train["actor_grad_norm"], label="actor_grad_norm")
+        column[2].legend(fontsize="small")
+        column[2].set_xlabel("environment steps")
+    fig.tight_layout()
+    path = folder / TRAINING_FIGURE
+    fig.savefig(path, dpi=60)
+    plt.close(fig)
+    return path
+
+
 def add_arguments(p) -> None:
     """The options of `python -m ftlkit evidence`."""
     p.add_argument("action", choices=("run", "summary"), help="run: train, evaluate and publish the baselines; "
-                                                                "summary: the verdict (verdict.csv)")
+                                                                "summary: the verdict (verdict.csv) and training.png")
     p.add_argument("--seeds", default="0", help="comma-separated seeds (run)")
     p.add_argument("--workers", type=int, default=2, help="runs at a time, one thread each (run)")
     p.add_argument("--out", default=str(OUT), help="where the runs train")
@@ -111,6 +144,7 @@ def command(args) -> int:
             return 1
     table = verdict(args.results)
     table.to_csv(project_path(args.results) / VERDICT_FILE, index=False)
+    plot_training(args.results)
     print(table.drop(columns=["cpu"]).round(1).to_string(index=False))
     return 0
 
