@@ -63,6 +63,11 @@ def paper_final_baseline(task: str) -> float:
     return float(table.loc[(table.target == task) & (table.sources == "baseline"), "mean"].iloc[0])
 
 
+def published_runs(folder: Path) -> list[Path]:
+    """The run folders below folder that hold a final evaluation, by name."""
+    return sorted(p for p in folder.iterdir() if (p / FINAL_EVAL_FILE).exists()) if folder.is_dir() else []
+
+
 def verdict(results: str | Path = RESULTS):
     """One row per published run: its final and the random policy's mean and std, the threshold,
     whether it learned, its code commit, CPU and precision."""
@@ -70,7 +75,7 @@ def verdict(results: str | Path = RESULTS):
 
     folder = project_path(results)
     rows = []
-    for run in sorted(p for p in folder.iterdir() if (p / FINAL_EVAL_FILE).exists()) if folder.is_dir() else []:
+    for run in published_runs(folder):
         final = pd.read_csv(run / FINAL_EVAL_FILE)
         session = pd.read_csv(run / SESSIONS_FILE).iloc[-1]
         task = final.task.iloc[0]
@@ -91,13 +96,11 @@ def plot_training(results: str | Path = RESULTS) -> Path:
     """TRAINING_FIGURE in results: per published run (a column), the collected episodes' and the
     evaluations' returns, the collected episodes' mean action, and the actor's policy_std and
     actor_grad_norm (train.csv), so that a collapse onto one end and an escape show."""
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import pandas as pd
 
     folder = project_path(results)
-    runs = sorted(p for p in folder.iterdir() if (p / FINAL_EVAL_FILE).exists())
+    runs = published_runs(folder)
     fig, axes = plt.subplots(3, len(runs), figsize=(6.5 * len(runs), 9), squeeze=False)
     for column, run in zip(axes.T, runs):
         train, evals = pd.read_csv(run / TRAIN_FILE), pd.read_csv(run / EVAL_FILE)

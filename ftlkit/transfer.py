@@ -51,7 +51,7 @@ def apply_plan(agent: torch.nn.Module, cfg: Config, source: dict[str, Tensor]) -
     """cfg.plan applied to the freshly initialised agent from the source's weights, in place, tensor by
     tensor: W_T = W_S (full), W_T = W_T + omega * W_S (fractional, omega the rule's cfg.omega or
     cfg.omega_dynamics) or W_T kept (init). A plan that does not fit raises before any tensor changes."""
-    init = {k: v.detach().clone() for k, v in agent.state_dict().items()}
+    init = _weights(agent)
     matched = match_rules(list(init), PLANS[cfg.plan])
     missing = [n for n, r in matched.items() if r.treatment != "init" and n not in source]
     mismatched = [f"{n}: source {tuple(source[n].shape)}, target {tuple(init[n].shape)}"
@@ -78,7 +78,12 @@ def apply_plan(agent: torch.nn.Module, cfg: Config, source: dict[str, Tensor]) -
         rows.append({"name": name, "shape": "x".join(map(str, w_t.shape)), "treatment": treatment,
                      "omega": "" if omega is None else omega, **norms})
     agent.load_state_dict(new)
-    return Audit(init, {k: v.detach().clone() for k, v in agent.state_dict().items()}, rows)
+    return Audit(init, _weights(agent), rows)
+
+
+def _weights(agent: torch.nn.Module) -> dict[str, Tensor]:
+    """A copy of the agent's state_dict, detached from it."""
+    return {k: v.detach().clone() for k, v in agent.state_dict().items()}
 
 
 def _norm(x: Tensor) -> float:

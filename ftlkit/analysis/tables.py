@@ -177,6 +177,5 @@ def source_table(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW) -> pd.
     final = final_performance(sources, window)
     table = first.merge(final[["run", "task", "final"]], on=["run", "task"]).merge(
         best[["run", "task", "best"]], on=["run", "task"])
-    table["tasks"] = table["tasks"].map(lambda tasks: "+".join(tasks) if isinstance(tasks, (list, tuple)) else tasks)
     table["run"] = table["run"].map(lambda run: Path(run).name)  # the folder's name: no machine path in a table
     return table[SOURCE_COLUMNS].sort_values(["run", "task"]).reset_index(drop=True)
