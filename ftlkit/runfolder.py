@@ -113,6 +113,11 @@ class RunStatus(StrEnum):
     BLOCKED = "blocked"  # a run it depends on failed or is blocked (a study)
 
 
+def tally(status: dict[str, RunStatus]) -> dict[str, int]:
+    """How many runs are done, skipped and failed (the counts a progress line shows; blocked runs are listed one by one)."""
+    return {k: sum(v == k for v in status.values()) for k in (RunStatus.DONE, RunStatus.SKIPPED, RunStatus.FAILED)}
+
+
 # Keys that may differ when a run is resumed: they change where and how fast, not what, is computed.
 RUNTIME_KEYS = ("device", "parallel", "threads", "malloc_keep", "compile")
 # Derived keys added after runs were written: a params.yaml without them still resumes.

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ftlkit.errors import ConfigError
-from ftlkit.runfolder import LOG_FILE, RunStatus
+from ftlkit.runfolder import LOG_FILE, RunStatus, tally
 
 
 @dataclass(frozen=True)
@@ -56,5 +56,4 @@ def run_jobs(jobs: list[Job], out: Path, results: Path, workers: int,
 
 def status_line(what: str, status: dict[str, RunStatus]) -> str:
     """e.g. 'plateau: 3 done, 37 skipped, 0 failed'."""
-    shown = (RunStatus.DONE, RunStatus.SKIPPED, RunStatus.FAILED)  # a run set blocks nothing
-    return f"{what}: " + ", ".join(f"{sum(v == k for v in status.values())} {k}" for k in shown)
+    return f"{what}: " + ", ".join(f"{n} {k}" for k, n in tally(status).items())

@@ -25,3 +25,11 @@ def test_params_yaml_adds_the_derived_keys_and_reads_back_as_the_config():
     assert runfolder.DERIVED_KEYS == ("kind", "source_tasks", "source_kind")
     assert list(params) == [*KEYS, *runfolder.DERIVED_KEYS] and params["kind"] == "transfer"
     assert runfolder.params_config(params) == cfg
+
+
+def test_a_run_set_and_a_study_count_their_outcomes_alike():
+    from ftlkit.runset import status_line
+    S = runfolder.RunStatus
+    status = {"a": S.DONE, "b": S.SKIPPED, "c": S.SKIPPED, "d": S.FAILED, "e": S.BLOCKED}
+    assert runfolder.tally(status) == {"done": 1, "skipped": 2, "failed": 1}
+    assert status_line("plateau", status) == "plateau: 1 done, 2 skipped, 1 failed"

@@ -17,7 +17,7 @@ import yaml
 from tqdm import tqdm
 
 from ftlkit import publish, runfolder
-from ftlkit.runfolder import RunStatus
+from ftlkit.runfolder import RunStatus, tally
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError
 from ftlkit.locks import exclusive_lock
 from ftlkit.paths import REPO
@@ -132,8 +132,7 @@ class Progress:
                 self.fault = err
         self.status[run.name] = outcome
         self.bar.update(1)
-        shown = (RunStatus.DONE, RunStatus.SKIPPED, RunStatus.FAILED)
-        self.bar.set_postfix({k: sum(v == k for v in self.status.values()) for k in shown})
+        self.bar.set_postfix(tally(self.status))
         root = self.report_root if run.kind == "report" else self.root
         if outcome == RunStatus.FAILED:
             tqdm.write(f"FAILED {run.name} after {self.retries + 1} attempt(s): folder {root / run.out}, "
