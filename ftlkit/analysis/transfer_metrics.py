@@ -74,7 +74,8 @@ def transfer_metrics_table(
     poi_baseline            probability that a transfer run's final beats a baseline run's
     poi_omega0              the same against the omega = 0 runs of the same source set and plan
     threshold               the task's return threshold: `thresholds[task]`, by default the baseline's mean final
-    time_to_threshold       mean first step reaching it over the seeds that do; never_reached: the seeds that do not
+    time_to_threshold       mean first step reaching it over the seeds that do (its interval resamples those seeds);
+                            never_reached: the seeds that do not
     negative_transfer       the metrics whose interval lies wholly below the baseline ('' if none)
     """
     if statistic not in STATISTICS:
@@ -108,8 +109,11 @@ def transfer_metrics_table(
             row[name] = float(fn(*samples))
             row[f"{name}_low"], row[f"{name}_high"] = map(float, interval(samples, fn, n_boot, seed))
         steps = group["first_step"]
+        reached = steps.dropna().to_numpy(float)
         row["threshold"] = thresholds.get(condition["task"], math.nan)
-        row["time_to_threshold"] = float(steps.mean())
+        row["time_to_threshold"] = float(reached.mean()) if len(reached) else math.nan
+        row["time_to_threshold_low"], row["time_to_threshold_high"] = (
+            map(float, interval([reached], STATISTICS["mean"], n_boot, seed)) if len(reached) else (math.nan, math.nan))
         row["never_reached"] = int(steps.isna().sum())
         row["negative_transfer"] = _negative_transfer(row, baseline, stat) if condition["kind"] == "transfer" else ""
         rows.append(row)

@@ -84,6 +84,7 @@ def test_transfer_metrics_table(evals):
     assert (t["poi_baseline"], t["poi_omega0"]) == (1.0, 1.0)  # every transfer run ends above every other
     # threshold: the baseline's mean final, 30; transfer seeds reach it at their first evaluation
     assert (t["threshold"], t["time_to_threshold"], t["never_reached"]) == (30, 10_000, 0)
+    assert (t["time_to_threshold_low"], t["time_to_threshold_high"]) == (10_000, 10_000)
     assert t["negative_transfer"] == ""
     omega0 = table[table["label"] == "transfer ω=0.0 (2 tasks)"].iloc[0]
     assert math.isnan(omega0["poi_omega0"]) and omega0["poi_baseline"] == 1.0
@@ -94,6 +95,7 @@ def test_transfer_metrics_table(evals):
                                       n_boot=100)
     s = strict[strict["label"] == "transfer ω=0.2 (2 tasks)"].iloc[0]
     assert (s["time_to_threshold"], s["never_reached"]) == (50_000, 2)  # only seed 2 reaches 155 (at 50k: 160)
+    assert math.isnan(s["time_to_threshold_low"])  # one seed that reaches it: no interval
     with pytest.raises(ValueError, match="statistic"):
         A.transfer_metrics_table(evals, statistic="median")
 
