@@ -23,6 +23,7 @@ tables         the paper's tables
     source_table(evals, window)                per source run and task: first, final and best return
 comparison     the paper's own numbers (ftlkit.paper, paper_results.csv)
     paper_reference(table=None)                the paper's tables
+    paper_sweep(target, metric)                the paper's omega sweep of a target (Table 3), or None
     comparison_table(ours_numeric, table)      ours beside the paper's, with a note per row
 curves         seed_curves(evals), learning_curves(evals): per seed, and mean and std across seeds
 intervals      interval(samples, statistic, ...)   seeded percentile bootstrap (scipy.stats.bootstrap),
@@ -56,7 +57,7 @@ Two standard deviations are reported, and every table says which one it shows:
               (plotting-multi-fractransf.py); the paper's tables show this one.
 """
 from ftlkit import paper
-from ftlkit.analysis.comparison import IDP_NOTE, comparison_table, paper_reference
+from ftlkit.analysis.comparison import IDP_NOTE, comparison_table, paper_reference, paper_sweep
 from ftlkit.analysis.conditions import CONDITION_COLUMNS, condition_label
 from ftlkit.analysis.curves import learning_curves, seed_curves
 from ftlkit.analysis.intervals import CI, STATISTICS, interval, iqm, probability_of_improvement

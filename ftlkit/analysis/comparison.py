@@ -24,6 +24,12 @@ def paper_reference(table: str | None = None) -> pd.DataFrame:
     return ref.assign(column=labels).reset_index(drop=True)
 
 
+def paper_sweep(target: str, metric: str) -> pd.DataFrame | None:
+    """The paper's omega sweep of a target (Table 3, overall performance only), or None where it has none."""
+    table = f"sweep_{target}"
+    return paper_reference(table) if metric == "overall" and table in paper.TABLES else None
+
+
 def _paper_std_doubts(ref: pd.DataFrame) -> list[str]:
     """A final-table std that repeats the overall table's std of the same cell (omega, target, sources) is
     doubtful: the two tables average different evaluations (7 of the 12 two-task cells do)."""

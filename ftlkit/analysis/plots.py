@@ -182,26 +182,43 @@ def plot_performance_profile(profile: pd.DataFrame) -> Figure:
     return fig
 
 
-def plot_omega_sweep(numeric: pd.DataFrame) -> Figure:
+def plot_omega_sweep(numeric: pd.DataFrame, paper: pd.DataFrame | None = None) -> Figure:
     """A metric against omega (omega_table_numeric of one target): per source count the across-seed
-    mean with ±1 std error bars; the baseline as a horizontal line with a ±1 std band."""
+    mean with ±1 std error bars; the baseline as a horizontal line with a ±1 std band. Given `paper`
+    (paper_reference of the target's sweep table, Table 3), a second panel beside it draws the
+    paper's numbers for the same source counts, so that the two shapes read side by side."""
     import matplotlib.pyplot as plt
 
     if numeric["target"].nunique() != 1:
         raise ConfigError("numeric must hold one target (omega_table_numeric)")
     target, metric = numeric["target"].iloc[0], numeric["metric"].iloc[0]
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    transfer = numeric[numeric["kind"] == "transfer"]
-    for column, rows in transfer.groupby("column", sort=True):
-        rows = rows.sort_values("omega")
-        ax.errorbar(rows["omega"], rows["mean"], yerr=rows["std"], marker="o", capsize=3, label=column)
-    for _, row in numeric[numeric["kind"] == "baseline"].iterrows():
+    title = f"{TASK_TITLES.get(target, target)}: {metric} return against ω"
+    if paper is None:
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        _draw_sweep(ax, numeric, title)
+    else:
+        columns = set(numeric["column"])
+        paper = paper[(paper["target"] == target) & paper["column"].isin(columns)]
+        if paper.empty:
+            raise ConfigError(f"paper holds no row of target {target!r} for the columns {sorted(columns)}")
+        fig, (ax, ax_paper) = plt.subplots(1, 2, figsize=(10, 3.2))
+        _draw_sweep(ax, numeric, f"{title}, ours")
+        _draw_sweep(ax_paper, paper.assign(kind=["baseline" if c == "Baseline" else "transfer" for c in paper["column"]]),
+                    f"the paper's Table 3 ({metric}, 1e6 steps)")
+    fig.tight_layout()
+    return fig
+
+
+def _draw_sweep(ax, rows: pd.DataFrame, title: str) -> None:
+    """Per source count, mean ± std against omega; the baseline as a line with its ±1 std band."""
+    for column, group in rows[rows["kind"] == "transfer"].groupby("column", sort=True):
+        group = group.sort_values("omega")
+        ax.errorbar(group["omega"], group["mean"], yerr=group["std"], marker="o", capsize=3, label=column)
+    for _, row in rows[rows["kind"] == "baseline"].iterrows():
         ax.axhline(row["mean"], color="tab:green", label="Baseline")
         if not pd.isna(row["std"]):
             ax.axhspan(row["mean"] - row["std"], row["mean"] + row["std"], color="tab:green", alpha=0.15, linewidth=0)
-    ax.set_title(f"{TASK_TITLES.get(target, target)}: {metric} return against ω")
+    ax.set_title(title, fontsize="medium")
     ax.set_xlabel("ω")
-    ax.set_ylabel(f"{metric} episode return")
+    ax.set_ylabel("episode return")
     ax.legend(fontsize="small")
-    fig.tight_layout()
-    return fig

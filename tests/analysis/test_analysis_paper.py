@@ -65,3 +65,10 @@ def test_comparison_table(evals):
     sweep = A.comparison_table(A.omega_table_numeric(evals, "hopper"), "sweep_hopper")
     assert cell(sweep, column="2 Tasks", omega=0.0)["ours_mean"] == 68
     assert len(sweep) == 19
+
+
+def test_paper_sweep_is_table_3_where_the_paper_swept_the_target():
+    sweep = A.paper_sweep("halfcheetah", "overall")
+    assert set(sweep["table"]) == {"sweep_halfcheetah"} and len(sweep) == 19
+    assert A.paper_sweep("halfcheetah", "final") is None  # Table 3 reports overall performance only
+    assert A.paper_sweep("invertedpendulum", "overall") is None  # no sweep of this target in the paper

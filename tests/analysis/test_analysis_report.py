@@ -61,6 +61,22 @@ def test_plot_omega_sweep(evals):
         A.plot_omega_sweep(A.paper_table_numeric(evals, 0.2))
 
 
+def test_the_sweep_beside_the_papers_table_3(evals):
+    fig = A.plot_omega_sweep(A.omega_table_numeric(evals, "hopper"), paper=A.paper_reference("sweep_hopper"))
+    try:
+        ours, theirs = fig.axes
+        assert "Table 3" in theirs.get_title() and "ours" in ours.get_title()
+        lines = {text.get_text() for text in theirs.get_legend().get_texts()}
+        assert lines == {"2 Tasks", "Baseline"}  # the paper's columns that we have runs for, no more
+        (bars,) = [c for c in theirs.containers]  # the 2-task sweep: the paper's 6 omegas and their means
+        assert list(bars.lines[0].get_ydata()) == [1917, 2041, 1911, 2670, 2076, 1975]
+        assert theirs.lines[-1].get_ydata()[0] == 1340  # the paper's baseline
+    finally:
+        plt.close(fig)
+    with pytest.raises(ValueError, match="paper holds no row of target 'hopper'"):
+        A.plot_omega_sweep(A.omega_table_numeric(evals, "hopper"), paper=A.paper_reference("sweep_halfcheetah"))
+
+
 def test_style_table():
     table = pd.DataFrame({"omega": [0.0, math.nan], "n_seeds": [3.0, math.nan], "mean": [1.25, 2.0], "note": ["a", ""]})
     html = A.style_table(table, decimals=1).to_html()
