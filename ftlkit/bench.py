@@ -267,7 +267,7 @@ def projected_hours(cfg: Config, update_s: float, decisions_per_s: float, policy
 class Schedule:
     """The environment steps and updates of `steps` environment steps of a run (ftlkit.train):
     the prefill, then rounds of updates_per_round(cfg) updates and a collection of at least
-    steps_per_round(cfg) environment steps (multi-task: one episode in every environment);
+    steps_per_round(cfg) environment steps, in passes of one episode in every environment;
     evaluations every eval_every steps. episode_steps: each task's environment steps per
     episode, by default its time limit (halfcheetah's episodes always last it)."""
 

@@ -4,14 +4,15 @@ Every key is flat so that YAML profiles, `--set key=value` and papermill paramet
 address the same names. Defaults are Dreamer v1's (docs/study.md section 3). Step counts are
 environment steps (agent decisions x action repeat), summed over all tasks of a run.
 
-Collection schedule (docs/study.md section 2):
-- single task: `prefill` random environment steps, then after every `train_steps` updates
-  collect episodes until at least `train_every` environment steps are gathered;
-- multi-task: one random episode of each task as prefill (`prefill` is not used), then
-  after every `train_steps` updates one episode of each task.
-With `envs_per_task` k, a round does k x `train_steps` updates and collects k times as much
-(single task: at least k x `train_every` steps), so the updates per environment step stay
-the paper's (ftlkit.train.updates_per_round; docs/gpu.md on the staleness this adds).
+Collection schedule (docs/study.md section 2): a round does `train_steps` updates, then
+collects whole episodes until at least `train_every` environment steps are gathered;
+- single task: `prefill` random environment steps first;
+- multi-task: one random episode of each task first (`prefill` is not used), and each round
+  collects one episode of each task at a time (the paper's balance), as many times as
+  `train_every` steps need (the authors' code trains every `train_every` steps).
+With `envs_per_task` k, a round does k x `train_steps` updates and collects at least
+k x `train_every` steps, so the updates per environment step stay the paper's
+(ftlkit.train.updates_per_round; docs/gpu.md on the staleness this adds).
 """
 from __future__ import annotations
 
@@ -66,7 +67,7 @@ class Config:
     parallel: bool = True  # step each environment in its own process (workers; the last in this one)
     # schedule
     prefill: int = 5000  # random environment steps first (multi-task: one random episode per task)
-    train_every: int = 1000  # environment steps collected per training round (multi-task: one episode per task)
+    train_every: int = 1000  # least environment steps collected per training round (multi-task: in episodes of each task)
     train_steps: int = 100  # gradient updates per training round
     eval_every: int = 10_000  # environment steps between evaluations
     eval_episodes: int = 1  # episodes per evaluation and task

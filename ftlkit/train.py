@@ -169,8 +169,10 @@ def updates_per_round(cfg: Config) -> int:
 
 
 def steps_per_round(cfg: Config) -> int:
-    """The least environment steps a single-task round collects (multi-task: one episode per environment)."""
-    return 0 if len(cfg.tasks) > 1 else cfg.train_every * cfg.envs_per_task
+    """The least environment steps a round collects, in passes of one episode in every environment
+    (multi-task: one episode of each task per pass), so that a round's updates follow Dreamer v1's
+    train_every steps also where episodes end early."""
+    return cfg.train_every * cfg.envs_per_task
 
 
 def evaluate(pool: EnvPool, agent: Dreamer, cfg: Config, counters: Counters, run: RunDir) -> dict[str, float]:

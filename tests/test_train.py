@@ -87,6 +87,20 @@ def test_multitask_prefill_one_episode_per_task_and_padding(smoke_source):
     assert ckpt["agent"]["rssm.action_in.weight"].shape[1] == 3  # padded to hopper's 3 dims
 
 
+def test_a_multitask_round_gathers_train_every_steps_of_short_episodes(tmp_path):
+    """hopper and walker2d end after 10 to 30 random steps: a round collects one episode of each
+    task until train_every steps are in, so the updates per step stay train_steps per train_every."""
+    out = tmp_path / "src"
+    train_run(out, "smoke", ["hopper", "walker2d"], seed=0, overrides={**FAST, "steps": 400}, progress=False)
+    rows = pd.read_csv(out / "train.csv")
+    collected = rows["step"].diff().dropna()
+    assert (collected >= 100).all() and collected.max() < 100 + 2 * 100  # train_every; at most one pass over
+    assert (rows["updates"].diff().dropna() == 2).all()  # train_steps per round
+    names = sorted(p.name for p in (out / "episodes").iterdir())
+    tasks = [name.split("-")[1] for name in names]
+    assert tasks.count("hopper") == tasks.count("walker2d") > 2 * len(rows)  # balanced, several per round
+
+
 @pytest.mark.slow
 def test_cli_train_parallel(tmp_path):
     import subprocess
