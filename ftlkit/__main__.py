@@ -65,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--profile", required=True, help="the grid section whose report parameters apply")
     p.add_argument("--root", required=True, help="the study or results folder, e.g. results/cpu")
     p.add_argument("--grid", default=str(GRID), help="the grid YAML (default params/grid.yaml)")
+    p = sub.add_parser("finding", help="print a rendered report's transfer metrics as a Markdown table (a README's)")
+    p.add_argument("--root", required=True, help="the study or results folder of the report, e.g. results/cpu")
     p = sub.add_parser("plateau", help="the pendulum plateau factorial (ftlkit.plateau)")
     plateau.add_arguments(p)
     p = sub.add_parser("evidence", help="the learning check of this code: cpu baselines against random (ftlkit.evidence)")
@@ -77,8 +79,10 @@ def main(argv: list[str] | None = None) -> int:
         return _study(args)
     if args.command in ("publish", "manifest", "report"):
         return _publish_or_report(args)
-    if args.command in ("plateau", "evidence"):
+    if args.command in ("plateau", "evidence", "finding"):
         try:
+            if args.command == "finding":
+                return _finding(args.root)
             return (plateau if args.command == "plateau" else evidence).command(args)
         except ConfigError as err:
             return _fault(err, EXIT_CODES[ConfigError], None)
@@ -182,6 +186,19 @@ def _publish_or_report(args: argparse.Namespace) -> int:
         return _fault(err, _exit_code(err), None)
     print(f"report: {root / 'report.html'}" if ok else f"report failed: see {root / run.log}")
     return 0 if ok else 1
+
+
+def _finding(root: str) -> int:
+    import pandas as pd
+
+    from ftlkit.analysis import finding_table
+
+    table = Path(root) / "tables" / "transfer_metrics.csv"
+    if not table.is_file():
+        raise ConfigError(f"root: {root} has no tables/transfer_metrics.csv; render its report first "
+                          f"(python -m ftlkit report --profile PROFILE --root {root})")
+    print(finding_table(pd.read_csv(table)))
+    return 0
 
 
 def _study_options(p: argparse.ArgumentParser) -> None:

@@ -45,6 +45,7 @@ report         the study report (notebooks/04_report.ipynb)
     report_tables(evals, omega, window, ...)   every table of the report by name, numeric
     scale_note(runs)                           the report's first line: profiles, budgets and seeds
     format_intervals(table, metrics)           'value [low, high]' strings for display
+    finding_table(metrics)                     transfer metrics as a Markdown table (a README's finding)
     style_table(table, decimals)               a table for display (rounded, blanks for NaN, no index)
 
 A condition is the set of runs that differ only in their seed (CONDITION_COLUMNS: target,
@@ -66,7 +67,7 @@ from ftlkit.analysis.metrics import (METRICS, area_under_curve, final_performanc
                                      time_to_threshold)
 from ftlkit.analysis.plots import (TASK_TITLES, plot_learning_curves, plot_omega_sweep, plot_performance_profile,
                                    plot_policy_evaluation, plot_source_curves)
-from ftlkit.analysis.report import format_intervals, report_tables, scale_note, style_table
+from ftlkit.analysis.report import FINDING_COLUMNS, finding_table, format_intervals, report_tables, scale_note, style_table
 from ftlkit.analysis.tables import (SOURCE_COLUMNS, TABLE_COLUMNS, condition_summary, format_cell, format_table,
                                     omega_table, omega_table_numeric, paper_table, paper_table_numeric, pooled_std,
                                     source_table)

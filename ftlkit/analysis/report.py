@@ -106,6 +106,40 @@ def format_intervals(table: pd.DataFrame, metrics: Sequence[str], keep: Sequence
     return out
 
 
+# The finding's columns (finding_table): a transfer_metrics column and its heading.
+FINDING_COLUMNS = {"jumpstart": "jumpstart", "auc": "AUC", "final": "final",
+                   "time_to_threshold": "steps to baseline's final", "poi_baseline": "P(> baseline)",
+                   "poi_omega0": "P(> ω 0)"}
+
+
+def finding_table(metrics: pd.DataFrame) -> str:
+    """A report's transfer metrics (tables/transfer_metrics.csv) as a Markdown table for a README: per
+    condition each metric as 'value [95% interval]', the seeds that never reach the threshold named."""
+    def cell(row, metric: str) -> str:
+        decimals = 2 if metric.startswith("poi_") else 0
+        text = format_intervals(row.to_frame().T, [metric], keep=(), decimals=decimals)[metric].iloc[0]
+        if metric == "time_to_threshold" and row["never_reached"]:
+            text = f"{text} ({int(row['never_reached'])} of {int(row['n_seeds'])} never)".lstrip()
+        return text
+
+    def condition(row) -> str:
+        if row["kind"] != "transfer":
+            return str(row["kind"])
+        label = f"ω {omega_label(row['omega'])}"
+        if transfers["n_sources"].nunique() > 1:
+            label += f", {int(row['n_sources'])} tasks"
+        return label if row["plan"] == "paper" else f"{label} ({row['plan']})"
+
+    transfers = metrics[metrics["kind"] == "transfer"]
+    several = metrics["target"].nunique() > 1
+    head = (["target"] if several else []) + ["condition", "seeds", *FINDING_COLUMNS.values()]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for _, row in metrics.iterrows():
+        cells = ([row["target"]] if several else []) + [condition(row), str(int(row["n_seeds"]))]
+        lines.append("| " + " | ".join(cells + [cell(row, m) for m in FINDING_COLUMNS]) + " |")
+    return "\n".join(lines)
+
+
 def style_table(table: pd.DataFrame, decimals: int = 1):
     """A table for display: numbers rounded to `decimals` (whole-number columns without decimals,
     omegas as the paper writes them), missing values blank, no index. Returns a pandas Styler."""

@@ -1,4 +1,5 @@
 """The report's aggregates and scale note on hand-made run folders: a baseline below zero, several episodes."""
+import pandas as pd
 import pytest
 
 from ftlkit import analysis as A
@@ -52,3 +53,27 @@ def test_the_scale_note_names_episodes_that_depart_from_the_protocol(evals):
     assert note.endswith("This is not the paper's scale: its numbers do not compare with the paper's.")
     single = evals.assign(episodes=paper.EVAL_EPISODES)
     assert "episodes" not in A.scale_note(runs, single) and A.scale_note(runs, single) == A.scale_note(runs)
+
+
+def test_the_finding_is_the_transfer_metrics_as_markdown(evals, tmp_path, capsys):
+    ip = evals[evals["target"] == "invertedpendulum"]
+    metrics = A.transfer_metrics_table(ip, window=WINDOW, thresholds={"invertedpendulum": -45}, n_boot=200)
+    lines = A.finding_table(metrics).splitlines()
+    assert lines[0].split(" | ")[:2] == ["| condition", "seeds"] and len(lines) == 2 + len(metrics)
+    assert all(line.count("|") == lines[0].count("|") for line in lines)
+    transfer, baseline = (next(line for line in lines if line.startswith(f"| {kind} |")).split(" | ")
+                          for kind in ("ω 0.2", "baseline"))
+    row = metrics[metrics["kind"] == "transfer"].iloc[0]
+    assert transfer[4] == f"{row['final']:,.0f} [{row['final_low']:,.0f}, {row['final_high']:,.0f}]" == "-50 [-60, -40]"
+    assert transfer[5] == "10,000 (2 of 3 never)"  # only the seed at -40 reaches -45, at its first evaluation
+    assert transfer[6].startswith("1.00 [")  # every transfer run ends above every baseline run
+    assert baseline[5] == "(3 of 3 never)"
+    several = A.finding_table(pd.concat([metrics, metrics.assign(target="hopper")])).splitlines()
+    assert several[0].startswith("| target | condition")  # two targets: each row names its own
+    from ftlkit.__main__ import main
+    (tmp_path / "tables").mkdir()
+    metrics.to_csv(tmp_path / "tables" / "transfer_metrics.csv", index=False)
+    assert main(["finding", "--root", str(tmp_path)]) == 0
+    assert capsys.readouterr().out.splitlines() == lines
+    assert main(["finding", "--root", str(tmp_path / "tables")]) == 2
+    assert "render its report first" in capsys.readouterr().err
