@@ -23,3 +23,10 @@ def test_a_published_report_holds_the_tables_of_todays_analysis(study):
     for name, table in tables.items():
         expected = pd.read_csv(pd.io.common.StringIO(table.to_csv(index=False)))
         pd.testing.assert_frame_equal(pd.read_csv(published[name]), expected, rtol=1e-9, obj=name)
+
+
+@pytest.mark.parametrize("study", REPORTED, ids=[p.name for p in REPORTED])
+def test_the_readme_states_the_published_finding(study):
+    """Paste the output of `python -m ftlkit finding --root results/<study>` into README.md when this fails."""
+    finding = analysis.finding_table(pd.read_csv(study / "tables" / "transfer_metrics.csv"))
+    assert finding in (REPO / "README.md").read_text()
