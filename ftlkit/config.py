@@ -67,7 +67,7 @@ class Config:
     parallel: bool = True  # step each environment in its own process (workers; the last in this one)
     # schedule
     prefill: int = 5000  # random environment steps first (multi-task: one random episode per task)
-    train_every: int = 1000  # least environment steps collected per training round (multi-task: in episodes of each task)
+    train_every: int = 1000  # least environment steps a round collects (multi-task: one episode a task at a time)
     train_steps: int = 100  # gradient updates per training round
     eval_every: int = 10_000  # environment steps between evaluations
     eval_episodes: int = 1  # episodes per evaluation and task

@@ -203,8 +203,8 @@ def plot_omega_sweep(numeric: pd.DataFrame, paper: pd.DataFrame | None = None) -
             raise ConfigError(f"paper holds no row of target {target!r} for the columns {sorted(columns)}")
         fig, (ax, ax_paper) = plt.subplots(1, 2, figsize=(10, 3.2))
         _draw_sweep(ax, numeric, f"{title}, ours")
-        _draw_sweep(ax_paper, paper.assign(kind=["baseline" if c == "Baseline" else "transfer" for c in paper["column"]]),
-                    f"the paper's Table 3 ({metric}, 1e6 steps)")
+        kinds = ["baseline" if column == "Baseline" else "transfer" for column in paper["column"]]
+        _draw_sweep(ax_paper, paper.assign(kind=kinds), f"the paper's Table 3 ({metric}, 1e6 steps)")
     fig.tight_layout()
     return fig
 
