@@ -42,7 +42,7 @@ from ftlkit.provenance import cpu_model
 from ftlkit.replay import Replay
 from ftlkit.runfolder import TRAIN_FILE
 from ftlkit.factory import build_agent, task_specs
-from ftlkit.train import steps_per_round, train, updates_per_round
+from ftlkit.train import prefill_steps, steps_per_round, train, updates_per_round
 
 BENCH_TASKS = ["hopper", "walker2d"]  # a two-task set: two worker processes on two cores
 REAL_RUN_TASK = "halfcheetah"  # its episodes always last the time limit: each round is train_every steps
@@ -274,7 +274,7 @@ class Schedule:
     def __init__(self, cfg: Config, episode_steps: dict[str, float] | None, steps: int):
         lengths = episode_steps or {t: cfg.time_limit for t in cfg.tasks}
         self.one_pass = cfg.envs_per_task * sum(lengths[t] for t in cfg.tasks)  # an episode in every env
-        self.prefill = self.collected(0 if len(cfg.tasks) > 1 else cfg.prefill)
+        self.prefill = self.collected(prefill_steps(cfg))
         self.updates = (steps - self.prefill) / self.collected(steps_per_round(cfg)) * updates_per_round(cfg)
         self.eval_steps = steps / cfg.eval_every * math.ceil(cfg.eval_episodes / cfg.envs_per_task) * self.one_pass
 

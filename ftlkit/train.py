@@ -84,16 +84,14 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer, audit:
             transfer.write_audit(run, audit)
     session = Session(run, agent.device, agent.dtype, counters.step)
 
-    multi_task = len(cfg.tasks) > 1
     started = time.perf_counter()
     with EnvPool(task_specs(cfg), parallel=cfg.parallel) as pool, \
             tqdm(total=cfg.steps, initial=min(counters.step, cfg.steps), unit="step", desc=run.path.name,
                  disable=not progress, dynamic_ncols=True) as bar:
         if counters.step == 0:
             evaluate(pool, agent, cfg, counters, run)  # before any update: the initial (or transferred) agent
-            prefill_steps = 0 if multi_task else cfg.prefill
             policy = RandomPolicy(agent.action_size, seed_for(cfg.seed, Stream.EXPLORE, 0))
-            collect(pool, policy, prefill_steps, replay, counters, cfg, bar)
+            collect(pool, policy, prefill_steps(cfg), replay, counters, cfg, bar)
             checkpoint(run, agent, replay, rng, counters)
             session.update(counters.step)
 
@@ -166,6 +164,11 @@ def updates_per_round(cfg: Config) -> int:
     """train_steps per copy of each task's environment: a round collects envs_per_task times as
     many episodes as with one copy, so the updates per environment step stay the paper's."""
     return cfg.train_steps * cfg.envs_per_task
+
+
+def prefill_steps(cfg: Config) -> int:
+    """The least random environment steps before the first round (multi-task: one episode of each task)."""
+    return 0 if len(cfg.tasks) > 1 else cfg.prefill
 
 
 def steps_per_round(cfg: Config) -> int:

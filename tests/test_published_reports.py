@@ -1,21 +1,25 @@
 """A published report is today's: its tables are what today's analysis code makes of its study's published runs."""
+import ast
 import json
 
 import pandas as pd
+import papermill
 import pytest
 
 from ftlkit import analysis
 from ftlkit.paths import REPO
 
 REPORTED = sorted(p.parent for p in (REPO / "results").glob("*/report.ipynb"))
-DEFAULTS = {"omega": 0.2, "final_window": 100_000, "statistic": "mean", "n_boot": 10_000, "seed": 0}
+# The report notebook's own defaults: a rendered report's metadata holds only the parameters it was given.
+DEFAULTS = {name: ast.literal_eval(p["default"])
+            for name, p in papermill.inspect_notebook(str(REPO / "notebooks" / "04_report.ipynb")).items()}
 
 
 @pytest.mark.parametrize("study", REPORTED, ids=[p.name for p in REPORTED])
 def test_a_published_report_holds_the_tables_of_todays_analysis(study):
     """Rerender with `python -m ftlkit report --profile <study> --root results/<study>` when this fails."""
     given = json.loads((study / "report.ipynb").read_text())["metadata"]["papermill"]["parameters"]
-    p = {**DEFAULTS, **{k: v for k, v in given.items() if k in DEFAULTS}}
+    p = {**DEFAULTS, **given}
     tables = analysis.report_tables(analysis.load_evals(study), p["omega"], p["final_window"], p["statistic"],
                                     p["n_boot"], p["seed"])
     published = {path.stem: path for path in (study / "tables").glob("*.csv")}

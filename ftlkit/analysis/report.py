@@ -115,28 +115,26 @@ FINDING_COLUMNS = {"jumpstart": "jumpstart", "auc": "AUC", "final": "final",
 def finding_table(metrics: pd.DataFrame) -> str:
     """A report's transfer metrics (tables/transfer_metrics.csv) as a Markdown table for a README: per
     condition each metric as 'value [95% interval]', the seeds that never reach the threshold named."""
-    def cell(row, metric: str) -> str:
-        decimals = 2 if metric.startswith("poi_") else 0
-        text = format_intervals(row.to_frame().T, [metric], keep=(), decimals=decimals)[metric].iloc[0]
-        if metric == "time_to_threshold" and row["never_reached"]:
-            text = f"{text} ({int(row['never_reached'])} of {int(row['n_seeds'])} never)".lstrip()
-        return text
+    probabilities = [m for m in FINDING_COLUMNS if m.startswith("poi_")]
+    returns = [m for m in FINDING_COLUMNS if m not in probabilities]
+    cells = pd.concat([format_intervals(metrics, returns, keep=(), decimals=0),
+                       format_intervals(metrics, probabilities, keep=(), decimals=2)], axis=1)[list(FINDING_COLUMNS)]
+    never = [f" ({n} of {seeds} never)" if n else "" for n, seeds in zip(metrics["never_reached"], metrics["n_seeds"])]
+    cells["time_to_threshold"] = (cells["time_to_threshold"] + never).str.lstrip()
+    several_sources = metrics.loc[metrics["kind"] == "transfer", "n_sources"].nunique() > 1
 
     def condition(row) -> str:
         if row["kind"] != "transfer":
             return str(row["kind"])
-        label = f"ω {omega_label(row['omega'])}"
-        if transfers["n_sources"].nunique() > 1:
-            label += f", {int(row['n_sources'])} tasks"
+        label = f"ω {omega_label(row['omega'])}" + (f", {int(row['n_sources'])} tasks" if several_sources else "")
         return label if row["plan"] == "paper" else f"{label} ({row['plan']})"
 
-    transfers = metrics[metrics["kind"] == "transfer"]
     several = metrics["target"].nunique() > 1
     head = (["target"] if several else []) + ["condition", "seeds", *FINDING_COLUMNS.values()]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for _, row in metrics.iterrows():
-        cells = ([row["target"]] if several else []) + [condition(row), str(int(row["n_seeds"]))]
-        lines.append("| " + " | ".join(cells + [cell(row, m) for m in FINDING_COLUMNS]) + " |")
+    for (_, row), (_, formatted) in zip(metrics.iterrows(), cells.iterrows()):
+        first = ([row["target"]] if several else []) + [condition(row), str(int(row["n_seeds"]))]
+        lines.append("| " + " | ".join(first + list(formatted)) + " |")
     return "\n".join(lines)
 
 
