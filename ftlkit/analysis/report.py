@@ -35,7 +35,7 @@ def report_tables(
     sources              source_table: each source run's first, final and best return on each of its tasks
     paper_<table>        comparison_table with each of the paper's tables that covers our runs,
                          restricted to our targets (and, for the sweeps, the paper's omegas)
-    A table without transfer runs of ours is left out. Every interval is seeded (seed): the
+    A table without transfer runs of ours is left out (sources needs only a source run). Every interval is seeded (seed): the
     same runs give the same tables.
     """
     if statistic not in STATISTICS:
@@ -54,8 +54,8 @@ def report_tables(
             evals, window=window, n_boot=n_boot, seed=seed, statistic=statistic)
         tables["aggregate_metrics"] = aggregate_metrics(evals, window, n_boot, seed)
         tables["performance_profile"] = performance_profile(evals, window, n_boot=n_boot, seed=seed)
-        if (evals["kind"] == "source").any():
-            tables["sources"] = source_table(evals, window)
+    if (evals["kind"] == "source").any():
+        tables["sources"] = source_table(evals, window)
     for name in paper.TABLES:
         ref = paper_reference(name)
         ours = tables.get(name) if not name.startswith("sweep_") else tables.get(f"{name}_overall")

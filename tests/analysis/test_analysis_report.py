@@ -39,7 +39,8 @@ def test_report_tables(evals):
     row = cell(paper, target="hopper", column="2 Tasks")
     assert (row["ours_mean"], row["paper_mean"]) == (118, 1911)
     assert set(tables["paper_sweep_hopper"]["omega"].dropna()) == {0.0, 0.1, 0.2, 0.3, 0.4, 0.5}
-    assert list(A.report_tables(evals[evals["kind"] != "transfer"])) == []
+    assert list(A.report_tables(evals[evals["kind"] != "transfer"])) == ["sources"]  # a study whose transfers wait
+    assert list(A.report_tables(evals[evals["kind"] == "baseline"])) == []
     sources = tables["sources"]  # the source's returns 1 to 5 on both tasks; the final window: the last two
     assert sources.columns.tolist() == A.SOURCE_COLUMNS
     assert sources[["run", "tasks", "task"]].values.tolist() == [["source", "halfcheetah+walker2d", "halfcheetah"],
