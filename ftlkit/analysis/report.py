@@ -35,8 +35,8 @@ def report_tables(
     sources              source_table: each source run's first, final and best return on each of its tasks
     paper_<table>        comparison_table with each of the paper's tables that covers our runs,
                          restricted to our targets (and, for the sweeps, the paper's omegas)
-    A table without transfer runs of ours is left out (sources needs only a source run). Every interval is seeded (seed): the
-    same runs give the same tables.
+    A table without transfer runs of ours is left out (sources needs only a source run). Every
+    interval is seeded (seed): the same runs give the same tables.
     """
     if statistic not in STATISTICS:
         raise ConfigError(f"statistic must be one of {tuple(STATISTICS)}, got {statistic!r}")
