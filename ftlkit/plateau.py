@@ -20,6 +20,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from ftlkit import evidence
 from ftlkit.errors import ConfigError
 from ftlkit.paths import project_path
 from ftlkit.runfolder import EVAL_FILE, TRAIN_FILE, RunStatus, is_complete
@@ -102,13 +103,16 @@ def collapsed(train) -> bool:
     return bool(len(late) and (late.episode_action.abs() > COLLAPSE_ACTION).all())
 
 
-def summary(stage_name: str, results: str | Path = RESULTS):
+def summary(stage_name: str, results: str | Path = RESULTS, learning_check: str | Path = evidence.RESULTS):
     """One row per cell of the published runs: seeds, collapsed seeds (`collapsed`), the policy's
-    statistics in the last training round and the evaluation returns at 5e3 steps and at the end."""
+    statistics in the last training round, the evaluation returns at 5e3 steps and at the end, and
+    the seeds that learned: a final evaluation at or above the published learning check's threshold
+    for the pendulum (ftlkit.evidence; `learned_at`: a run's first evaluation step there)."""
     import pandas as pd
 
     s = stage(stage_name)
     folder = project_path(results) / stage_name
+    least = evidence.published_threshold(TASK, learning_check)
     rows = []
     for name, cell, seed in planned_runs(stage_name):
         run = folder / name
@@ -116,28 +120,33 @@ def summary(stage_name: str, results: str | Path = RESULTS):
             continue
         train, evals = pd.read_csv(run / TRAIN_FILE), pd.read_csv(run / EVAL_FILE)
         last = train.iloc[-1]
-        at = lambda step: float(evals.loc[evals.step == step, "return"].mean())  # noqa: E731
+        curve = evals.groupby("step")["return"].mean()
+        above = curve.index[curve >= least]
         rows.append({"cell": cell_name(cell), **cell, "seed": seed, "collapsed": collapsed(train),
                      "actor_grad_norm": last.actor_grad_norm, "policy_mean_abs": last.policy_mean_abs,
                      "policy_std": last.policy_std, "policy_saturated": last.policy_saturated,
-                     "episode_action": last.episode_action, "return_5000": at(5000),
-                     "return_final": at(s.steps), "best": float(evals["return"].max())})
+                     "episode_action": last.episode_action, "return_5000": float(curve.get(5000, float("nan"))),
+                     "return_final": float(curve.get(s.steps, float("nan"))), "best": float(curve.max()),
+                     "threshold": least, "learned": bool(curve.get(s.steps, -float("inf")) >= least),
+                     "learned_at": int(above[0]) if len(above) else None})
     runs = pd.DataFrame(rows)
     if runs.empty:
         raise ConfigError(f"stage: no complete run of stage {stage_name!r} in {folder}")
+    runs["learned_at"] = runs.learned_at.astype("Int64")
     cells = runs.groupby("cell", sort=False).agg(
         seeds=("seed", "count"), collapsed=("collapsed", "sum"), actor_grad_norm=("actor_grad_norm", "median"),
         policy_saturated=("policy_saturated", "mean"), return_5000=("return_5000", "mean"),
-        return_5000_sd=("return_5000", "std"), return_final=("return_final", "mean"), best=("best", "max"))
+        return_5000_sd=("return_5000", "std"), return_final=("return_final", "mean"), best=("best", "max"),
+        learned=("learned", "sum"))
     return runs, cells
 
 
 CURVES = ("episode_action", "policy_saturated", "policy_mean_abs", "actor_grad_norm")  # train.csv, by round
 
 
-def plot(stage_name: str, results: str | Path = RESULTS):
+def plot(stage_name: str, results: str | Path = RESULTS, threshold: float | None = None):
     """Per cell, the seeds' policy statistics by training round (CURVES) and their evaluation
-    returns: one column per cell, one row per quantity."""
+    returns (with the threshold of `learned`, if given): one column per cell, one row per quantity."""
     import matplotlib.pyplot as plt
     import pandas as pd
 
@@ -156,6 +165,8 @@ def plot(stage_name: str, results: str | Path = RESULTS):
                 axes[row, column].plot(train.step, train[curve], lw=0.9)
             mean = evals.groupby("step")["return"].mean()
             axes[-1, column].plot(mean.index, mean.values, marker=".", lw=0.9)
+        if threshold is not None:
+            axes[-1, column].axhline(threshold, color="grey", ls="--", lw=0.8)
     for row, label in enumerate([*CURVES, "eval return"]):
         axes[row, 0].set_ylabel(label, fontsize=8)
     axes[CURVES.index("actor_grad_norm"), 0].set_yscale("log")
@@ -169,12 +180,15 @@ def plot(stage_name: str, results: str | Path = RESULTS):
 
 def add_arguments(p) -> None:
     """The options of `python -m ftlkit plateau`."""
-    p.add_argument("action", choices=("run", "summary"), help="run: train and publish the stage's runs; "
-                                                                "summary: its tables and figure (cells.csv, runs.csv, curves.png)")
+    p.add_argument("action", choices=("run", "summary"),
+                   help="run: train and publish the stage's runs; "
+                        "summary: its tables and figure (cells.csv, runs.csv, curves.png)")
     p.add_argument("--stage", required=True, choices=tuple(STAGES))
     p.add_argument("--workers", type=int, default=2, help="runs at a time, one thread each (run)")
     p.add_argument("--out", default=str(OUT), help="where the runs train")
     p.add_argument("--results", default=str(RESULTS), help="where they are published")
+    p.add_argument("--learning-check", default=str(evidence.RESULTS),
+                   help="the published learning check whose pendulum threshold counts a run as learned (summary)")
 
 
 def command(args) -> int:
@@ -183,11 +197,12 @@ def command(args) -> int:
         status = run_stage(args.stage, args.workers, args.out, args.results)
         print(status_line("plateau", status))
         return 1 if RunStatus.FAILED in status.values() else 0
-    runs, cells = summary(args.stage, args.results)
+    runs, cells = summary(args.stage, args.results, args.learning_check)
     folder = project_path(args.results) / args.stage
     runs.to_csv(folder / "runs.csv", index=False)
     cells.round(4).to_csv(folder / "cells.csv")
-    plot(args.stage, args.results).savefig(folder / "curves.png", dpi=70)
+    plot(args.stage, args.results, runs.threshold.iloc[0]).savefig(folder / "curves.png", dpi=70)
     print(cells.round(3).to_string())
+    print(f"learned: final evaluation at or above {runs.threshold.iloc[0]:.0f} (the learning check's threshold)")
     print(f"figure: {folder / 'curves.png'}")
     return 0

@@ -36,6 +36,15 @@ def smoke_source(tmp_path_factory):
     return out
 
 
+def write_final_eval(folder, task, dreamer, random):
+    """A published learning-check run: its final.csv (the policy's and a random policy's returns) and sessions.csv."""
+    folder.mkdir(parents=True)
+    rows = [{"task": task, "policy": policy, "episode": k, "return": r}
+            for policy, returns in (("dreamer", dreamer), ("random", random)) for k, r in enumerate(returns)]
+    pd.DataFrame(rows).to_csv(folder / "final.csv", index=False)
+    (folder / "sessions.csv").write_text("code,cpu,precision\nabc1234,AMD EPYC,float32\n")
+
+
 def tiny_notebook(path, parameters: str, body: str):
     """A two-cell notebook for the study runner's tests: a parameters cell, then `body`."""
     nb = nbformat.v4.new_notebook()

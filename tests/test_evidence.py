@@ -1,30 +1,27 @@
 """The learning check (ftlkit.evidence): its verdict against a random policy and the paper's baseline."""
-import csv
-
 import pytest
+from conftest import write_final_eval
 
 from ftlkit import evidence
+from ftlkit.errors import ConfigError
 from ftlkit.runset import run_jobs
-
-
-def write_published(folder, task, dreamer, random):
-    folder.mkdir(parents=True)
-    with open(folder / "final.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["task", "policy", "episode", "return"])
-        for policy, returns in (("dreamer", dreamer), ("random", random)):
-            w.writerows([task, policy, k, r] for k, r in enumerate(returns))
-    (folder / "sessions.csv").write_text("code,cpu,precision\nabc1234,AMD EPYC,float32\n")
 
 
 def test_a_run_learned_when_it_closes_a_quarter_of_the_gap_from_random_to_the_paper(tmp_path):
     # pendulum: random -900, the paper's final baseline 883: the threshold is -900 + 0.25 * 1783 = -454.25
-    write_published(tmp_path / "invertedpendulum_s0", "invertedpendulum", [-835, -837], [-890, -910])
-    write_published(tmp_path / "invertedpendulum_s1", "invertedpendulum", [-450, -440], [-890, -910])
+    write_final_eval(tmp_path / "invertedpendulum_s0", "invertedpendulum", [-835, -837], [-890, -910])
+    write_final_eval(tmp_path / "invertedpendulum_s1", "invertedpendulum", [-450, -440], [-890, -910])
     table = evidence.verdict(tmp_path).set_index("run")
     assert table.loc["invertedpendulum_s0", "threshold"] == pytest.approx(-900 + 0.25 * 1783)
     assert not table.loc["invertedpendulum_s0", "learned"] and table.loc["invertedpendulum_s1", "learned"]
     assert table.loc["invertedpendulum_s1", "code"] == "abc1234"
+    assert evidence.published_threshold("invertedpendulum", tmp_path) == pytest.approx(-900 + 0.25 * 1783)
+
+
+def test_a_task_without_a_published_run_has_no_threshold(tmp_path):
+    write_final_eval(tmp_path / "halfcheetah_s0", "halfcheetah", [-900], [-1100])
+    with pytest.raises(ConfigError, match="has no run of 'invertedpendulum'; run `python -m ftlkit evidence run`"):
+        evidence.published_threshold("invertedpendulum", tmp_path)
 
 
 @pytest.mark.slow

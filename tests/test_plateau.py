@@ -2,6 +2,7 @@
 import csv
 
 import pytest
+from conftest import write_final_eval
 
 from ftlkit import plateau
 from ftlkit.__main__ import main
@@ -53,23 +54,31 @@ def write_run(folder, actions, returns):
             w.writerow([step, "invertedpendulum", 0, ret, 1000])
 
 
-def test_the_summary_counts_the_seeds_that_push_against_one_end_from_3000_steps_on(tmp_path):
+def test_the_summary_counts_the_seeds_that_push_against_one_end_and_those_that_learned(tmp_path):
+    # the learning check's random policy -900 on the pendulum: learned from -900 + 0.25 * (883 + 900) = -454.25
+    check = tmp_path / "evidence"
+    write_final_eval(check / "invertedpendulum_s0", "invertedpendulum", [-835], [-890, -910])
     cell = plateau.cell_name(plateau.DEFAULT_CELL)
     write_run(tmp_path / "collapse" / f"{cell}_s0", [0.1, 0.88, 0.87, -0.88], (-900, -835, -836))  # wall to wall
     write_run(tmp_path / "collapse" / f"{cell}_s1", [0.9, 0.88, 0.2, 0.1], (-900, -400, -200))      # left the wall
-    write_run(tmp_path / "collapse" / f"{cell}_s2", [0.0, 0.5, 0.6, 0.5], (-900, -700, -600))       # never pinned
-    runs, cells = plateau.summary("collapse", tmp_path)
+    write_run(tmp_path / "collapse" / f"{cell}_s2", [0.0, 0.5, 0.6, 0.5], (-900, -400, -600))       # never pinned
+    runs, cells = plateau.summary("collapse", tmp_path, check)
     assert list(runs.collapsed) == [True, False, False]
+    assert list(runs.learned) == [False, True, False] and list(runs.learned_at.fillna(-1)) == [-1, 5000, 5000]
+    assert runs.threshold.iloc[0] == pytest.approx(-454.25)
     row = cells.loc[cell]
-    assert (row.seeds, row.collapsed) == (3, 1)
-    assert row.return_5000 == pytest.approx((-835 - 400 - 700) / 3)
+    assert (row.seeds, row.collapsed, row.learned) == (3, 1, 1)
+    assert row.return_5000 == pytest.approx((-835 - 400 - 400) / 3)
     assert row.return_final == pytest.approx((-836 - 200 - 600) / 3) and row.best == -200
-    assert main(["plateau", "summary", "--stage", "collapse", "--results", str(tmp_path)]) == 0
+    assert main(["plateau", "summary", "--stage", "collapse", "--results", str(tmp_path),
+                 "--learning-check", str(check)]) == 0
     assert {"runs.csv", "cells.csv", "curves.png"} <= {p.name for p in (tmp_path / "collapse").iterdir()}
 
 
 def test_the_summary_of_no_run_is_one_line_naming_the_folder(tmp_path, capsys):
-    assert main(["plateau", "summary", "--stage", "collapse", "--results", str(tmp_path)]) == 2
+    write_final_eval(tmp_path / "evidence" / "invertedpendulum_s0", "invertedpendulum", [-835], [-900])
+    assert main(["plateau", "summary", "--stage", "collapse", "--results", str(tmp_path),
+                 "--learning-check", str(tmp_path / "evidence")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"no complete run of stage 'collapse' in {tmp_path / 'collapse'}" in err
 
