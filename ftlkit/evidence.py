@@ -63,19 +63,15 @@ def paper_final_baseline(task: str) -> float:
     return float(table.loc[(table.target == task) & (table.sources == "baseline"), "mean"].iloc[0])
 
 
-def threshold(task: str, random_mean: float) -> float:
-    """The least mean return that counts as learned: MARGIN of the way from random to the paper's final baseline."""
-    return random_mean + MARGIN * (paper_final_baseline(task) - random_mean)
-
-
 def published_threshold(task: str, results: str | Path = RESULTS) -> float:
-    """The threshold of a task in the published learning check (the mean over its runs' random policies)."""
+    """The threshold of a task in the published learning check: the mean of its runs' (verdict's), which,
+    the threshold being linear in the random policy's mean, is the threshold of their random policies' mean."""
     table = verdict(results)
     rows = table[table.task == task]
     if rows.empty:
         raise ConfigError(f"results: the learning check in {project_path(results)} has no run of {task!r}; "
                           f"run `python -m ftlkit evidence run` first")
-    return threshold(task, float(rows.random_mean.mean()))
+    return float(rows.threshold.mean())
 
 
 def published_runs(folder: Path) -> list[Path]:
@@ -96,11 +92,11 @@ def verdict(results: str | Path = RESULTS):
         task = final.task.iloc[0]
         stats = final.groupby("policy")["return"].agg(["mean", "std"])
         random, dreamer = stats.loc["random"], stats.loc["dreamer"]
-        least = threshold(task, random["mean"])
+        paper = paper_final_baseline(task)
+        threshold = random["mean"] + MARGIN * (paper - random["mean"])
         rows.append({"run": run.name, "task": task, "final_mean": dreamer["mean"], "final_std": dreamer["std"],
-                     "random_mean": random["mean"], "random_std": random["std"],
-                     "paper_final": paper_final_baseline(task), "threshold": least,
-                     "learned": bool(dreamer["mean"] >= least),
+                     "random_mean": random["mean"], "random_std": random["std"], "paper_final": paper,
+                     "threshold": threshold, "learned": bool(dreamer["mean"] >= threshold),
                      "code": session.code, "cpu": session.cpu, "precision": session.precision})
     if not rows:
         raise ConfigError(f"results: no run with a {FINAL_EVAL_FILE} in {folder}; "

@@ -121,13 +121,14 @@ def summary(stage_name: str, results: str | Path = RESULTS, learning_check: str 
         train, evals = pd.read_csv(run / TRAIN_FILE), pd.read_csv(run / EVAL_FILE)
         last = train.iloc[-1]
         curve = evals.groupby("step")["return"].mean()
+        final = float(curve.get(s.steps, float("nan")))
         above = curve.index[curve >= least]
         rows.append({"cell": cell_name(cell), **cell, "seed": seed, "collapsed": collapsed(train),
                      "actor_grad_norm": last.actor_grad_norm, "policy_mean_abs": last.policy_mean_abs,
                      "policy_std": last.policy_std, "policy_saturated": last.policy_saturated,
                      "episode_action": last.episode_action, "return_5000": float(curve.get(5000, float("nan"))),
-                     "return_final": float(curve.get(s.steps, float("nan"))), "best": float(curve.max()),
-                     "threshold": least, "learned": bool(curve.get(s.steps, -float("inf")) >= least),
+                     "return_final": final, "best": float(curve.max()),
+                     "threshold": least, "learned": bool(final >= least),
                      "learned_at": int(above[0]) if len(above) else None})
     runs = pd.DataFrame(rows)
     if runs.empty:
