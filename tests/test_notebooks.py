@@ -19,6 +19,7 @@ from jupyter_client.kernelspec import KernelSpecManager
 from jupyter_client.manager import KernelManager
 
 from ftlkit import paper, study
+from ftlkit.study import kernel
 from ftlkit.experiment import transfer_run
 
 from conftest import FAST
@@ -30,7 +31,8 @@ NOTEBOOKS = sorted(FOLDER.glob("*.ipynb"))
 def execute(name, output, **parameters):
     """The notebook executed as JupyterLab runs it: the kernel's working directory is notebooks/."""
     return papermill.execute_notebook(str(FOLDER / name), str(output), parameters=parameters,
-                                      kernel_name=study.KERNEL, progress_bar=False, cwd=str(FOLDER))
+                                      kernel_name=study.KERNEL, engine_name=kernel.ENGINE, progress_bar=False,
+                                      cwd=str(FOLDER))
 
 
 # ---------------------------------------------------------------- the committed notebooks

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -426,6 +427,20 @@ def test_a_run_complete_meanwhile_is_not_executed_again(tmp_path, tiny):
     assert not (tmp_path / "a" / "log.txt").exists()
 
 
+@pytest.mark.slow
+def test_a_runs_kernel_talks_over_unix_sockets_of_its_own(tmp_path):
+    """No TCP port that another process could take between jupyter_client's pick and the kernel's bind."""
+    notebook = tiny_notebook(tmp_path / "sockets.ipynb", 'out: str = "."',
+                             'from pathlib import Path\nfrom ipykernel import get_connection_info\n'
+                             'Path("connection.json").write_text(get_connection_info())')
+    run = study.RunSpec("a", "source", (), None, None, 0, 1, (), str(notebook), {"out": "a"}, "a")
+    assert study.execute_run(run, tmp_path, retries=0), (tmp_path / "a" / "log.txt").read_text()
+    connection = json.loads((tmp_path / "connection.json").read_text())
+    assert connection["transport"] == "ipc"
+    folder = Path(connection["ip"]).parent
+    assert folder.name.startswith("ftlkit-kernel-") and not folder.exists()
+
+
 KILLED_STUDY = """
 import sys
 from pathlib import Path
@@ -451,7 +466,7 @@ def test_a_killed_study_takes_its_papermill_and_kernel_with_it(tmp_path):
         while not (pids.exists() and pids.read_text()) and time.time() < deadline and proc.poll() is None:
             time.sleep(0.2)
         papermill, kernel = map(int, pids.read_text().split())
-        assert psutil.Process(papermill).cmdline()[1:3] == ["-m", "papermill"]
+        assert psutil.Process(papermill).cmdline()[1:3] == ["-m", "ftlkit.study.kernel"]
         proc.kill()
         proc.wait()
 

@@ -37,9 +37,10 @@ from the constant table HOURS_PER_1E6_STEPS, and the memory (ftlkit.memory); it 
 neither torch nor pybullet.
 
 The package along the pipeline: grid (load_grid, expand), spec (RunSpec, one run's checks),
-parameters (a notebook's parameters), execute (one run through papermill), runner (run_study,
-the local pool), ray_backend, estimates (describe, estimate). Every name is importable from
-ftlkit.study itself.
+parameters (a notebook's parameters), execute (one run through papermill), kernel (papermill, its kernel on
+Unix sockets rather than TCP ports that another process could take first), runner (run_study,
+the local pool), ray_backend, estimates (describe, estimate). Every name but kernel's (which imports
+papermill, seconds) is importable from ftlkit.study itself.
 """
 from ftlkit.paths import REPO
 from ftlkit.study.estimates import (HOURS_PER_1E6_STEPS, collect, describe, estimate, hours_per_1e6_steps,

@@ -45,8 +45,9 @@ def notebook_arguments(run: RunSpec, root: Path) -> dict[str, Any]:
 
 
 def papermill_command(run: RunSpec, root: Path) -> list[str]:
-    """`python -m papermill` executing the run's notebook into its folder, the study folder as cwd."""
-    return [sys.executable, "-m", "papermill", str(REPO / run.notebook), str(root / run.executed),
+    """papermill (its kernel on Unix sockets: ftlkit.study.kernel) executing the run's notebook into its folder,
+    the study folder as cwd."""
+    return [sys.executable, "-m", "ftlkit.study.kernel", str(REPO / run.notebook), str(root / run.executed),
             "-y", yaml.safe_dump(notebook_arguments(run, root)), "--cwd", str(root), "-k", KERNEL,
             "--log-output", "--no-progress-bar"]
 
