@@ -433,8 +433,7 @@ def test_a_runs_kernel_talks_over_unix_sockets_of_its_own(tmp_path):
     notebook = tiny_notebook(tmp_path / "sockets.ipynb", 'out: str = "."',
                              'from pathlib import Path\nfrom ipykernel import get_connection_info\n'
                              'Path("connection.json").write_text(get_connection_info())')
-    run = study.RunSpec("a", "source", (), None, None, 0, 1, (), str(notebook), {"out": "a"}, "a")
-    assert study.execute_run(run, tmp_path, retries=0), (tmp_path / "a" / "log.txt").read_text()
+    assert study.execute_run(tiny_run(notebook, "a"), tmp_path, retries=0), (tmp_path / "a" / "log.txt").read_text()
     connection = json.loads((tmp_path / "connection.json").read_text())
     assert connection["transport"] == "ipc"
     folder = Path(connection["ip"]).parent
