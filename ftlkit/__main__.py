@@ -9,7 +9,7 @@ import warnings
 from pathlib import Path
 
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError, RunWarning
-from ftlkit import evidence, paper, plateau
+from ftlkit import evidence, jumpstart, paper, plateau
 from ftlkit.config import parse_set
 from ftlkit.paths import project_path
 from ftlkit.plans import PLANS
@@ -71,6 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     plateau.add_arguments(p)
     p = sub.add_parser("evidence", help="the learning check of this code: cpu baselines against random (ftlkit.evidence)")
     evidence.add_arguments(p)
+    p = sub.add_parser("jumpstart", help="a transfer's step-0 agent beside its fresh one: returns, actions and reward "
+                                         "terms (ftlkit.jumpstart)")
+    jumpstart.add_arguments(p)
     p = sub.add_parser("sweep", help="the same as study, with the grid first")
     p.add_argument("grid", help="the grid YAML, e.g. params/grid.yaml")
     _study_options(p)
@@ -79,11 +82,11 @@ def main(argv: list[str] | None = None) -> int:
         return _study(args)
     if args.command in ("publish", "manifest", "report"):
         return _publish_or_report(args)
-    if args.command in ("plateau", "evidence", "finding"):
+    if args.command in ("plateau", "evidence", "jumpstart", "finding"):
         try:
             if args.command == "finding":
                 return _finding(args.root)
-            return (plateau if args.command == "plateau" else evidence).command(args)
+            return {"plateau": plateau, "evidence": evidence, "jumpstart": jumpstart}[args.command].command(args)
         except ConfigError as err:
             return _fault(err, EXIT_CODES[ConfigError], None)
 

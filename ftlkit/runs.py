@@ -97,6 +97,14 @@ class RunDir:
     def config(self) -> Config:
         return params_config(read_params(self.path))
 
+    def source_folder(self) -> Path | None:
+        """A transfer's source: the absolute path that ftlkit.experiment.transfer_run stores, or a published
+        run's folder name (ftlkit.publish.portable_params) beside the run; None for a source or baseline."""
+        source = read_params(self.path).get("source")
+        if source is None:
+            return None
+        return Path(source) if Path(source).is_absolute() else self.path.parent / source
+
     # -- csv logs ---------------------------------------------------------------------------
     def append_rows(self, path: Path, rows: list[dict[str, Any]]) -> None:
         if not rows:

@@ -38,7 +38,6 @@ from ftlkit.agent import Dreamer, preprocess
 from ftlkit.episode import Episode
 from ftlkit.errors import ConfigError
 from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_everything, seed_for, task_specs
-from ftlkit.paths import project_path
 from ftlkit.relpaths import repo_relative
 from ftlkit.rssm import State
 from ftlkit.runfolder import TRANSFER_FILE, TRANSFERRED_FILE, VIDEOS_DIR
@@ -205,7 +204,7 @@ def rebuilt_step0(run: RunDir) -> dict:
     from the source's weights), for a run whose transferred.pt is gone; refused unless every tensor's norms
     match the run's transfer.csv."""
     cfg = run.config()
-    source = project_path(cfg.source)
+    source = run.source_folder()
     if not (RunDir(source).weights_file.exists() or RunDir(source).has_checkpoint):
         raise ConfigError(f"run: {run.path} has no {TRANSFERRED_FILE}, and its source {cfg.source} has no weights "
                           "to rebuild it from")

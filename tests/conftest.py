@@ -1,4 +1,5 @@
 import os
+import shutil
 
 # The suite runs on the CPU, also on a GPU machine: `device: auto` would otherwise put the
 # exact-equality tests on CUDA. Set before torch looks for a device; subprocesses inherit it.
@@ -34,6 +35,21 @@ def smoke_source(tmp_path_factory):
     train_run(out, "smoke", ["hopper", "invertedpendulum"], seed=0, overrides={**FAST, "steps": 400},
               progress=False)
     return out
+
+
+def published_transfer(transfer, source, root):
+    """A transfer and its source laid out as a published study holds them: the source beside the transfer,
+    which names it by its folder's name (ftlkit.publish.portable_params) and keeps no checkpoint.pt,
+    init.pt, transferred.pt, videos or replay."""
+    from ftlkit.publish import portable_params
+    from ftlkit.runfolder import read_params
+
+    shutil.copytree(source, root / source.name, ignore=shutil.ignore_patterns("episodes", "videos"))
+    published = root / transfer.name
+    shutil.copytree(transfer, published, ignore=shutil.ignore_patterns("checkpoint*", "init.pt", "transferred.pt",
+                                                                       "videos", "episodes"))
+    (published / "params.yaml").write_text(yaml.safe_dump(portable_params(read_params(transfer)), sort_keys=False))
+    return published
 
 
 def write_final_eval(folder, task, dreamer, random):

@@ -17,7 +17,7 @@ from ftlkit.experiment import transfer_run
 from ftlkit.factory import build_agent, task_specs
 from ftlkit.runs import RunDir
 
-from conftest import FAST
+from conftest import FAST, published_transfer
 
 
 @pytest.fixture(scope="module")
@@ -151,9 +151,7 @@ def test_a_gif_over_the_limit_keeps_every_other_frame_at_the_same_speed(tmp_path
 def test_a_published_transfer_rebuilds_its_step0_from_the_source(smoke_source, transfer, tmp_path):
     """A transfer published without checkpoint.pt and transferred.pt: its step-0 weights rebuilt from the
     source's weights and its params, the same tensors as transferred.pt; its step-0 open loop alone."""
-    published = tmp_path / "published"
-    shutil.copytree(transfer, published, ignore=shutil.ignore_patterns("checkpoint*", "transferred.pt", "videos",
-                                                                       "episodes"))
+    published = published_transfer(transfer, smoke_source, tmp_path)
     rebuilt = video.rebuilt_step0(RunDir(published))
     kept = torch.load(transfer / "transferred.pt", weights_only=True)
     assert rebuilt.keys() == kept.keys() and all(torch.equal(rebuilt[k], kept[k]) for k in kept)

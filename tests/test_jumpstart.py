@@ -1,0 +1,62 @@
+"""The jumpstart taken apart (ftlkit.jumpstart, python -m ftlkit jumpstart) on smoke transfers."""
+import pytest
+import torch
+
+from ftlkit import jumpstart
+from ftlkit.__main__ import main
+from ftlkit.experiment import transfer_run
+from ftlkit.runs import RunDir
+
+from conftest import FAST, published_transfer
+
+
+def smoke_transfer(source, out, target):
+    return transfer_run(out, source, target, 0.2, profile="smoke", overrides={**FAST, "steps": 200},
+                        progress=False).path
+
+
+@pytest.fixture(scope="module")
+def walker(smoke_source, tmp_path_factory):
+    """A finished smoke transfer to walker2d, a pybullet walker (its reward has terms)."""
+    return smoke_transfer(smoke_source, tmp_path_factory.mktemp("jumpstart") / "walker", "walker2d")
+
+
+def test_the_fresh_agent_is_the_one_the_plan_was_applied_to(walker):
+    fresh = jumpstart.fresh_weights(RunDir(walker))
+    init = torch.load(walker / "init.pt", weights_only=True)
+    assert fresh.keys() == init.keys() and all(torch.equal(fresh[k], init[k]) for k in init)
+
+
+def test_each_episode_s_reward_terms_sum_to_its_return(walker):
+    rows = jumpstart.breakdown(walker, episodes=2)
+    assert [(r["agent"], r["episode"]) for r in rows] == [(a, k) for a in jumpstart.AGENTS for k in (0, 1)]
+    for row in rows:  # the sums start again at every reset: else the second episode's would not match
+        assert sum(row[term] for term in jumpstart.REWARD_TERMS) == pytest.approx(row["return"], abs=1e-6)
+        assert 0 < row["mean_abs_action"] <= 1 and 0 <= row["saturated"] <= 1
+    assert rows[0]["return"] != rows[2]["return"]  # the transferred agent acts otherwise than the fresh one
+
+
+def test_a_published_transfer_is_taken_apart_from_its_source_s_weights(smoke_source, walker, tmp_path):
+    published = published_transfer(walker, smoke_source, tmp_path)
+    assert jumpstart.breakdown(published) == jumpstart.breakdown(walker)
+
+
+def test_a_task_without_reward_terms_has_returns_and_actions_only(smoke_source, tmp_path):
+    run = smoke_transfer(smoke_source, tmp_path / "pendulum", "invertedpendulum")
+    (row,) = [r for r in jumpstart.breakdown(run) if r["agent"] == "transferred"]
+    assert set(row) == {"task", "agent", "episode", "return", "mean_abs_action", "saturated"}
+
+
+def test_bad_input_is_refused_before_anything_runs(smoke_source, walker, tmp_path, capsys):
+    assert main(["jumpstart", "--run", str(smoke_source)]) == 2
+    assert "is a source run; a jumpstart needs a transfer" in capsys.readouterr().err
+    assert main(["jumpstart", "--run", str(tmp_path / "nothing")]) == 2
+    assert "is not a run folder" in capsys.readouterr().err
+    assert main(["jumpstart", "--run", str(walker), "--episodes", "0"]) == 2
+    assert "episodes: must be a positive integer" in capsys.readouterr().err
+
+
+def test_the_command_prints_each_agent_s_episodes(walker, capsys):
+    assert main(["jumpstart", "--run", str(walker)]) == 0
+    out = capsys.readouterr().out
+    assert "fresh" in out and "transferred" in out and "electricity" in out
