@@ -2,6 +2,8 @@
 to (the run's own seeded initialisation), each for the same episodes of the target with its policy's mode.
 Per agent: the return, the size of its actions (mean |a|, the share with |a| > SATURATED) and, on pybullet's
 walkers (hopper, walker2d, halfcheetah, ant), the return split into the environment's reward terms.
+Then which part of the step-0 agent sets its actions' size (actor_gain): each agent's world-model features
+of the same observations, fed to each agent's actor.
 
     python -m ftlkit jumpstart --run results/cpu-halfcheetah/transfer_halfcheetah_from_hopper+ant_w0_s0
 
@@ -20,6 +22,7 @@ REWARD_TERMS = ("alive", "progress", "electricity", "joints_at_limit", "feet_col
 SATURATED = 0.9  # an action element this close to the bound counts as saturated
 AGENTS = ("fresh", "transferred")
 EPISODES = 1
+GAIN_STEPS = 200  # random-action steps whose observations actor_gain filters
 
 
 def add_reward_terms(env) -> np.ndarray | None:
@@ -64,9 +67,11 @@ def check_transfer(run_dir: str | Path, episodes: int):
 
 def play(agent, task, seed: int, reset_seed: int, sums: np.ndarray | None) -> dict:
     """One episode of the agent's mode policy from task.reset(reset_seed): its return, mean |a| and saturated
-    share, and (sums given: add_reward_terms's array) the reward terms summed over the episode."""
+    share, and (sums given: add_reward_terms's array) the reward terms summed over the episode. The RSSM's
+    posterior samples draw from torch's global generator: seeded with reset_seed, for every agent alike."""
     import torch
 
+    torch.manual_seed(reset_seed)
     policy = agent.policy(explore=False, seed=seed)
     policy.reset(1)
     if sums is not None:
@@ -108,6 +113,58 @@ def breakdown(run_dir: str | Path, episodes: int = EPISODES, seed: int | None = 
     return rows
 
 
+def actor_gain(run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = None) -> list[dict]:
+    """The 2 x 2 of world model and actor: one episode's first `steps` observations under uniform random
+    actions, filtered by each agent's encoder and RSSM into features, fed to each agent's actor. One row per
+    (features, actor): the RMS of the actor's last hidden layer, the mean |pre-tanh mean| and the mean |mode|."""
+    import torch
+
+    from ftlkit.agent import preprocess
+    from ftlkit.collect import RandomPolicy
+    from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, task_specs
+    from ftlkit.video import step0_weights
+
+    run = check_transfer(run_dir, EPISODES)
+    seed = FINAL_EVAL_SEED if seed is None else seed
+    cfg = run.config()
+    agents = {}
+    for name, weights in (("fresh", fresh_weights(run)), ("transferred", step0_weights(run))):
+        agents[name] = build_agent(cfg)
+        agents[name].load_state_dict(weights)
+    task = task_specs(cfg)[0].make()
+    random = RandomPolicy(task.action_size, seed)
+    try:
+        obs, actions = [task.reset(seed_for(seed, Stream.FINAL_EVAL, 0, 0))], [np.zeros(task.action_size, np.float32)]
+        done = False
+        while len(obs) <= steps and not done:
+            actions.append(random.act(obs[-1][None], np.ones(1, dtype=bool))[0])
+            frame, _, done, _ = task.step(actions[-1])
+            obs.append(frame)
+    finally:
+        task.close()
+    obs, actions = torch.as_tensor(np.stack(obs)), torch.as_tensor(np.stack(actions))  # [T, ...], [T, A]
+    rows = []
+    with torch.no_grad():
+        features = {}
+        for name, agent in agents.items():
+            torch.manual_seed(seed)  # the posterior's samples: the same draws for each world model
+            state, feats = agent.rssm.initial(1), []
+            for o, a in zip(obs, actions):
+                state = agent.rssm.post_step(state, a[None], agent.encoder(preprocess(o[None])))
+                feats.append(state.feat)
+            features[name] = torch.cat(feats)                                          # [T, S + D]
+        for world_model in AGENTS:
+            for actor_of in AGENTS:
+                actor = agents[actor_of].actor
+                hidden = actor.hidden(features[world_model])                            # [T, units]
+                mean = actor.out(hidden).chunk(2, dim=-1)[0]                            # [T, A]
+                mode = actor.mode(features[world_model])[:, : task.true_action_size]    # [T, true actions]
+                rows.append({"features": world_model, "actor": actor_of,
+                             "hidden_rms": hidden.pow(2).mean().sqrt().item(),
+                             "pre_tanh_mean": mean.abs().mean().item(), "mean_abs_mode": mode.abs().mean().item()})
+    return rows
+
+
 def add_arguments(p) -> None:
     """The options of `python -m ftlkit jumpstart`."""
     p.add_argument("--run", required=True, help="a transfer run folder (a published one too)")
@@ -115,11 +172,13 @@ def add_arguments(p) -> None:
 
 
 def command(args) -> int:
-    """`python -m ftlkit jumpstart`: the table of breakdown, and per agent its means."""
+    """`python -m ftlkit jumpstart`: the table of breakdown, per agent its means, then actor_gain's."""
     import pandas as pd
 
     table = pd.DataFrame(breakdown(args.run, args.episodes))
     print(table.round(2).to_string(index=False))
     if args.episodes > 1:
         print(table.drop(columns=["task", "episode"]).groupby("agent", sort=False).mean().round(2).to_string())
+    print(f"\nworld-model features of {GAIN_STEPS} random-action steps, fed to each actor:")
+    print(pd.DataFrame(actor_gain(args.run)).round(3).to_string(index=False))
     return 0

@@ -10,9 +10,9 @@ from ftlkit.runs import RunDir
 from conftest import FAST, published_transfer
 
 
-def smoke_transfer(source, out, target):
-    return transfer_run(out, source, target, 0.2, profile="smoke", overrides={**FAST, "steps": 200},
-                        progress=False).path
+def smoke_transfer(source, out, target, plan="paper"):
+    return transfer_run(out, source, target, 0.2 if plan == "paper" else None, plan=plan, profile="smoke",
+                        overrides={**FAST, "steps": 200}, progress=False).path
 
 
 @pytest.fixture(scope="module")
@@ -36,9 +36,26 @@ def test_each_episode_s_reward_terms_sum_to_its_return(walker):
     assert rows[0]["return"] != rows[2]["return"]  # the transferred agent acts otherwise than the fresh one
 
 
+def test_the_actor_gain_crosses_each_world_model_with_each_actor(walker):
+    rows = jumpstart.actor_gain(walker, steps=20)
+    assert [(r["features"], r["actor"]) for r in rows] == [(f, a) for f in jumpstart.AGENTS for a in jumpstart.AGENTS]
+    assert all(0 < r["mean_abs_mode"] < 1 and r["hidden_rms"] > 0 and r["pre_tanh_mean"] > 0 for r in rows)
+    assert len({r["hidden_rms"] for r in rows}) == 4  # the paper plan moves the actor and the world model
+
+
+def test_a_transfer_that_moves_nothing_has_two_equal_agents(smoke_source, tmp_path):
+    """The scratch plan keeps the target's own initialisation: the fresh and the step-0 agent are one."""
+    run = smoke_transfer(smoke_source, tmp_path / "scratch", "walker2d", plan="scratch")
+    fresh, transferred = (jumpstart.breakdown(run)[k] for k in (0, 1))
+    assert {**fresh, "agent": None} == {**transferred, "agent": None}
+    gain = {(r["features"], r["actor"]): r["hidden_rms"] for r in jumpstart.actor_gain(run, steps=20)}
+    assert len(set(gain.values())) == 1
+
+
 def test_a_published_transfer_is_taken_apart_from_its_source_s_weights(smoke_source, walker, tmp_path):
     published = published_transfer(walker, smoke_source, tmp_path)
     assert jumpstart.breakdown(published) == jumpstart.breakdown(walker)
+    assert jumpstart.actor_gain(published, steps=20) == jumpstart.actor_gain(walker, steps=20)
 
 
 def test_a_task_without_reward_terms_has_returns_and_actions_only(smoke_source, tmp_path):
@@ -59,4 +76,4 @@ def test_bad_input_is_refused_before_anything_runs(smoke_source, walker, tmp_pat
 def test_the_command_prints_each_agent_s_episodes(walker, capsys):
     assert main(["jumpstart", "--run", str(walker)]) == 0
     out = capsys.readouterr().out
-    assert "fresh" in out and "transferred" in out and "electricity" in out
+    assert "fresh" in out and "transferred" in out and "electricity" in out and "hidden_rms" in out
