@@ -51,6 +51,18 @@ def fresh_weights(run) -> dict:
     return build_agent(run.config()).state_dict()
 
 
+def step0_agents(run) -> dict:
+    """AGENTS as Dreamer agents: the run's fresh initialisation and its step-0 (transferred) weights."""
+    from ftlkit.factory import build_agent
+    from ftlkit.video import step0_weights
+
+    agents = {}
+    for name, weights in zip(AGENTS, (fresh_weights(run), step0_weights(run))):
+        agents[name] = build_agent(run.config())
+        agents[name].load_state_dict(weights)
+    return agents
+
+
 def check_transfer(run_dir: str | Path, episodes: int):
     """The run folder (a RunDir), if it is a transfer and episodes is positive; else a ConfigError."""
     from ftlkit.runs import RunDir
@@ -91,20 +103,16 @@ def play(agent, task, seed: int, reset_seed: int, sums: np.ndarray | None) -> di
 def breakdown(run_dir: str | Path, episodes: int = EPISODES, seed: int | None = None) -> list[dict]:
     """One row per agent (AGENTS) and episode: play's figures (no reward terms where the task has none).
     Both agents play the same resets, those of evaluate_run's (seed None: FINAL_EVAL_SEED)."""
-    from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, task_specs
-    from ftlkit.video import step0_weights
+    from ftlkit.factory import FINAL_EVAL_SEED, Stream, seed_for, task_specs
 
     run = check_transfer(run_dir, episodes)
     seed = FINAL_EVAL_SEED if seed is None else seed
-    cfg = run.config()
-    weights = {"fresh": fresh_weights(run), "transferred": step0_weights(run)}
-    task = task_specs(cfg)[0].make()
+    agents = step0_agents(run)
+    task = task_specs(run.config())[0].make()
     sums = add_reward_terms(task.env)
     rows = []
     try:
-        for name in AGENTS:
-            agent = build_agent(cfg)
-            agent.load_state_dict(weights[name])
+        for name, agent in agents.items():
             for k in range(episodes):
                 row = play(agent, task, seed, seed_for(seed, Stream.FINAL_EVAL, k, 0), sums)
                 rows.append({"task": task.name, "agent": name, "episode": k, **row})
@@ -121,17 +129,12 @@ def actor_gain(run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = 
 
     from ftlkit.agent import preprocess
     from ftlkit.collect import RandomPolicy
-    from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, task_specs
-    from ftlkit.video import step0_weights
+    from ftlkit.factory import FINAL_EVAL_SEED, Stream, seed_for, task_specs
 
     run = check_transfer(run_dir, EPISODES)
     seed = FINAL_EVAL_SEED if seed is None else seed
-    cfg = run.config()
-    agents = {}
-    for name, weights in (("fresh", fresh_weights(run)), ("transferred", step0_weights(run))):
-        agents[name] = build_agent(cfg)
-        agents[name].load_state_dict(weights)
-    task = task_specs(cfg)[0].make()
+    agents = step0_agents(run)
+    task = task_specs(run.config())[0].make()
     random = RandomPolicy(task.action_size, seed)
     try:
         obs, actions = [task.reset(seed_for(seed, Stream.FINAL_EVAL, 0, 0))], [np.zeros(task.action_size, np.float32)]
