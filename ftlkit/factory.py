@@ -26,6 +26,13 @@ def build_agent(cfg: Config) -> Dreamer:
     return Dreamer(cfg, *agent_shapes(cfg))
 
 
+def seeded_agent(cfg: Config) -> Dreamer:
+    """The run's own initialisation: every generator seeded with cfg.seed, then build_agent (as ftlkit.train.train
+    makes it before a transfer's plan is applied: its init.pt)."""
+    seed_everything(cfg.seed)
+    return build_agent(cfg)
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)

@@ -44,11 +44,10 @@ def add_reward_terms(env) -> np.ndarray | None:
 
 
 def fresh_weights(run) -> dict:
-    """The run's own initialisation as ftlkit.train.train seeds it, before the plan (its init.pt)."""
-    from ftlkit.factory import build_agent, seed_everything
+    """The run's own initialisation, before the plan (its init.pt): factory.seeded_agent's weights."""
+    from ftlkit.factory import seeded_agent
 
-    seed_everything(run.config().seed)
-    return build_agent(run.config()).state_dict()
+    return seeded_agent(run.config()).state_dict()
 
 
 def step0_agents(run) -> dict:
@@ -63,8 +62,8 @@ def step0_agents(run) -> dict:
     return agents
 
 
-def check_transfer(run_dir: str | Path, episodes: int):
-    """The run folder (a RunDir), if it is a transfer and episodes is positive; else a ConfigError."""
+def check_transfer(run_dir: str | Path):
+    """The run folder (a RunDir), if it is a transfer; else a ConfigError."""
     from ftlkit.runs import RunDir
 
     run = RunDir(run_dir)
@@ -72,8 +71,6 @@ def check_transfer(run_dir: str | Path, episodes: int):
         raise ConfigError(f"run: {run_dir} is not a run folder (no {run.params_file.name})")
     if run.config().kind != "transfer":
         raise ConfigError(f"run: {run_dir} is a {run.config().kind} run; a jumpstart needs a transfer")
-    if episodes <= 0:
-        raise ConfigError(f"episodes: must be a positive integer; got {episodes}")
     return run
 
 
@@ -105,7 +102,9 @@ def breakdown(run_dir: str | Path, episodes: int = EPISODES, seed: int | None = 
     Both agents play the same resets, those of evaluate_run's (seed None: FINAL_EVAL_SEED)."""
     from ftlkit.factory import FINAL_EVAL_SEED, Stream, seed_for, task_specs
 
-    run = check_transfer(run_dir, episodes)
+    run = check_transfer(run_dir)
+    if episodes <= 0:
+        raise ConfigError(f"episodes: must be a positive integer; got {episodes}")
     seed = FINAL_EVAL_SEED if seed is None else seed
     agents = step0_agents(run)
     task = task_specs(run.config())[0].make()
@@ -131,7 +130,7 @@ def actor_gain(run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = 
     from ftlkit.collect import RandomPolicy
     from ftlkit.factory import FINAL_EVAL_SEED, Stream, seed_for, task_specs
 
-    run = check_transfer(run_dir, EPISODES)
+    run = check_transfer(run_dir)
     seed = FINAL_EVAL_SEED if seed is None else seed
     agents = step0_agents(run)
     task = task_specs(run.config())[0].make()

@@ -22,7 +22,7 @@ from ftlkit.agent import METRICS, Dreamer, NonFiniteError, resolve_device
 from ftlkit.collect import EnvPool, RandomPolicy, run_episodes
 from ftlkit.episode import Episode
 from ftlkit.config import Config
-from ftlkit.factory import build_agent, Stream, seed_everything, seed_for, task_specs
+from ftlkit.factory import Stream, seed_for, seeded_agent, task_specs
 from ftlkit.prefetch import Prefetcher
 from ftlkit.provenance import Session
 from ftlkit.registry import action_dim
@@ -56,8 +56,7 @@ def train(cfg: Config, out: str, source_weights: dict[str, Tensor] | None = None
         print(f"{run.path}: complete ({cfg.steps} environment steps); nothing to do.")
         return run
     cpu.configure(cfg.threads, cfg.malloc_keep, resolve_device(cfg.device))
-    seed_everything(cfg.seed)
-    agent = build_agent(cfg)
+    agent = seeded_agent(cfg)
     audit = None
     if source_weights is not None and not run.has_checkpoint:
         audit = transfer.apply_plan(agent, cfg, source_weights)

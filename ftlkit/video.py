@@ -37,7 +37,7 @@ from PIL import Image, ImageDraw
 from ftlkit.agent import Dreamer, preprocess
 from ftlkit.episode import Episode
 from ftlkit.errors import ConfigError
-from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_everything, seed_for, task_specs
+from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, seeded_agent, task_specs
 from ftlkit.relpaths import repo_relative
 from ftlkit.rssm import State
 from ftlkit.runfolder import TRANSFER_FILE, TRANSFERRED_FILE, VIDEOS_DIR
@@ -208,8 +208,7 @@ def rebuilt_step0(run: RunDir) -> dict:
     if not (RunDir(source).weights_file.exists() or RunDir(source).has_checkpoint):
         raise ConfigError(f"run: {run.path} has no {TRANSFERRED_FILE}, and its source {cfg.source} has no weights "
                           "to rebuild it from")
-    seed_everything(cfg.seed)
-    agent = build_agent(cfg)
+    agent = seeded_agent(cfg)
     rows = apply_plan(agent, cfg, source_state(source)).rows
     audit = {row["name"]: row for row in _read_audit(run.path / TRANSFER_FILE)}
     differ = [row["name"] for row in rows for key in ("target_norm", "omega_source_norm")
