@@ -97,16 +97,18 @@ def play(agent, task, seed: int, reset_seed: int, sums: np.ndarray | None) -> di
     return row if sums is None else {**row, **dict(zip(REWARD_TERMS, sums.tolist()))}
 
 
-def breakdown(run_dir: str | Path, episodes: int = EPISODES, seed: int | None = None) -> list[dict]:
+def breakdown(run_dir: str | Path, episodes: int = EPISODES, seed: int | None = None,
+              agents: dict | None = None) -> list[dict]:
     """One row per agent (AGENTS) and episode: play's figures (no reward terms where the task has none).
-    Both agents play the same resets, those of evaluate_run's (seed None: FINAL_EVAL_SEED)."""
+    Both agents play the same resets, those of evaluate_run's (seed None: FINAL_EVAL_SEED). agents: the run's
+    step0_agents, if already built."""
     from ftlkit.factory import FINAL_EVAL_SEED, Stream, seed_for, task_specs
 
     run = check_transfer(run_dir)
     if episodes <= 0:
         raise ConfigError(f"episodes: must be a positive integer; got {episodes}")
     seed = FINAL_EVAL_SEED if seed is None else seed
-    agents = step0_agents(run)
+    agents = agents or step0_agents(run)
     task = task_specs(run.config())[0].make()
     sums = add_reward_terms(task.env)
     rows = []
@@ -120,10 +122,12 @@ def breakdown(run_dir: str | Path, episodes: int = EPISODES, seed: int | None = 
     return rows
 
 
-def actor_gain(run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = None) -> list[dict]:
+def actor_gain(run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = None,
+               agents: dict | None = None) -> list[dict]:
     """The 2 x 2 of world model and actor: one episode's first `steps` observations under uniform random
     actions, filtered by each agent's encoder and RSSM into features, fed to each agent's actor. One row per
-    (features, actor): the RMS of the actor's last hidden layer, the mean |pre-tanh mean| and the mean |mode|."""
+    (features, actor): the RMS of the actor's last hidden layer, the mean |pre-tanh mean| (the Normal's, after
+    the mean_scale squash) and the mean |mode|, both over the task's true actions. agents: as breakdown's."""
     import torch
 
     from ftlkit.agent import preprocess
@@ -132,7 +136,7 @@ def actor_gain(run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = 
 
     run = check_transfer(run_dir)
     seed = FINAL_EVAL_SEED if seed is None else seed
-    agents = step0_agents(run)
+    agents = agents or step0_agents(run)
     task = task_specs(run.config())[0].make()
     random = RandomPolicy(task.action_size, seed)
     try:
@@ -159,11 +163,12 @@ def actor_gain(run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = 
             for actor_of in AGENTS:
                 actor = agents[actor_of].actor
                 hidden = actor.hidden(features[world_model])                            # [T, units]
-                mean = actor.out(hidden).chunk(2, dim=-1)[0]                            # [T, A]
+                mean, _ = actor.gaussian(actor.out(hidden))                             # [T, A], before the tanh
                 mode = actor.mode(features[world_model])[:, : task.true_action_size]    # [T, true actions]
                 rows.append({"features": world_model, "actor": actor_of,
                              "hidden_rms": hidden.pow(2).mean().sqrt().item(),
-                             "pre_tanh_mean": mean.abs().mean().item(), "mean_abs_mode": mode.abs().mean().item()})
+                             "pre_tanh_mean": mean[:, : task.true_action_size].abs().mean().item(),
+                             "mean_abs_mode": mode.abs().mean().item()})
     return rows
 
 
@@ -177,10 +182,14 @@ def command(args) -> int:
     """`python -m ftlkit jumpstart`: the table of breakdown, per agent its means, then actor_gain's."""
     import pandas as pd
 
-    table = pd.DataFrame(breakdown(args.run, args.episodes))
+    run = check_transfer(args.run)
+    if args.episodes <= 0:
+        raise ConfigError(f"episodes: must be a positive integer; got {args.episodes}")
+    agents = step0_agents(run)
+    table = pd.DataFrame(breakdown(args.run, args.episodes, agents=agents))
     print(table.round(2).to_string(index=False))
     if args.episodes > 1:
         print(table.drop(columns=["task", "episode"]).groupby("agent", sort=False).mean().round(2).to_string())
     print(f"\nworld-model features of {GAIN_STEPS} random-action steps, fed to each actor:")
-    print(pd.DataFrame(actor_gain(args.run)).round(3).to_string(index=False))
+    print(pd.DataFrame(actor_gain(args.run, agents=agents)).round(3).to_string(index=False))
     return 0
