@@ -74,6 +74,12 @@ def check_transfer(run_dir: str | Path):
     return run
 
 
+def check_episodes(episodes: int) -> None:
+    """A ConfigError unless episodes is a positive count."""
+    if episodes <= 0:
+        raise ConfigError(f"episodes: must be a positive integer; got {episodes}")
+
+
 def play(agent, task, seed: int, reset_seed: int, sums: np.ndarray | None) -> dict:
     """One episode of the agent's mode policy from task.reset(reset_seed): its return, mean |a| and saturated
     share, and (sums given: add_reward_terms's array) the reward terms summed over the episode. The RSSM's
@@ -105,8 +111,7 @@ def breakdown(run_dir: str | Path, episodes: int = EPISODES, seed: int | None = 
     from ftlkit.factory import FINAL_EVAL_SEED, Stream, seed_for, task_specs
 
     run = check_transfer(run_dir)
-    if episodes <= 0:
-        raise ConfigError(f"episodes: must be a positive integer; got {episodes}")
+    check_episodes(episodes)
     seed = FINAL_EVAL_SEED if seed is None else seed
     agents = agents or step0_agents(run)
     task = task_specs(run.config())[0].make()
@@ -183,8 +188,7 @@ def command(args) -> int:
     import pandas as pd
 
     run = check_transfer(args.run)
-    if args.episodes <= 0:
-        raise ConfigError(f"episodes: must be a positive integer; got {args.episodes}")
+    check_episodes(args.episodes)
     agents = step0_agents(run)
     table = pd.DataFrame(breakdown(args.run, args.episodes, agents=agents))
     print(table.round(2).to_string(index=False))
