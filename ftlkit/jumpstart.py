@@ -168,12 +168,11 @@ def actor_gain(run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = 
             for actor_of in AGENTS:
                 actor = agents[actor_of].actor
                 hidden = actor.hidden(features[world_model])                            # [T, units]
-                mean, _ = actor.gaussian(actor.out(hidden))                             # [T, A], before the tanh
-                mode = actor.mode(features[world_model])[:, : task.true_action_size]    # [T, true actions]
+                mean = actor.gaussian(actor.out(hidden))[0][:, : task.true_action_size]  # [T, true actions]
+                mode = torch.tanh(mean)                                                 # actor.mode's action
                 rows.append({"features": world_model, "actor": actor_of,
                              "hidden_rms": hidden.pow(2).mean().sqrt().item(),
-                             "pre_tanh_mean": mean[:, : task.true_action_size].abs().mean().item(),
-                             "mean_abs_mode": mode.abs().mean().item()})
+                             "pre_tanh_mean": mean.abs().mean().item(), "mean_abs_mode": mode.abs().mean().item()})
     return rows
 
 
