@@ -133,5 +133,5 @@ class Actor(MLP):
 
     def mode(self, feat: Tensor) -> Tensor:
         """The deterministic action for evaluation: tanh of the Normal's mean."""
-        mean, _ = self(feat).float().chunk(2, dim=-1)
-        return torch.tanh(self.mean_scale * torch.tanh(mean / self.mean_scale))
+        mean, _ = self.normal(feat)                                   # [..., A]
+        return torch.tanh(mean)

@@ -1,5 +1,6 @@
 """The optimised update keeps float32 numerics, and bf16 autocast tracks float32."""
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -168,6 +169,15 @@ def test_actor_rsample_equals_the_distribution_sample():
     unrolled = kernels.UnrolledMLP(actor, 4, 1)  # imagination's actor: per-step weight views
     torch.testing.assert_close(actor.squash(*actor.gaussian(unrolled(feat, 0)), eps), want, rtol=1e-6, atol=1e-6)
     assert actor.rsample(feat, noise).shape == (4, 3)
+
+
+def test_actor_mode_is_tanh_of_the_policy_normals_mean():
+    from ftlkit.networks import Actor
+    torch.manual_seed(0)
+    actor, feat = Actor(10, 3, layers=2, units=8, mean_scale=0.5), torch.randn(4, 10) * 10
+    normal = actor.dist(feat).base_dist.base_dist  # Independent(Transformed(Normal))
+    torch.testing.assert_close(actor.mode(feat), torch.tanh(normal.loc), rtol=0, atol=0)
+    assert actor.mode(feat).abs().max() <= math.tanh(0.5)  # the mean_scale squash bounds the mean
 
 
 def outputs_and_gradients(layer, x, precision=torch.float32):
