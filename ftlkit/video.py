@@ -325,21 +325,27 @@ def _first(runs, mask):
 
 def report_videos(runs, omega: float, page: str | Path, width: int = 384) -> list[tuple[str, str]]:
     """(heading, HTML) sections of the report in the folder page: per target the final episode of the
-    baseline and of the transfer at omega (lowest seed, largest source set) side by side, the transfer's
-    open-loop predictions at step 0 (the source's world model) and at the end; per source run its final
-    episode and open-loop predictions on each of its tasks. runs: ftlkit.analysis.load_runs. Videos
-    missing from a run that keeps its checkpoint are made."""
+    baseline and of the transfer at each omega (lowest seed, largest source set) side by side, their
+    open-loop predictions at the end, and those at step 0 (the source's world model, the same
+    at every omega of a seed) of the transfer at omega; per source run its final episode and open-loop
+    predictions on each of its tasks. runs: ftlkit.analysis.load_runs. Videos missing from a run that
+    keeps its checkpoint are made."""
     sections = []
     for target in sorted(set(runs.loc[runs["kind"] != "source", "target"])):
         baseline = _first(runs, (runs["kind"] == "baseline") & (runs["target"] == target))
-        transfers = runs[(runs["kind"] == "transfer") & (runs["target"] == target) & (runs["plan"] == "paper")
-                         & np.isclose(runs["omega"].to_numpy(float), omega)]
-        transfer = _first(transfers, transfers["n_sources"] == transfers["n_sources"].max())
+        transfers = runs[(runs["kind"] == "transfer") & (runs["target"] == target) & (runs["plan"] == "paper")]
+        transfers = transfers[transfers["n_sources"] == transfers["n_sources"].max()]
+        by_omega = {w: _first(transfers, np.isclose(transfers["omega"].to_numpy(float), w))
+                    for w in sorted(set(transfers["omega"]))}
+        episodes = [("baseline", baseline)] + [(f"transfer ω={w:g}", run) for w, run in by_omega.items()]
         figures = [_video(run, episode_path(run, target), f"{name}: final episode ({Path(run).name})", page, width)
-                   for name, run in (("baseline", baseline), (f"transfer ω={omega:g}", transfer)) if run is not None]
-        if transfer is not None:
-            figures += [_video(transfer, openloop_path(transfer, target, step0), title, page) for step0, title in (
-                (True, "open loop at step 0 (the source's world model)"), (False, "open loop at the end"))]
+                   for name, run in episodes if run is not None]
+        headline = next((run for w, run in by_omega.items() if np.isclose(w, omega)), None)
+        if headline is not None:
+            figures.append(_video(headline, openloop_path(headline, target, True),
+                                  f"open loop at step 0, the source's world model ({Path(headline).name})", page))
+        figures += [_video(run, openloop_path(run, target), f"{name}: open loop at the end", page)
+                    for name, run in episodes if run is not None]
         sections.append((target, "".join(figures)))
     for source in runs.loc[runs["kind"] == "source"].sort_values("run").itertuples():
         name = Path(source.run).name

@@ -1,5 +1,6 @@
 """Episode and open-loop videos of smoke runs (ftlkit.video, evaluate --video)."""
 import os
+import re
 import shutil
 
 import numpy as np
@@ -106,13 +107,20 @@ def test_report_videos_link_gifs_and_name_runs_without_checkpoints(smoke_source,
     bare = tmp_path / "baseline"
     bare.mkdir()
     shutil.copy(transfer / "params.yaml", bare / "params.yaml")
-    runs.loc[len(runs)] = {**runs[runs["kind"] == "transfer"].iloc[0].to_dict(), "run": str(bare),
-                           "kind": "baseline", "omega": np.nan}
+    row = runs[runs["kind"] == "transfer"].iloc[0].to_dict()
+    runs.loc[len(runs)] = {**row, "run": str(bare), "kind": "baseline", "omega": np.nan}
+    runs.loc[len(runs)] = {**row, "run": str(bare), "omega": 0.0}  # a second omega, published without videos
     page = transfer.parent
     sections = dict(video.report_videos(runs, omega=0.2, page=page))
     assert list(sections) == ["walker2d", "source hopper+invertedpendulum"]
     walker = sections["walker2d"]
-    assert walker.count("<img ") == 3 and "no video, baseline kept neither it nor its checkpoint.pt" in walker
+    assert walker.count("<img ") == 3
+    assert walker.count("no video, baseline kept neither it nor its checkpoint.pt") == 4
+    captions = re.findall(r"<figcaption>([^<]*)</figcaption>|<p>(.*?): no video", walker)
+    assert [a or b for a, b in captions] == [
+        "baseline: final episode (baseline)", "transfer ω=0: final episode (baseline)",
+        "transfer ω=0.2: final episode (transfer)", "open loop at step 0, the source&#x27;s world model (transfer)",
+        "baseline: open loop at the end", "transfer ω=0: open loop at the end", "transfer ω=0.2: open loop at the end"]
     assert 'src="transfer/videos/openloop_walker2d_step0.gif"' in walker  # relative to the page's folder
     source = sections["source hopper+invertedpendulum"]
     assert source.count("<img ") == 4 and f'src="{os.path.relpath(smoke_source, page)}/videos/episode_hopper.gif"' \
