@@ -1,10 +1,15 @@
-"""A published report is today's: its tables are what today's analysis code makes of its study's published runs."""
+"""A published report is today's: its tables and figures are what today's analysis makes of its published runs."""
 import ast
+import functools
+import io
 import json
 
+import matplotlib.pyplot as plt
+import numpy as np
 import pandas as pd
 import papermill
 import pytest
+from PIL import Image
 
 from ftlkit import analysis
 from ftlkit.paths import REPO
@@ -15,18 +20,44 @@ DEFAULTS = {name: ast.literal_eval(p["default"])
             for name, p in papermill.inspect_notebook(str(REPO / "notebooks" / "04_report.ipynb")).items()}
 
 
+@functools.cache
+def todays_report(study):
+    """The report's parameters (its defaults and those it was rendered with), its evals and today's tables."""
+    given = json.loads((study / "report.ipynb").read_text())["metadata"]["papermill"]["parameters"]
+    p = {**DEFAULTS, **given}
+    evals = analysis.load_evals(study)
+    return p, evals, analysis.report_tables(evals, p["omega"], p["final_window"], p["statistic"], p["n_boot"],
+                                            p["seed"])
+
+
 @pytest.mark.parametrize("study", REPORTED, ids=[p.name for p in REPORTED])
 def test_a_published_report_holds_the_tables_of_todays_analysis(study):
     """Rerender with `python -m ftlkit report --profile <study> --root results/<study>` when this fails."""
-    given = json.loads((study / "report.ipynb").read_text())["metadata"]["papermill"]["parameters"]
-    p = {**DEFAULTS, **given}
-    tables = analysis.report_tables(analysis.load_evals(study), p["omega"], p["final_window"], p["statistic"],
-                                    p["n_boot"], p["seed"])
+    _, _, tables = todays_report(study)
     published = {path.stem: path for path in (study / "tables").glob("*.csv")}
     assert sorted(published) == sorted(tables), "the report's tables are not today's set"
     for name, table in tables.items():
         expected = pd.read_csv(pd.io.common.StringIO(table.to_csv(index=False)))
         pd.testing.assert_frame_equal(pd.read_csv(published[name]), expected, rtol=1e-9, obj=name)
+
+
+@pytest.mark.parametrize("study", REPORTED, ids=[p.name for p in REPORTED])
+def test_a_published_report_holds_the_figures_of_todays_analysis(study):
+    """Rerender as above when this fails. Pixels, not bytes: a value's last bits may differ between CPUs'
+    kernels and move an antialiased edge by a shade, while a changed label, line or point changes far more."""
+    p, evals, tables = todays_report(study)
+    figures = analysis.report_figures(evals, tables, p["omega"])
+    published = {path.stem: path for path in (study / "figures").glob("*.png")}
+    assert sorted(published) == sorted(figures), "the report's figures are not today's set"
+    for name, figure in figures.items():
+        rendered = io.BytesIO()
+        figure.savefig(rendered, dpi=analysis.FIGURE_DPI)
+        plt.close(figure)
+        today = np.asarray(Image.open(rendered).convert("RGB"), np.int16)
+        then = np.asarray(Image.open(published[name]).convert("RGB"), np.int16)
+        assert today.shape == then.shape, name
+        differing = (np.abs(today - then).max(axis=-1) > 8).mean()
+        assert differing <= 1e-3, f"{name}: {differing:.2%} of the pixels differ"
 
 
 @pytest.mark.parametrize("study", REPORTED, ids=[p.name for p in REPORTED])

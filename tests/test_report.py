@@ -37,10 +37,10 @@ def render(root, name):
 @pytest.mark.slow
 def test_the_smoke_report_links_videos_and_re_renders_the_same_tables(smoke_study):
     html, tables = render(smoke_study, "report")
-    # the baseline's and the transfer's final episodes, the transfer's open loop at step 0 and at the end,
-    # and the source's final episode and open loop on each of its two tasks, linked relative to the report
+    # the baseline's and the transfer's final episodes and open loops at the end, the transfer's open loop at
+    # step 0, and the source's final episode and open loop on each of its two tasks, linked relative to the report
     gifs = re.findall(r'<img [^>]*src="([^"]+\.gif)"', html)
-    assert len(gifs) == 2 + 2 + 4 and all((smoke_study / gif).is_file() for gif in gifs)
+    assert len(gifs) == 2 + 2 + 1 + 4 and all((smoke_study / gif).is_file() for gif in gifs)
     assert "open loop at step 0" in html and "open loop at the end" in html
     assert f"Run folders found below <code>{smoke_study.name}</code>" in html
     assert str(smoke_study) not in html  # the machine's paths: never in the page

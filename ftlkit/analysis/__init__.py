@@ -65,9 +65,10 @@ from ftlkit.analysis.intervals import CI, STATISTICS, interval, iqm, probability
 from ftlkit.analysis.load import KINDS, RUN_COLUMNS, load_evals, load_runs
 from ftlkit.analysis.metrics import (METRICS, area_under_curve, final_performance, jumpstart, overall_performance,
                                      time_to_threshold)
-from ftlkit.analysis.plots import (TASK_TITLES, plot_learning_curves, plot_omega_sweep, plot_performance_profile,
-                                   plot_policy_evaluation, plot_source_curves)
-from ftlkit.analysis.report import finding_table, format_intervals, report_tables, scale_note, style_table
+from ftlkit.analysis.plots import (FIGURE_DPI, TASK_TITLES, plot_learning_curves, plot_omega_sweep,
+                                   plot_performance_profile, plot_policy_evaluation, plot_source_curves)
+from ftlkit.analysis.report import (finding_table, format_intervals, report_figures, report_tables, scale_note,
+                                    style_table)
 from ftlkit.analysis.tables import (SOURCE_COLUMNS, TABLE_COLUMNS, condition_summary, format_cell, format_table,
                                     omega_table, omega_table_numeric, paper_table, paper_table_numeric, pooled_std,
                                     source_table)

@@ -23,7 +23,8 @@ TASK_TITLES = {
     "inverteddoublependulum": "InvertedDoublePendulum",
     "ant": "Ant",
 }
-# Learning curves, in inches: the figure's least width, a page's at the report's 80 dpi, so that every
+FIGURE_DPI = 80  # the report's figures/<name>.png
+# Learning curves, in inches: the figure's least width, a page's at FIGURE_DPI, so that every
 # seed's thin line reads even in one panel; a panel's least width and its height.
 CURVES_WIDTH, PANEL_WIDTH, PANEL_HEIGHT = 13.0, 5.5, 5.0
 

@@ -7,10 +7,11 @@ from typing import Sequence
 import pandas as pd
 
 from ftlkit import paper
-from ftlkit.analysis.comparison import comparison_table, paper_reference
+from ftlkit.analysis.comparison import comparison_table, paper_reference, paper_sweep
 from ftlkit.analysis.conditions import omega_label, ordered_targets
 from ftlkit.analysis.intervals import STATISTICS
 from ftlkit.analysis.metrics import METRICS
+from ftlkit.analysis.plots import plot_learning_curves, plot_omega_sweep, plot_performance_profile, plot_source_curves
 from ftlkit.analysis.tables import omega_table_numeric, paper_table_numeric, source_table
 from ftlkit.analysis.transfer_metrics import aggregate_metrics, performance_profile, transfer_metrics_table
 from ftlkit.errors import ConfigError
@@ -65,6 +66,26 @@ def report_tables(
         compared = comparison_table(ours, name)
         tables[f"paper_{name}"] = compared[compared["target"].isin(ours["target"])].reset_index(drop=True)
     return tables
+
+
+def report_figures(evals: pd.DataFrame, tables: dict[str, pd.DataFrame], omega: float = paper.HEADLINE_OMEGA) -> dict:
+    """Every figure of the study report by name (the report saves each to figures/<name>.png at plots.FIGURE_DPI),
+    from its evals and its report_tables:
+
+    learning_curves           the curves of omega, omega 0 and the baseline, one panel per target
+    sweep_<target>_<metric>   plot_omega_sweep of each sweep table, beside the paper's Table 3 where it has one
+    performance_profile       where the table has rows
+    source_curves             where there are source runs
+    """
+    figures = {"learning_curves": plot_learning_curves(evals, omegas=sorted({omega, 0.0}), ncols=2)}
+    for name in [n for n in tables if n.startswith("sweep_")]:
+        target, metric = name.split("_")[1], name.split("_")[-1]
+        figures[name] = plot_omega_sweep(tables[name], paper_sweep(target, metric))
+    if len(tables.get("performance_profile", [])):
+        figures["performance_profile"] = plot_performance_profile(tables["performance_profile"])
+    if "sources" in tables:
+        figures["source_curves"] = plot_source_curves(evals)
+    return figures
 
 
 def scale_note(runs: pd.DataFrame, evals: pd.DataFrame | None = None) -> str:
