@@ -179,8 +179,10 @@ def gif_html(src: str, title: str = "", width: int | None = None) -> str:
     """An <img> of a GIF at src (a path relative to the page: published files are never copied into it),
     its title under it."""
     size = f' width="{width}"' if width else ""
-    return (f'<figure style="display:inline-block;margin:4px"><img src="{html.escape(src)}"{size} '
-            f'alt="{html.escape(title)}"><figcaption>{html.escape(title)}</figcaption></figure>')
+    # a table's caption wraps at the image's width, so that a long title does not widen its figure
+    return (f'<figure style="display:inline-table;margin:4px;vertical-align:top"><img src="{html.escape(src)}"{size} '
+            f'alt="{html.escape(title)}"><figcaption style="display:table-caption;caption-side:bottom">'
+            f'{html.escape(title)}</figcaption></figure>')
 
 
 # ---------------------------------------------------------------- a run's videos
@@ -267,7 +269,8 @@ def write_run_videos(run_dir: str | Path, seed: int = FINAL_EVAL_SEED, context: 
         task = specs[index].make()
         player = step0 if final is None else final  # the final policy's episode; without final weights, step 0's
         try:
-            episode, views = record_episode(player, task, seed_for(seed, Stream.FINAL_EVAL, index, 0), cfg.image_size * SCALE)
+            episode, views = record_episode(player, task, seed_for(seed, Stream.FINAL_EVAL, index, 0),
+                                            cfg.image_size * SCALE)
         finally:
             task.close()
         if final is not None:

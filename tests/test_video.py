@@ -116,11 +116,12 @@ def test_report_videos_link_gifs_and_name_runs_without_checkpoints(smoke_source,
     walker = sections["walker2d"]
     assert walker.count("<img ") == 3
     assert walker.count("no video, baseline kept neither it nor its checkpoint.pt") == 4
-    captions = re.findall(r"<figcaption>([^<]*)</figcaption>|<p>(.*?): no video", walker)
+    captions = re.findall(r"<figcaption[^>]*>([^<]*)</figcaption>|<p>(.*?): no video", walker)
     assert [a or b for a, b in captions] == [
         "baseline: final episode (baseline)", "transfer ω=0: final episode (baseline)",
         "transfer ω=0.2: final episode (transfer)", "open loop at step 0, the source&#x27;s world model (transfer)",
-        "baseline: open loop at the end", "transfer ω=0: open loop at the end", "transfer ω=0.2: open loop at the end"]
+        "baseline: open loop at the end", "transfer ω=0: open loop at the end",
+        "transfer ω=0.2: open loop at the end"]
     assert 'src="transfer/videos/openloop_walker2d_step0.gif"' in walker  # relative to the page's folder
     source = sections["source hopper+invertedpendulum"]
     assert source.count("<img ") == 4 and f'src="{os.path.relpath(smoke_source, page)}/videos/episode_hopper.gif"' \
