@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Sequence, TYPE_CHECKING
 
 import numpy as np
@@ -108,7 +109,7 @@ def plot_learning_curves(
 
 def plot_source_curves(evals: pd.DataFrame) -> Figure:
     """Figure with one panel per task of the source runs: each source run's evaluation return against
-    environment steps (all its tasks together)."""
+    environment steps (all its tasks together), labelled with its folder's name."""
     import matplotlib.pyplot as plt
 
     sources = evals[evals["kind"] == "source"]
@@ -119,7 +120,7 @@ def plot_source_curves(evals: pd.DataFrame) -> Figure:
                              squeeze=False)
     for ax, task in zip(axes.flat, tasks):
         for run, curve in sources[sources["task"] == task].groupby("run", sort=True):
-            ax.plot(curve["step"], curve["return"], label=run)
+            ax.plot(curve["step"], curve["return"], label=Path(run).name)  # the folder's name, not the machine's path
         _label_panel(ax, task, "environment steps (all the source's tasks)")
     fig.tight_layout()
     return fig

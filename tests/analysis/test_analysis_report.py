@@ -1,5 +1,6 @@
 """The study report's tables and plots (ftlkit.analysis), on hand-made run folders."""
 import math
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import pandas as pd
@@ -131,6 +132,8 @@ def test_plot_source_curves_one_panel_per_source_task(evals):
     assert [ax.get_title() for ax in fig.axes] == ["HalfCheetah", "Walker2D"]
     assert [len(ax.lines) for ax in fig.axes] == [1, 1]
     assert fig.axes[0].lines[0].get_ydata().tolist() == [1, 2, 3, 4, 5]
+    source = evals.loc[evals["kind"] == "source", "run"].iloc[0]
+    assert "/" in source and fig.axes[0].lines[0].get_label() == Path(source).name  # never the machine's path
     plt.close(fig)
     with pytest.raises(ValueError, match="no source runs"):
         A.plot_source_curves(evals[evals["kind"] != "source"])
