@@ -28,6 +28,7 @@ MARGIN = 0.25   # the share of the gap from random to the paper's final baseline
 OUT, RESULTS = Path("outputs/evidence"), Path("results/evidence")
 VERDICT_FILE = "verdict.csv"
 TRAINING_FIGURE = "training.png"  # each run's returns, actions and policy statistics against steps
+TRAINING_DPI = 60
 
 
 def run_name(task: str, seed: int) -> str:
@@ -104,15 +105,14 @@ def verdict(results: str | Path = RESULTS):
     return pd.DataFrame(rows)
 
 
-def plot_training(results: str | Path = RESULTS) -> Path:
-    """TRAINING_FIGURE in results: per published run (a column), the collected episodes' and the
+def training_figure(results: str | Path = RESULTS):
+    """TRAINING_FIGURE's figure: per published run in results (a column), the collected episodes' and the
     evaluations' returns, the collected episodes' mean action, and the actor's policy_std and
     actor_grad_norm (train.csv), so that a collapse onto one end and an escape show."""
     import matplotlib.pyplot as plt
     import pandas as pd
 
-    folder = project_path(results)
-    runs = published_runs(folder)
+    runs = published_runs(project_path(results))
     fig, axes = plt.subplots(3, len(runs), figsize=(6.5 * len(runs), 9), squeeze=False)
     for column, run in zip(axes.T, runs):
         train, evals = pd.read_csv(run / TRAIN_FILE), pd.read_csv(run / EVAL_FILE)
@@ -128,10 +128,21 @@ def plot_training(results: str | Path = RESULTS) -> Path:
         column[2].legend(fontsize="small")
         column[2].set_xlabel("environment steps")
     fig.tight_layout()
-    path = folder / TRAINING_FIGURE
-    fig.savefig(path, dpi=60)
+    return fig
+
+
+def write_summary(results: str | Path = RESULTS, folder: str | Path | None = None):
+    """The summary of the learning check published in results: VERDICT_FILE and TRAINING_FIGURE (at
+    TRAINING_DPI), written to folder (default: results); the verdict."""
+    import matplotlib.pyplot as plt
+
+    folder = project_path(results if folder is None else folder)
+    table = verdict(results)
+    table.to_csv(folder / VERDICT_FILE, index=False)
+    fig = training_figure(results)
+    fig.savefig(folder / TRAINING_FIGURE, dpi=TRAINING_DPI)
     plt.close(fig)
-    return path
+    return table
 
 
 def add_arguments(p) -> None:
@@ -157,9 +168,7 @@ def command(args) -> int:
         print(status_line("evidence", status))
         if RunStatus.FAILED in status.values():
             return 1
-    table = verdict(args.results)
-    table.to_csv(project_path(args.results) / VERDICT_FILE, index=False)
-    plot_training(args.results)
+    table = write_summary(args.results)
     print(table.drop(columns=["cpu"]).round(1).to_string(index=False))
     return 0
 

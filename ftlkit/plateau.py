@@ -58,6 +58,8 @@ STAGES = {
     "long": Stage(50_000, (0, 1, 2, 3, 4), _cells(DEFAULT_CELL, FAITHFUL_CELL)),
 }
 OUT, RESULTS = Path("outputs/plateau"), Path("results/plateau")
+SUMMARY_FILES = ("runs.csv", "cells.csv", "curves.png")  # a stage's summary, in results/plateau/<stage>/
+CURVES_DPI = 70
 
 
 def cell_name(cell: dict) -> str:
@@ -179,11 +181,27 @@ def plot(stage_name: str, results: str | Path = RESULTS, threshold: float | None
     return fig
 
 
+def write_summary(stage_name: str, results: str | Path, learning_check: str | Path, folder: str | Path):
+    """A stage's summary of its runs published in results, written to folder as SUMMARY_FILES: runs.csv,
+    cells.csv (to 4 decimals) and the plot (at CURVES_DPI); (runs, cells)."""
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    runs, cells = summary(stage_name, results, learning_check)
+    runs_file, cells_file, figure_file = SUMMARY_FILES
+    runs.to_csv(folder / runs_file, index=False)
+    cells.round(4).to_csv(folder / cells_file)
+    fig = plot(stage_name, results, runs.threshold.iloc[0])
+    fig.savefig(folder / figure_file, dpi=CURVES_DPI)
+    plt.close(fig)
+    return runs, cells
+
+
 def add_arguments(p) -> None:
     """The options of `python -m ftlkit plateau`."""
     p.add_argument("action", choices=("run", "summary"),
                    help="run: train and publish the stage's runs; "
-                        "summary: its tables and figure (cells.csv, runs.csv, curves.png)")
+                        f"summary: its tables and figure ({', '.join(SUMMARY_FILES)})")
     p.add_argument("--stage", required=True, choices=tuple(STAGES))
     p.add_argument("--workers", type=int, default=2, help="runs at a time, one thread each (run)")
     p.add_argument("--out", default=str(OUT), help="where the runs train")
@@ -198,12 +216,9 @@ def command(args) -> int:
         status = run_stage(args.stage, args.workers, args.out, args.results)
         print(status_line("plateau", status))
         return 1 if RunStatus.FAILED in status.values() else 0
-    runs, cells = summary(args.stage, args.results, args.learning_check)
     folder = project_path(args.results) / args.stage
-    runs.to_csv(folder / "runs.csv", index=False)
-    cells.round(4).to_csv(folder / "cells.csv")
-    plot(args.stage, args.results, runs.threshold.iloc[0]).savefig(folder / "curves.png", dpi=70)
+    runs, cells = write_summary(args.stage, args.results, args.learning_check, folder)
     print(cells.round(3).to_string())
     print(f"learned: final evaluation at or above {runs.threshold.iloc[0]:.0f} (the learning check's threshold)")
-    print(f"figure: {folder / 'curves.png'}")
+    print(f"figure: {folder / SUMMARY_FILES[-1]}")
     return 0

@@ -10,14 +10,26 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ["OMP_NUM_THREADS"] = "1"
 
 import nbformat  # noqa: E402
+import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import pytest  # noqa: E402
 import yaml  # noqa: E402
+from PIL import Image  # noqa: E402
 
 from ftlkit.experiment import train_run  # noqa: E402
 
 FAST = {"parallel": False, "threads": 1}
 RAY_FILES = {"test_study.py", "test_sweep_ray.py"}  # they start local Ray instances: one at a time on a machine
+
+
+def assert_same_picture(today, published, name: str) -> None:
+    """Two PNGs (paths or files) show the same picture: the same size, and at most 0.1% of the pixels
+    differ by more than a shade. Pixels, not bytes: a value's last bits may differ between CPUs' kernels
+    and move an antialiased edge by a shade, while a changed label, line or point changes far more."""
+    a, b = (np.asarray(Image.open(png).convert("RGB"), np.int16) for png in (today, published))
+    assert a.shape == b.shape, f"{name}: {a.shape} against the published {b.shape}"
+    differing = (np.abs(a - b).max(axis=-1) > 8).mean()
+    assert differing <= 1e-3, f"{name}: {differing:.2%} of the pixels differ"
 
 
 def pytest_collection_modifyitems(items):

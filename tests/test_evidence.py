@@ -32,7 +32,7 @@ def test_the_check_trains_evaluates_and_publishes_a_baseline(tmp_path, monkeypat
     assert status == {"invertedpendulum_s0": "done"}
     published = tmp_path / "results" / "invertedpendulum_s0"
     assert (published / "final.csv").exists() and (published / "done").exists()
-    row = evidence.verdict(tmp_path / "results").iloc[0]
+    row = evidence.write_summary(tmp_path / "results").iloc[0]
     assert row.task == "invertedpendulum" and row.precision == "float32"
-    figure = evidence.plot_training(tmp_path / "results")
-    assert figure == tmp_path / "results" / evidence.TRAINING_FIGURE and figure.stat().st_size > 10_000
+    assert (tmp_path / "results" / evidence.VERDICT_FILE).exists()
+    assert (tmp_path / "results" / evidence.TRAINING_FIGURE).stat().st_size > 10_000

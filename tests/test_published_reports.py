@@ -5,14 +5,14 @@ import io
 import json
 
 import matplotlib.pyplot as plt
-import numpy as np
 import pandas as pd
 import papermill
 import pytest
-from PIL import Image
 
 from ftlkit import analysis
 from ftlkit.paths import REPO
+
+from conftest import assert_same_picture
 
 REPORTED = sorted(p.parent for p in (REPO / "results").glob("*/report.ipynb"))
 # The report notebook's own defaults: a rendered report's metadata holds only the parameters it was given.
@@ -43,8 +43,7 @@ def test_a_published_report_holds_the_tables_of_todays_analysis(study):
 
 @pytest.mark.parametrize("study", REPORTED, ids=[p.name for p in REPORTED])
 def test_a_published_report_holds_the_figures_of_todays_analysis(study):
-    """Rerender as above when this fails. Pixels, not bytes: a value's last bits may differ between CPUs'
-    kernels and move an antialiased edge by a shade, while a changed label, line or point changes far more."""
+    """Rerender as above when this fails (the figures are compared by their pixels: assert_same_picture)."""
     p, evals, tables = todays_report(study)
     figures = analysis.report_figures(evals, tables, p["omega"])
     published = {path.stem: path for path in (study / "figures").glob("*.png")}
@@ -53,11 +52,7 @@ def test_a_published_report_holds_the_figures_of_todays_analysis(study):
         rendered = io.BytesIO()
         figure.savefig(rendered, dpi=analysis.FIGURE_DPI)
         plt.close(figure)
-        today = np.asarray(Image.open(rendered).convert("RGB"), np.int16)
-        then = np.asarray(Image.open(published[name]).convert("RGB"), np.int16)
-        assert today.shape == then.shape, name
-        differing = (np.abs(today - then).max(axis=-1) > 8).mean()
-        assert differing <= 1e-3, f"{name}: {differing:.2%} of the pixels differ"
+        assert_same_picture(rendered, published[name], name)
 
 
 @pytest.mark.parametrize("study", REPORTED, ids=[p.name for p in REPORTED])
