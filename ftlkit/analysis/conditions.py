@@ -12,6 +12,7 @@ from ftlkit import paper
 CONDITION_COLUMNS = [
     "target", "task", "kind", "plan", "omega", "omega_dynamics", "n_sources", "source_tasks", "steps", "profile",
 ]
+RUN_CONDITION_COLUMNS = [c for c in CONDITION_COLUMNS if c != "task"]  # of load_runs: a target run's task is its target
 KIND_ORDER = {"transfer": 0, "baseline": 1, "source": 2}
 
 

@@ -8,7 +8,7 @@ import pandas as pd
 
 from ftlkit import paper
 from ftlkit.analysis.comparison import comparison_table, paper_reference, paper_sweep
-from ftlkit.analysis.conditions import omega_label, ordered_targets
+from ftlkit.analysis.conditions import RUN_CONDITION_COLUMNS, omega_label, ordered_targets
 from ftlkit.analysis.intervals import STATISTICS
 from ftlkit.analysis.metrics import METRICS
 from ftlkit.analysis.plots import plot_learning_curves, plot_omega_sweep, plot_performance_profile, plot_source_curves
@@ -98,16 +98,18 @@ def scale_note(runs: pd.DataFrame, evals: pd.DataFrame | None = None) -> str:
     profiles = ", ".join(sorted(map(str, set(runs["profile"]))))
     budgets = ", ".join(f"{b:,}" for b in sorted(set(targets["steps"]))) or "none"
     seeds = sorted(set(targets["seed"]))
+    per_condition = targets.groupby(RUN_CONDITION_COLUMNS, dropna=False)["seed"].nunique()
+    fewest, most = (int(per_condition.min()), int(per_condition.max())) if len(per_condition) else (0, 0)
+    counted = f"{most} seed{'s' if most != 1 else ''}" if fewest == most else f"{fewest} to {most} seeds a condition"
     note = (f"Profile {profiles}: target runs of {budgets} environment steps (the paper: {paper.TARGET_STEPS:,}), "
-            f"{len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(map(str, seeds))}; the paper: "
-            f"{paper.SEEDS})")
+            f"{counted} ({', '.join(map(str, seeds))}; the paper: {paper.SEEDS})")
     if len(sources):
         note += f", source runs of {', '.join(f'{b:,}' for b in sorted(set(sources['steps'])))} steps"
     episodes = sorted(set(evals["episodes"])) if evals is not None else [paper.EVAL_EPISODES]
     if episodes != [paper.EVAL_EPISODES]:
         note += (f". Each evaluation averages {' or '.join(map(str, episodes))} episodes, where the paper's protocol "
                  f"has {paper.EVAL_EPISODES}: a departure from the paper that cuts the variance of single episodes")
-    if set(targets["steps"]) != {paper.TARGET_STEPS} or len(seeds) < paper.SEEDS:
+    if set(targets["steps"]) != {paper.TARGET_STEPS} or fewest < paper.SEEDS:
         return note + ". This is not the paper's scale: its numbers do not compare with the paper's."
     return note + "."
 

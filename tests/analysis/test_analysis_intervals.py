@@ -149,6 +149,10 @@ def test_format_intervals_and_scale_note(evals):
     table = pd.DataFrame({"label": ["a", "b"], "m": [1.25, math.nan], "m_low": [1.0, math.nan],
                           "m_high": [2.0, math.nan]})
     assert A.format_intervals(table, ["m"], keep=["label"])["m"].tolist() == ["1.2 [1.0, 2.0]", ""]
-    note = A.scale_note(A.load_runs(evals["run"].iloc[0].rsplit("/baseline", 1)[0]))
-    assert note.startswith("Profile test: target runs of 50,000 environment steps (the paper: 1,000,000), 3 seeds")
+    runs = A.load_runs(evals["run"].iloc[0].rsplit("/baseline", 1)[0])
+    note = A.scale_note(runs)  # hopper: 3 seeds a condition; halfcheetah's baseline: 2
+    assert note.startswith("Profile test: target runs of 50,000 environment steps (the paper: 1,000,000), "
+                           "2 to 3 seeds a condition (0, 1, 2; the paper: 3)")
     assert "not the paper's scale" in note
+    hopper = A.scale_note(runs[runs["target"] != "halfcheetah"])
+    assert "1,000,000), 3 seeds (0, 1, 2; the paper: 3)" in hopper
