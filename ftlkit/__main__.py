@@ -153,10 +153,10 @@ def _evaluate(runs: list[str], episodes: int, plot: str | None, video: bool = Fa
     table = final.groupby(["run", "task", "policy"], sort=False)["return"].agg(["mean", "std", "min", "max", "count"])
     print(table.round(1).to_string())
     if plot is not None:
-        from ftlkit.analysis import plot_policy_evaluation
+        from ftlkit.analysis import FIGURE_DPI, plot_policy_evaluation
 
         curves = pd.concat([pd.read_csv(Path(run) / EVAL_FILE).assign(run=name) for run, name in zip(runs, names)])
-        plot_policy_evaluation(curves, final).savefig(plot, dpi=80)
+        plot_policy_evaluation(curves, final).savefig(plot, dpi=FIGURE_DPI)
         print(f"plot: {plot}")
     for run in runs if video else []:
         for path in write_run_videos(run):

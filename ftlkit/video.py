@@ -340,15 +340,16 @@ def report_videos(runs, omega: float, page: str | Path, width: int = 384) -> lis
         transfers = transfers[transfers["n_sources"] == transfers["n_sources"].max()]
         by_omega = {w: _first(transfers, np.isclose(transfers["omega"].to_numpy(float), w))
                     for w in sorted(set(transfers["omega"]))}
-        episodes = [("baseline", baseline)] + [(f"transfer ω={w:g}", run) for w, run in by_omega.items()]
+        shown = [("baseline", baseline)] if baseline is not None else []
+        shown += [(f"transfer ω={w:g}", run) for w, run in by_omega.items()]
         figures = [_video(run, episode_path(run, target), f"{name}: final episode ({Path(run).name})", page, width)
-                   for name, run in episodes if run is not None]
+                   for name, run in shown]
         headline = next((run for w, run in by_omega.items() if np.isclose(w, omega)), None)
         if headline is not None:
             figures.append(_video(headline, openloop_path(headline, target, True),
                                   f"open loop at step 0, the source's world model ({Path(headline).name})", page))
         figures += [_video(run, openloop_path(run, target), f"{name}: open loop at the end", page)
-                    for name, run in episodes if run is not None]
+                    for name, run in shown]
         sections.append((target, "".join(figures)))
     for source in runs.loc[runs["kind"] == "source"].sort_values("run").itertuples():
         name = Path(source.run).name

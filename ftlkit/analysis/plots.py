@@ -24,7 +24,7 @@ TASK_TITLES = {
     "inverteddoublependulum": "InvertedDoublePendulum",
     "ant": "Ant",
 }
-FIGURE_DPI = 80  # the report's figures/<name>.png
+FIGURE_DPI = 80  # the report's figures/<name>.png and `evaluate --plot`'s
 # Learning curves, in inches: the figure's least width, a page's at FIGURE_DPI, so that every
 # seed's thin line reads even in one panel; a panel's least width and its height.
 CURVES_WIDTH, PANEL_WIDTH, PANEL_HEIGHT = 13.0, 5.5, 5.0
