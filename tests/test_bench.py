@@ -113,7 +113,7 @@ def test_operator_profile_charges_every_operator_to_its_part(tmp_path, capsys):
         assert parts[part]["backward_gflop"] > 1.5 * parts[part]["forward_gflop"] > 0
     assert parts["optimiser"]["forward_ms"] > 0
     assert parts["GRU cell (float32)"]["forward_gflop"] > 0  # its static steps, in both loops
-    assert parts["other"]["backward_ms"] < sum(r["backward_ms"] for r in result["parts"]) / 10
+    assert parts["other"]["backward_gflop"] == 0  # no FLOP of the backward is left unassigned
     if torch.backends.mkldnn.is_available():
         assert any(primitive == "convolution" for primitive, *_ in result["onednn"])
 
@@ -127,3 +127,6 @@ def test_operator_profile_charges_every_operator_to_its_part(tmp_path, capsys):
     profile = opsprofile.profile_update(agent, batch)
     assert sum(profile.flops.values()) == pytest.approx(counter.get_total_flops(), rel=1e-9)
     assert {part for part, _, op in profile.calls if op.startswith("aten::convolution")} == {"encoder", "decoder"}
+    backward = [(part, n) for (part, direction, _), n in profile.calls.items() if direction == "backward"]
+    other = sum(n for part, n in backward if part == "other")
+    assert other < sum(n for _, n in backward) / 10  # counted, not timed: time shares vary with the machine
