@@ -43,6 +43,8 @@ plots          figures (matplotlib)
     plot_performance_profile(profile), plot_omega_sweep(numeric), plot_source_curves(evals)
 report         the study report (notebooks/04_report.ipynb)
     report_tables(evals, omega, window, ...)   every table of the report by name, numeric
+    sweep_tables(tables)                       its sweep tables' names, each with (target, metric)
+    report_figures(evals, tables, omega)       every figure of the report by name
     scale_note(runs)                           the report's first line: profiles, budgets and seeds
     format_intervals(table, metrics)           'value [low, high]' strings for display
     finding_table(metrics)                     transfer metrics as a Markdown table (a README's finding)
@@ -68,7 +70,7 @@ from ftlkit.analysis.metrics import (METRICS, area_under_curve, final_performanc
 from ftlkit.analysis.plots import (FIGURE_DPI, TASK_TITLES, plot_learning_curves, plot_omega_sweep,
                                    plot_performance_profile, plot_policy_evaluation, plot_source_curves)
 from ftlkit.analysis.report import (finding_table, format_intervals, report_figures, report_tables, scale_note,
-                                    style_table)
+                                    style_table, sweep_tables)
 from ftlkit.analysis.tables import (SOURCE_COLUMNS, TABLE_COLUMNS, condition_summary, format_cell, format_table,
                                     omega_table, omega_table_numeric, paper_table, paper_table_numeric, pooled_std,
                                     source_table)

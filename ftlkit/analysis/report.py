@@ -68,6 +68,11 @@ def report_tables(
     return tables
 
 
+def sweep_tables(tables: dict[str, pd.DataFrame]) -> dict[str, tuple[str, str]]:
+    """The sweep tables among report_tables' by name: (target, metric) of each sweep_<target>_<metric>."""
+    return {name: (name.split("_")[1], name.split("_")[-1]) for name in tables if name.startswith("sweep_")}
+
+
 def report_figures(evals: pd.DataFrame, tables: dict[str, pd.DataFrame], omega: float = paper.HEADLINE_OMEGA) -> dict:
     """Every figure of the study report by name (the report saves each to figures/<name>.png at plots.FIGURE_DPI),
     from its evals and its report_tables:
@@ -78,8 +83,7 @@ def report_figures(evals: pd.DataFrame, tables: dict[str, pd.DataFrame], omega: 
     source_curves             where there are source runs
     """
     figures = {"learning_curves": plot_learning_curves(evals, omegas=sorted({omega, 0.0}), ncols=2)}
-    for name in [n for n in tables if n.startswith("sweep_")]:
-        target, metric = name.split("_")[1], name.split("_")[-1]
+    for name, (target, metric) in sweep_tables(tables).items():
         figures[name] = plot_omega_sweep(tables[name], paper_sweep(target, metric))
     if len(tables.get("performance_profile", [])):
         figures["performance_profile"] = plot_performance_profile(tables["performance_profile"])
