@@ -6,7 +6,9 @@
 #   seeds         the seeds of every baseline run and of the transfers at `omegas`
 #   omega_seeds   (optional) further omegas, each with its own seeds, e.g. {0.1: [0, 1, 2]}: an
 #                 omega sweep with fewer seeds beside the main omegas
-#   source_seed   one source run per source set, as in the paper
+#   source_seed   one source run per source set, as in the paper; or
+#   source_seeds  several source runs per source set, one per seed: the transfer of seed k draws
+#                 from source_seeds[k mod their number] (two: even seeds from the first, odd from the second)
 #   source_steps  budget of a source run (environment steps, all its tasks together)
 #   target_steps  budget of a transfer and of a from-scratch baseline run
 #   baseline      one from-scratch run per target and seed
@@ -101,6 +103,28 @@ cpu-halfcheetah:
   max_parallel: 2
   resources: {num_cpus: 1, num_gpus: 0}
   results: results/cpu-halfcheetah
+
+# The paper's largest effect at cpu scale (issue 41): walker2d from {halfcheetah, hopper}, two
+# independent sources (seeds 0 and 1: even target seeds draw from source 0, odd from source 1),
+# omega 0.2 and 0.0 against the baseline with 8 paired seeds (2 sources, 8 baselines, 16
+# transfers). The sources run at the targets' replay ratio: 50 updates a round of at least 1,000
+# steps (one episode of each task at a time). Its profile is cpu's with 3 episodes per evaluation
+# (params/cpu-walker2d.yaml).
+cpu-walker2d:
+  targets:
+    walker2d:
+      - [halfcheetah, hopper]
+  omegas: [0.2, 0.0]
+  seeds: [0, 1, 2, 3, 4, 5, 6, 7]
+  source_seeds: [0, 1]
+  source_steps: 100000
+  target_steps: 50000
+  baseline: true
+  report: {omega: 0.2, final_window: 10000}
+  overrides: {threads: 1}
+  max_parallel: 2
+  resources: {num_cpus: 1, num_gpus: 0}
+  results: results/cpu-walker2d
 
 # The whole mechanism in minutes: 1 source, 2 baselines, 4 transfers and the report.
 smoke:

@@ -14,9 +14,10 @@ from ftlkit.study.spec import (NOTEBOOKS, OTHER_RESOURCES, REPORT_RESOURCES, Run
                                check_run)
 
 GRID = REPO / "params" / "grid.yaml"
-GRID_KEYS = ("targets", "omegas", "seeds", "omega_seeds", "source_seed", "source_steps", "target_steps", "baseline",
-             "report", "overrides", "resources", "results", "max_parallel")
-OPTIONAL_GRID_KEYS = ("omega_seeds", "report", "overrides", "resources", "results", "max_parallel")
+GRID_KEYS = ("targets", "omegas", "seeds", "omega_seeds", "source_seed", "source_seeds", "source_steps",
+             "target_steps", "baseline", "report", "overrides", "resources", "results", "max_parallel")
+OPTIONAL_GRID_KEYS = ("omega_seeds", "source_seed", "source_seeds", "report", "overrides", "resources", "results",
+                      "max_parallel")
 # What a run asks of Ray when its grid section has no `resources`; num_gpus 'auto': 1 where the
 # cluster has a GPU, else 0. The report always asks for 1 CPU.
 DEFAULT_RESOURCES = {"paper": {"num_cpus": 4, "num_gpus": "auto"}, "cpu": {"num_cpus": 2, "num_gpus": 0},
@@ -48,6 +49,7 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
         if not isinstance(values, list) or not values or not all(ok(v) for v in values):
             raise ConfigError(f"grid {profile}: {key} must be a non-empty list of {what}; got {values!r}")
     _check_omega_seeds(section, profile, checks)
+    section["source_seeds"] = _source_seeds(section, profile, checks)
     if not isinstance(section["baseline"], bool):
         raise ConfigError(f"grid {profile}: baseline must be true or false")
     if not isinstance(section.get("results", ""), str):
@@ -77,6 +79,23 @@ def _check_omega_seeds(section: Mapping, profile: str, checks: Mapping) -> None:
         if not isinstance(seeds, list) or not seeds or not all(seeds_ok(s) for s in seeds):
             raise ConfigError(f"grid {profile}: omega_seeds.{omega} must be a non-empty list of {seeds_what}; "
                               f"got {seeds!r}")
+
+
+def _source_seeds(section: Mapping, profile: str, checks: Mapping) -> list[int]:
+    """The source seeds of a section: `source_seed` (one source per set) or `source_seeds` (several), not both."""
+    if ("source_seed" in section) == ("source_seeds" in section):
+        raise ConfigError(f"grid {profile}: give one of source_seed (an integer) or source_seeds (a list)")
+    seeds = section["source_seeds"] if "source_seeds" in section else [section["source_seed"]]
+    what, ok = checks["seeds"]
+    if not isinstance(seeds, list) or not seeds or not all(ok(s) for s in seeds) or len(set(seeds)) < len(seeds):
+        raise ConfigError(f"grid {profile}: source_seeds must be a non-empty list of distinct {what}; got {seeds!r}")
+    return seeds
+
+
+def source_seed_of(seed: int, source_seeds: list[int]) -> int:
+    """The source seed that a transfer of seed `seed` draws from: source_seeds[seed mod their number]
+    (two sources: even seeds from the first, odd seeds from the second)."""
+    return source_seeds[seed % len(source_seeds)]
 
 
 def _omega_seeds(section: Mapping) -> dict[float, list[int]]:
@@ -111,23 +130,24 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
     every = {"overrides": section.get("overrides"), "resources": section["resources"]}
     sources: dict[tuple[frozenset[str], int], RunSpec] = {}
     runs: list[RunSpec] = []
-    seed = section["source_seed"]
+    source_seeds = section["source_seeds"]
     omega_seeds = _omega_seeds(section)
     every_seed = dict.fromkeys([*section["seeds"], *(s for seeds in omega_seeds.values() for s in seeds)])
     for target, sets in section["targets"].items():
         for tasks in sets:
-            key = (frozenset(tasks), seed)
-            if key not in sources:
-                sources[key] = _run(_source_name(tasks, seed), "source",
-                                    {**common, "tasks": list(tasks), "steps": section["source_steps"], "seed": seed},
-                                    tasks=tasks, **every)
+            for seed in source_seeds:
+                key = (frozenset(tasks), seed)
+                if key not in sources:
+                    sources[key] = _run(_source_name(tasks, seed), "source",
+                                        {**common, "tasks": list(tasks), "steps": section["source_steps"],
+                                         "seed": seed}, tasks=tasks, **every)
         for s in every_seed:  # seed by seed: a study stopped part-way has comparable conditions
             if section["baseline"] and s in section["seeds"]:
                 runs.append(_run(f"baseline_{target}_s{s}", "baseline",
                                  {**common, "tasks": [target], "steps": section["target_steps"], "seed": s},
                                  tasks=[target], **every))
             for tasks in sets:
-                source = sources[(frozenset(tasks), seed)]
+                source = sources[(frozenset(tasks), source_seed_of(s, source_seeds))]
                 runs += [_run(f"transfer_{target}_from_{'+'.join(source.tasks)}_w{omega:g}_s{s}", "transfer",
                               {**common, "source": source.out, "target": target, "omega": omega, "plan": "paper",
                                "steps": section["target_steps"], "seed": s},
