@@ -9,6 +9,10 @@
 #   source_seed   one source run per source set, as in the paper; or
 #   source_seeds  several source runs per source set, one per seed: the transfer of seed k draws
 #                 from source_seeds[k mod their number] (two: even seeds from the first, odd from the second)
+#   source_gate   (optional) {task, above, last}: a source counts as learned only if its `task`
+#                 evaluations at steps >= (1 - last) x source_steps average above `above` (last
+#                 default 0.1); the transfers drawing from a source that falls short are blocked
+#                 with that message (ftlkit/study/gate.py)
 #   source_steps  budget of a source run (environment steps, all its tasks together)
 #   target_steps  budget of a transfer and of a from-scratch baseline run
 #   baseline      one from-scratch run per target and seed
@@ -117,6 +121,9 @@ cpu-walker2d:
   omegas: [0.2, 0.0]
   seeds: [0, 1, 2, 3, 4, 5, 6, 7]
   source_seeds: [0, 1]
+  # learned: its halfcheetah evaluations over its last tenth above the learning check's threshold
+  # (results/evidence/verdict.csv: -266.5, random -1110 plus a margin; docs/evidence.md)
+  source_gate: {task: halfcheetah, above: -267, last: 0.1}
   source_steps: 100000
   target_steps: 50000
   baseline: true

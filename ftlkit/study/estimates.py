@@ -18,7 +18,9 @@ from ftlkit.study.spec import RunSpec, is_number, dependency_order, run_config, 
 # `python -m ftlkit.bench --profile cpu|smoke` on this project's 2-core CPU machine, under load
 # (17.8 and 12.3). paper: not measured here; Hafner et al. (Dreamer, 2020) report about 3 hours
 # per 1e6 environment steps on one V100 GPU.
-HOURS_PER_1E6_STEPS = {"paper": 3.0, "cpu": 18.0, "cpu-halfcheetah": 18.0, "smoke": 12.0}
+# cpu-halfcheetah and cpu-walker2d train cpu's model on cpu's schedule (the halfcheetah study's
+# 5e4-step runs took 49 to 65 min at 1 thread, 2 at a time: 16 to 22 hours per 1e6).
+HOURS_PER_1E6_STEPS = {"paper": 3.0, "cpu": 18.0, "cpu-halfcheetah": 18.0, "cpu-walker2d": 18.0, "smoke": 12.0}
 
 
 def missing(runs: Iterable[RunSpec], root: str | Path) -> list[str]:
@@ -104,7 +106,9 @@ def describe(runs: list[RunSpec], bench: str | Path | None = None, max_parallel:
     for run in runs:
         after = f"  after {', '.join(run.depends_on)}" if run.depends_on and run.kind != "report" else ""
         budget = f"  {run.steps:,} env steps" if run.steps else "  after every run"
-        lines.append(f"  {run.kind:8s} {run.name}{budget}{after}")
+        gate = (f"  gate: {run.gate['task']} above {run.gate['above']:g} over the last {run.gate['last']:g}"
+                if run.gate else "")
+        lines.append(f"  {run.kind:8s} {run.name}{budget}{after}{gate}")
     rates = _rates(runs, bench)
     lines.append("compute (updates ~ env steps / train_every x train_steps; run-hours = env steps x hours per 1e6):")
     for profile, (rate, source) in rates.items():

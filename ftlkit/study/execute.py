@@ -21,6 +21,7 @@ from ftlkit.runfolder import RunStatus, tally
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError
 from ftlkit.locks import exclusive_lock
 from ftlkit.paths import REPO
+from ftlkit.study.gate import gate_failure
 from ftlkit.study.spec import PATH_PARAMETERS, RunSpec
 
 KERNEL = "python3"  # the kernelspec of the interpreter that runs papermill (the venv's)
@@ -124,6 +125,8 @@ class Progress:
         self.bar = tqdm(total=len(order), unit="run", desc="study")
         self.on_done: Callable[[RunSpec], Any] | None = None  # called for each run that completes (publish)
         self.fault: Exception | None = None  # the first fault of on_done: no run starts after it
+        self.gated: dict[str, str] = {}  # the sources that failed their gate: why
+        self.gates = {r.name for r in order if r.gate is not None}  # the sources with a gate
 
     def finish(self, run: RunSpec, outcome: RunStatus, error: str = "") -> None:
         if outcome == RunStatus.DONE and run.kind != "report" and self.on_done is not None and self.fault is None:
@@ -132,6 +135,8 @@ class Progress:
             except (ConfigError, CorruptFileError, DiskFullError) as err:
                 self.fault = err
         self.status[run.name] = outcome
+        if run.gate is not None and outcome in (RunStatus.DONE, RunStatus.SKIPPED):
+            self._check_gate(run)
         self.bar.update(1)
         self.bar.set_postfix(tally(self.status))
         root = self.report_root if run.kind == "report" else self.root
@@ -140,13 +145,31 @@ class Progress:
                        f"log {root / run.log}\n{error or _tail(root / run.log)}")
         elif outcome == RunStatus.BLOCKED:
             failed = [d for d in run.depends_on if self.status.get(d) in (RunStatus.FAILED, RunStatus.BLOCKED)]
-            tqdm.write(f"BLOCKED {run.name}: it depends on {', '.join(failed)}")
+            reasons = [self.gated[d] for d in run.depends_on if d in self.gated]
+            if failed:
+                reasons.insert(0, f"it depends on {', '.join(failed)}")
+            tqdm.write(f"BLOCKED {run.name}: {'; '.join(reasons)}")
         elif outcome == RunStatus.DONE:
             tqdm.write(f"done {run.name}")
 
     def blocked(self, run: RunSpec) -> bool:
-        """Whether a run it depends on failed or is blocked."""
-        return any(self.status.get(d) in (RunStatus.FAILED, RunStatus.BLOCKED) for d in run.depends_on)
+        """Whether a run it depends on failed, is blocked, or is a source that failed its gate."""
+        return any(self.status.get(d) in (RunStatus.FAILED, RunStatus.BLOCKED) or d in self.gated
+                   for d in run.depends_on)
+
+    def waits_for_gate(self, run: RunSpec) -> bool:
+        """Whether a source it depends on has a gate and has not finished: it cannot be handed on yet."""
+        return any(d in self.gates and d not in self.status for d in run.depends_on)
+
+    def _check_gate(self, run: RunSpec) -> None:
+        """Hold a complete source to its gate (ftlkit.study.gate): one that fails blocks its transfers."""
+        folder = self.root / run.out
+        if not runfolder.is_complete(folder):
+            folder = self.report_root / run.out  # complete only in the published study
+        failure = gate_failure(folder, run.gate, run.steps)
+        if failure is not None:
+            self.gated[run.name] = failure
+            tqdm.write(f"GATE: {failure}; its transfers do not start")
 
     def ready(self, run: RunSpec) -> bool:
         """Whether every run it depends on is complete."""

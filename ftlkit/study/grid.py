@@ -10,14 +10,15 @@ from ftlkit import paper
 from ftlkit.config import make_config, read_yaml
 from ftlkit.errors import ConfigError
 from ftlkit.paths import REPO
+from ftlkit.study.gate import check_gate
 from ftlkit.study.spec import (NOTEBOOKS, OTHER_RESOURCES, REPORT_RESOURCES, RunSpec, is_number, check_resources,
                                check_run)
 
 GRID = REPO / "params" / "grid.yaml"
-GRID_KEYS = ("targets", "omegas", "seeds", "omega_seeds", "source_seed", "source_seeds", "source_steps",
-             "target_steps", "baseline", "report", "overrides", "resources", "results", "max_parallel")
-OPTIONAL_GRID_KEYS = ("omega_seeds", "source_seed", "source_seeds", "report", "overrides", "resources", "results",
-                      "max_parallel")
+GRID_KEYS = ("targets", "omegas", "seeds", "omega_seeds", "source_seed", "source_seeds", "source_gate",
+             "source_steps", "target_steps", "baseline", "report", "overrides", "resources", "results", "max_parallel")
+OPTIONAL_GRID_KEYS = ("omega_seeds", "source_seed", "source_seeds", "source_gate", "report", "overrides", "resources",
+                      "results", "max_parallel")
 # What a run asks of Ray when its grid section has no `resources`; num_gpus 'auto': 1 where the
 # cluster has a GPU, else 0. The report always asks for 1 CPU.
 DEFAULT_RESOURCES = {"paper": {"num_cpus": 4, "num_gpus": "auto"}, "cpu": {"num_cpus": 2, "num_gpus": 0},
@@ -50,6 +51,8 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
             raise ConfigError(f"grid {profile}: {key} must be a non-empty list of {what}; got {values!r}")
     _check_omega_seeds(section, profile, checks)
     section["source_seeds"] = _source_seeds(section, profile, checks)
+    section["source_gate"] = check_gate(section.get("source_gate"), [s for sets in targets.values() for s in sets],
+                                        f"grid {profile}")
     if not isinstance(section["baseline"], bool):
         raise ConfigError(f"grid {profile}: baseline must be true or false")
     if not isinstance(section.get("results", ""), str):
@@ -109,7 +112,7 @@ def _source_name(tasks: Iterable[str], seed: int) -> str:
 
 def _run(name: str, kind: str, parameters: dict[str, Any], depends_on: Iterable[str] = (),
          tasks: Iterable[str] = (), omega: float | None = None, overrides: Mapping[str, Any] | None = None,
-         resources: Mapping[str, Any] = OTHER_RESOURCES) -> RunSpec:
+         resources: Mapping[str, Any] = OTHER_RESOURCES, gate: Mapping[str, Any] | None = None) -> RunSpec:
     """A run of `kind` whose notebook writes into the folder `name` (the report: the study folder)."""
     out = "." if kind == "report" else name
     parameters = {**parameters, "root" if kind == "report" else "out": out}
@@ -119,7 +122,8 @@ def _run(name: str, kind: str, parameters: dict[str, Any], depends_on: Iterable[
             parameters["overrides"] = dict(overrides)
     return RunSpec(name, kind, tuple(tasks), omega, "paper" if kind == "transfer" else None,
                    parameters.get("seed"), parameters.get("steps"), tuple(depends_on), NOTEBOOKS[kind],
-                   parameters, out, dict(REPORT_RESOURCES if kind == "report" else resources))
+                   parameters, out, dict(REPORT_RESOURCES if kind == "report" else resources),
+                   None if gate is None else dict(gate))
 
 
 def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
@@ -140,7 +144,7 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
                 if key not in sources:
                     sources[key] = _run(_source_name(tasks, seed), "source",
                                         {**common, "tasks": list(tasks), "steps": section["source_steps"],
-                                         "seed": seed}, tasks=tasks, **every)
+                                         "seed": seed}, tasks=tasks, gate=section["source_gate"], **every)
         for s in every_seed:  # seed by seed: a study stopped part-way has comparable conditions
             if section["baseline"] and s in section["seeds"]:
                 runs.append(_run(f"baseline_{target}_s{s}", "baseline",

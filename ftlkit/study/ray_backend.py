@@ -140,11 +140,12 @@ def run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retrie
 
 def _next_ray_run(pending: list[RunSpec], refs: Mapping[str, Any], progress: Progress) -> RunSpec | None:
     """The next run to hand to Ray: a blocked one, else the first whose dependencies are finished,
-    else the first whose dependencies are all handed to Ray already (it waits there)."""
+    else the first whose dependencies are all handed to Ray already (it waits there), unless one of
+    them is a source with a gate (its transfers are handed on once it has passed)."""
     for run in pending:
         if progress.blocked(run) or progress.ready(run):
             return run
-    for run in pending:
-        if all(d in refs or d in progress.status for d in run.depends_on):
+    for run in pending:  # a transfer waits here for a gated source to pass its gate (Progress.gated)
+        if all(d in refs or d in progress.status for d in run.depends_on) and not progress.waits_for_gate(run):
             return run
     return None

@@ -38,6 +38,7 @@ class RunSpec:
     out: str                     # the run folder, relative to the study folder
     resources: dict[str, Any] = dataclasses.field(default_factory=lambda: dict(OTHER_RESOURCES))
     # what the run asks of Ray: num_cpus, num_gpus (a number, or 'auto')
+    gate: dict[str, Any] | None = None  # a source's gate (ftlkit.study.gate): its transfers wait for it to pass
 
     @property
     def executed(self) -> str:

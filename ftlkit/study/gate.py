@@ -1,0 +1,85 @@
+"""The source gate (a grid's `source_gate`): a source counts as learned only if one of its tasks'
+evaluations over the last part of its budget average above a threshold; the transfers drawing from a
+source that falls short are blocked. And what each task of a multi-task source got of its data.
+
+    source_gate: {task: halfcheetah, above: -267, last: 0.1}
+        the mean return of the source's halfcheetah evaluations at steps >= (1 - 0.1) x its budget
+        must exceed -267 (results/evidence/verdict.csv: the learning check's threshold)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from ftlkit.errors import ConfigError
+from ftlkit.runfolder import EVAL_FILE, read_params
+
+GATE_KEYS = ("task", "above", "last")
+DEFAULT_LAST = 0.1  # the last tenth of the source's budget
+
+
+def check_gate(gate: Any, source_sets: list[list[str]], where: str) -> dict[str, Any] | None:
+    """A grid's source_gate checked: its task in every source set, `above` a number, `last` in (0, 1]."""
+    if gate is None:
+        return None
+    if not isinstance(gate, Mapping) or set(gate) - set(GATE_KEYS) or not {"task", "above"} <= set(gate):
+        raise ConfigError(f"{where}: source_gate must be a mapping with task, above and optionally last "
+                          f"(e.g. {{task: halfcheetah, above: -267, last: 0.1}}); got {gate!r}")
+    gate = {"last": DEFAULT_LAST, **gate}
+    lacking = [sorted(tasks) for tasks in source_sets if gate["task"] not in tasks]
+    if lacking:
+        raise ConfigError(f"{where}: source_gate.task '{gate['task']}' is not a task of the source set(s) {lacking}")
+    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
+    if not number(gate["above"]):
+        raise ConfigError(f"{where}: source_gate.above must be a number (a return); got {gate['above']!r}")
+    if not (number(gate["last"]) and 0 < gate["last"] <= 1):
+        raise ConfigError(f"{where}: source_gate.last must be a fraction of the budget in (0, 1]; got {gate['last']!r}")
+    return dict(gate)
+
+
+def gate_mean(evals: pd.DataFrame, gate: Mapping[str, Any], budget: int) -> float:
+    """The mean return of the gate task's evaluations (eval.csv rows) at steps >= (1 - last) x budget."""
+    rows = evals[(evals["task"] == gate["task"]) & (evals["step"] >= (1 - gate["last"]) * budget)]
+    if rows.empty:
+        raise ConfigError(f"source_gate: no {gate['task']} evaluation in the last {gate['last']:g} of {budget} steps")
+    return float(rows["return"].mean())
+
+
+def gate_failure(folder: Path, gate: Mapping[str, Any], budget: int) -> str | None:
+    """Why the source in `folder` fails its gate, or None where it passes."""
+    mean = gate_mean(pd.read_csv(folder / EVAL_FILE), gate, budget)
+    if mean > gate["above"]:
+        return None
+    return (f"source {folder.name} has not learned: its {gate['task']} evaluations over the last "
+            f"{gate['last']:g} of its budget average {mean:.1f}, not above the gate's {gate['above']:g} "
+            f"(the grid's source_gate)")
+
+
+def task_balance(folder: str | Path) -> pd.DataFrame:
+    """What each task of a run got of its data, from its replay's episode names (index-task-decisions.npz):
+    episodes, environment steps, and the share of the updates' sampled steps. Under replay_sampling
+    'episode' each window of a batch draws an episode uniformly, then batch_length steps of it (fewer
+    in an episode that is shorter), so a task's share of what the updates see is its episodes times
+    their mean window, not its share of the environment steps."""
+    folder = Path(folder)
+    names = sorted((folder / "episodes").glob("*.npz"))
+    if not names:
+        raise ConfigError(f"run: {folder} has no episodes/ (task_balance reads a run folder before it is published)")
+    params = read_params(folder)
+    if params.get("replay_sampling") != "episode":
+        raise ConfigError(f"run: {folder} samples its replay by {params.get('replay_sampling')!r}; "
+                          f"task_balance models replay_sampling 'episode' only")
+    episodes = pd.DataFrame([name.stem.split("-")[1:] for name in names], columns=["task", "decisions"])
+    episodes["decisions"] = episodes["decisions"].astype(int)
+    episodes["window"] = episodes["decisions"].clip(upper=params["batch_length"])
+    table = episodes.groupby("task").agg(episodes=("decisions", "size"), decisions=("decisions", "sum"),
+                                         window=("window", "mean"))
+    table["env_steps"] = table["decisions"] * params["action_repeat"]
+    table["step_share"] = table["env_steps"] / table["env_steps"].sum()
+    sampled = table["episodes"] * table["window"]
+    table["sampled_share"] = sampled / sampled.sum()
+    return table[["episodes", "env_steps", "step_share", "sampled_share"]].reset_index()
