@@ -74,6 +74,10 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("jumpstart", help="a transfer's step-0 agent beside its fresh one: returns, actions and reward "
                                          "terms (ftlkit.jumpstart)")
     jumpstart.add_arguments(p)
+    p = sub.add_parser("balance", help="what each task of multi-task runs got of the data: episodes, environment "
+                                       "steps, share of the updates' sampled steps (ftlkit.study.gate.task_balance)")
+    p.add_argument("--run", required=True, action="append", help="a run folder with its replay (repeat for several)")
+    p.add_argument("--csv", default=None, metavar="FILE", help="also write the table to FILE")
     p = sub.add_parser("sweep", help="the same as study, with the grid first")
     p.add_argument("grid", help="the grid YAML, e.g. params/grid.yaml")
     _study_options(p)
@@ -82,10 +86,12 @@ def main(argv: list[str] | None = None) -> int:
         return _study(args)
     if args.command in ("publish", "manifest", "report"):
         return _publish_or_report(args)
-    if args.command in ("plateau", "evidence", "jumpstart", "finding"):
+    if args.command in ("plateau", "evidence", "jumpstart", "finding", "balance"):
         try:
             if args.command == "finding":
                 return _finding(args.root)
+            if args.command == "balance":
+                return _balance(args.run, args.csv)
             return {"plateau": plateau, "evidence": evidence, "jumpstart": jumpstart}[args.command].command(args)
         except ConfigError as err:
             return _fault(err, EXIT_CODES[ConfigError], None)
@@ -201,6 +207,20 @@ def _finding(root: str) -> int:
         raise ConfigError(f"root: {root} has no tables/transfer_metrics.csv; render its report first "
                           f"(python -m ftlkit report --profile PROFILE --root {root})")
     print(finding_table(pd.read_csv(table)))
+    return 0
+
+
+def _balance(runs: list[str], csv: str | None) -> int:
+    import pandas as pd
+
+    from ftlkit.study.gate import task_balance
+
+    table = pd.concat([task_balance(run).assign(run=Path(run).name) for run in runs])
+    table = table[["run", *table.columns[:-1]]]
+    print(table.to_string(index=False, float_format="{:.3f}".format))
+    if csv is not None:
+        table.to_csv(csv, index=False)
+        print(f"table: {csv}")
     return 0
 
 

@@ -122,3 +122,16 @@ def test_task_balance_counts_each_tasks_episodes_steps_and_sampled_share(tmp_pat
     assert table.loc["hopper", "step_share"] == pytest.approx(80 / 2080)
     # windows: halfcheetah 20 and 20, hopper 10 and 20 -> hopper's share of the sampled steps 15 / 35
     assert table.loc["hopper", "sampled_share"] == pytest.approx(15 / 35)
+
+
+def test_the_balance_command_prints_and_writes_the_table(tmp_path, capsys):
+    folder = tmp_path / "source"
+    (folder / "episodes").mkdir(parents=True)
+    for i, name in enumerate(["halfcheetah-500", "hopper-10"]):
+        (folder / "episodes" / f"{i:06d}-{name}.npz").write_bytes(b"")
+    (folder / "params.yaml").write_text("replay_sampling: episode\nbatch_length: 32\naction_repeat: 2\n")
+    assert main(["balance", "--run", str(folder), "--csv", str(tmp_path / "balance.csv")]) == 0
+    assert "hopper         1         20" in capsys.readouterr().out
+    assert pd.read_csv(tmp_path / "balance.csv")["env_steps"].tolist() == [1000, 20]
+    assert main(["balance", "--run", str(tmp_path / "none")]) == 2
+    assert "has no episodes/" in capsys.readouterr().err
