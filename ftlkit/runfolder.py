@@ -33,6 +33,7 @@ NOTEBOOK_FILE = "notebook.ipynb"
 LOG_FILE = "log.txt"
 FINAL_EVAL_FILE = "final.csv"
 VIDEOS_DIR = "videos"
+TENSORBOARD_DIR = "tensorboard"  # the run's TensorBoard events (ftlkit.board)
 WEIGHTS_FILE = "weights.pt"
 MANIFEST_FILE = "manifest.json"
 STUDY_LOCK_FILE = "study.lock"  # held by the one study (or publish, report) that writes a study or results folder
@@ -75,6 +76,9 @@ FILES = {
     LOG_FILE: "the output of the processes that ran it (in a study, papermill's log) and the traceback of a fault",
     FINAL_EVAL_FILE: f"an evidence run: {','.join(FINAL_EVAL_COLUMNS)}: its final policy against a random "
                      "one (ftlkit.evidence)",
+    f"{TENSORBOARD_DIR}/": "TensorBoard events of the same numbers (losses, gradient norms, policy statistics, "
+                           "update times, the collected and the evaluation returns per task, the run and a "
+                           "transfer's omega as text; ftlkit.board): tensorboard --logdir outputs/",
     f"{VIDEOS_DIR}/": "`evaluate --video`, the report or publishing (seed 0): episode_<task>.gif, "
                       "openloop_<task>.gif (a transfer also openloop_<task>_step0.gif: the source's model on "
                       "the target; ftlkit.video)",

@@ -15,9 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import Tensor
-from tqdm import tqdm
+from tqdm.auto import tqdm  # widget bars in JupyterLab, text bars in a terminal
 
 from ftlkit import cpu, transfer
+from ftlkit.board import Board
 from ftlkit.agent import METRICS, Dreamer, NonFiniteError, resolve_device
 from ftlkit.collect import EnvPool, RandomPolicy, run_episodes
 from ftlkit.episode import Episode
@@ -27,7 +28,7 @@ from ftlkit.prefetch import Prefetcher
 from ftlkit.provenance import Session
 from ftlkit.registry import action_dim
 from ftlkit.replay import Replay
-from ftlkit.runfolder import EVAL_COLUMNS, resolved_params
+from ftlkit.runfolder import EVAL_COLUMNS, TENSORBOARD_DIR, resolved_params
 from ftlkit.runs import RunDir
 
 
@@ -84,11 +85,13 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer, audit:
     session = Session(run, agent.device, agent.dtype, counters.step)
 
     started = time.perf_counter()
-    with EnvPool(task_specs(cfg), parallel=cfg.parallel) as pool, \
+    with Board(run.path / TENSORBOARD_DIR, counters.step, params) as board, \
+            EnvPool(task_specs(cfg), parallel=cfg.parallel) as pool, \
             tqdm(total=cfg.steps, initial=min(counters.step, cfg.steps), unit="step", desc=run.path.name,
                  disable=not progress, dynamic_ncols=True) as bar:
         if counters.step == 0:
-            evaluate(pool, agent, cfg, counters, run)  # before any update: the initial (or transferred) agent
+            returns = evaluate(pool, agent, cfg, counters, run)  # before any update: the initial (or transferred) agent
+            board.evaluation(counters.step, returns)
             policy = RandomPolicy(agent.action_size, seed_for(cfg.seed, Stream.EXPLORE, 0))
             collect(pool, policy, prefill_steps(cfg), replay, counters, cfg, bar)
             checkpoint(run, agent, replay, rng, counters)
@@ -98,9 +101,12 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer, audit:
             row = train_agent(agent, replay, rng, cfg, counters, run, started)
             policy = agent.policy(explore=True, seed=seed_for(cfg.seed, Stream.EXPLORE, counters.episodes))
             episodes = collect(pool, policy, steps_per_round(cfg), replay, counters, cfg, bar)
-            run.append_rows(run.train_file, [{**row, **episode_statistics(episodes)}])
+            row.update(episode_statistics(episodes))
+            run.append_rows(run.train_file, [row])
+            board.round(row)
             if counters.step // cfg.eval_every > counters.evals or counters.step >= cfg.steps:
                 returns = evaluate(pool, agent, cfg, counters, run)
+                board.evaluation(counters.step, returns)
                 bar.set_postfix({t: f"{r:.1f}" for t, r in returns.items()})
                 checkpoint(run, agent, replay, rng, counters)
                 session.update(counters.step)
@@ -120,7 +126,7 @@ def collect(pool: EnvPool, policy, min_steps: int, replay: Replay, counters: Cou
             counters.episodes += 1
             counters.step += episode.env_steps
             gathered += episode.env_steps
-            bar.update(episode.env_steps)
+            bar.update(min(episode.env_steps, bar.total - bar.n))  # the last episode may end past the budget
         if gathered >= min_steps:
             return episodes
 
