@@ -1,6 +1,7 @@
 """Stepping tasks in lockstep, each env in its own process.
 
-The main process runs the policy batched over all envs. With ``parallel=True``
+Each env is a ``ftlkit.tasks.Task``, the gymnasium environment that ``ftlkit.envs`` registers
+(gymnasium's reset and step; an episode ends when it is terminated or truncated). The main process runs the policy batched over all envs. With ``parallel=True``
 every env but the last steps in its own worker process (multiprocessing 'spawn'
 context, pipes), built there from a picklable ``TaskSpec``, and the last env
 steps in the main process while the workers step theirs: n envs, n processes,
@@ -26,23 +27,24 @@ from typing import Any, Protocol
 import numpy as np
 
 from ftlkit.episode import Episode
-from ftlkit.tasks import Task, make_task
+from ftlkit.config import Config
+from ftlkit.tasks import Task
 
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """Picklable recipe for ``make_task``."""
+    """Picklable recipe for a ``Task``: its keyword arguments, with Task's defaults (Config's)."""
 
     task: str
-    obs: str = "pixels"
-    image_size: int = 64
-    action_repeat: int = 2
-    time_limit: int = 1000
+    obs: str = Config.obs
+    image_size: int = Config.image_size
+    action_repeat: int = Config.action_repeat
+    time_limit: int = Config.time_limit
     pad_action_to: int | None = None
     pad_state_to: int | None = None
 
     def make(self) -> Task:
-        return make_task(**asdict(self))
+        return Task(**asdict(self))
 
 
 class WorkerError(RuntimeError):
@@ -53,9 +55,10 @@ class WorkerError(RuntimeError):
 
 
 def _handle(task: Task, cmd: str, data: Any) -> Any:
-    """Run one command on a task: the same code in-process and in a worker."""
+    """Run one command on a task: the same code in-process and in a worker. reset: the observation;
+    step: gymnasium's (obs, reward, terminated, truncated, info)."""
     if cmd == "reset":
-        return task.reset(data)
+        return task.reset(seed=data)[0]
     if cmd == "step":
         return task.step(data)
     if cmd == "close":
@@ -220,8 +223,8 @@ class EnvPool:
         """Reset the chosen envs (in parallel) and return their observations."""
         return self.run([(i, "reset", int(seed)) for i, seed in zip(envs, seeds, strict=True)])
 
-    def step(self, envs: list[int], actions: list[np.ndarray]) -> list[tuple[np.ndarray, float, bool, dict]]:
-        """Step the chosen envs (in parallel)."""
+    def step(self, envs: list[int], actions: list[np.ndarray]) -> list[tuple[np.ndarray, float, bool, bool, dict]]:
+        """Step the chosen envs (in parallel): gymnasium's (obs, reward, terminated, truncated, info) each."""
         return self.run([(i, "step", action) for i, action in zip(envs, actions, strict=True)])
 
     def close(self) -> None:
@@ -309,10 +312,10 @@ def run_episodes(pool: EnvPool, policy: Policy, seeds: list[int],
             raise ValueError(f"policy.act: must return shape {(len(envs), action_size)}, got {actions.shape}")
         rows = np.flatnonzero(active)
         results = pool.step([envs[k] for k in rows], [actions[k] for k in rows])
-        for k, (o, reward, done, info) in zip(rows, results):
+        for k, (o, reward, terminated, truncated, info) in zip(rows, results):
             episodes[k].add(o, actions[k].copy(), reward, info["env_steps"])
             obs[k] = o
-            active[k] = not done
+            active[k] = not (terminated or truncated)
     return [e.build() for e in episodes]
 
 
@@ -340,6 +343,6 @@ def throughput(specs: list[TaskSpec], steps: int, parallel: bool) -> float:
                     commands.append((i, "step", rng.uniform(-1, 1, size).astype(np.float32)))
             results = pool.run(commands)
             for (i, cmd, _), result in zip(commands, results):
-                ended[i] = cmd == "step" and result[2]
+                ended[i] = cmd == "step" and (result[2] or result[3])
                 decisions += cmd == "step"
         return decisions / (time.perf_counter() - start)

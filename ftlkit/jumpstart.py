@@ -91,11 +91,12 @@ def play(agent, task, seed: int, reset_seed: int, sums: np.ndarray | None) -> di
     policy.reset(1)
     if sums is not None:
         sums[:] = 0.0
-    obs, done, actions, ret = task.reset(reset_seed), False, [], 0.0
+    obs, done, actions, ret = task.reset(seed=reset_seed)[0], False, [], 0.0
     with torch.no_grad():
         while not done:
             action = policy.act(obs[None], np.ones(1, dtype=bool))[0]
-            obs, reward, done, _ = task.step(action)
+            obs, reward, terminated, truncated, _ = task.step(action)
+            done = terminated or truncated
             actions.append(np.clip(action[: task.true_action_size], -1.0, 1.0))
             ret += reward
     size = np.abs(np.stack(actions))                                                   # [T, true actions]
@@ -145,11 +146,13 @@ def actor_gain(run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = 
     task = task_specs(run.config())[0].make()
     random = RandomPolicy(task.action_size, seed)
     try:
-        obs, actions = [task.reset(seed_for(seed, Stream.FINAL_EVAL, 0, 0))], [np.zeros(task.action_size, np.float32)]
+        first, _ = task.reset(seed=seed_for(seed, Stream.FINAL_EVAL, 0, 0))
+        obs, actions = [first], [np.zeros(task.action_size, np.float32)]
         done = False
         while len(obs) <= steps and not done:
             actions.append(random.act(obs[-1][None], np.ones(1, dtype=bool))[0])
-            frame, _, done, _ = task.step(actions[-1])
+            frame, _, terminated, truncated, _ = task.step(actions[-1])
+            done = terminated or truncated
             obs.append(frame)
     finally:
         task.close()

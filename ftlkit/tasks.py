@@ -2,15 +2,17 @@
 
 Every task is a pybullet-envs-gymnasium environment seen through a camera that
 follows the robot: the agent gets only a 64x64 RGB uint8 image and the reward.
+``Task`` is a gymnasium environment itself: ftlkit's collector steps it, and
+``ftlkit.envs`` registers it under the ids below (docs/tasks/README.md).
 
-    short name              gymnasium id                          action dims
-    halfcheetah             HalfCheetahBulletEnv-v0               6
-    hopper                  HopperBulletEnv-v0                    3
-    walker2d                Walker2DBulletEnv-v0                  6
-    ant                     AntBulletEnv-v0                       8
-    invertedpendulum        InvertedPendulumSwingupBulletEnv-v0   1
-    inverteddoublependulum  InvertedDoublePendulumBulletEnv-v0,   1
-                            made a swing-up task here
+    short name              ftlkit id                         wraps                                actions
+    halfcheetah             ftlkit/HalfCheetah-v0             HalfCheetahBulletEnv-v0              6
+    hopper                  ftlkit/Hopper-v0                  HopperBulletEnv-v0                   3
+    walker2d                ftlkit/Walker2D-v0                Walker2DBulletEnv-v0                 6
+    ant                     ftlkit/Ant-v0                     AntBulletEnv-v0                      8
+    invertedpendulum        ftlkit/InvertedPendulum-v0        InvertedPendulumSwingupBulletEnv-v0  1
+    inverteddoublependulum  ftlkit/InvertedDoublePendulum-v0  InvertedDoublePendulumBulletEnv-v0   1
+                                                              (made a swing-up task here)
 
 Camera: pybullet's CPU tiny renderer in DIRECT mode, FOV 60, aspect 1, yaw 0
 (side view), rendered straight at image_size x image_size once per agent
@@ -20,8 +22,9 @@ that the whole track and the cart's motion along it are in view (see ``ftlkit.re
 and docs/tasks/README.md).
 
 Action repeat sums the rewards of the repeated environment steps and stops
-early on termination. The time limit counts environment steps; the locomotion
-tasks keep their stock early termination.
+early on termination. The time limit counts environment steps and ends an
+episode as gymnasium's truncation; the locomotion tasks keep their stock early
+termination.
 
 Double-pendulum swing-up (the authors never published theirs). The pendulum
 starts hanging: hinge angle th1 (cart-pole, from upright) = pi + u1 and th2
@@ -78,6 +81,7 @@ from pybullet_envs_gymnasium.gym_pendulum_envs import InvertedDoublePendulumBull
 from pybullet_envs_gymnasium.robot_locomotors import WalkerBase
 from pybullet_envs_gymnasium.robot_pendula import InvertedDoublePendulum
 
+from ftlkit.config import Config
 from ftlkit.errors import ConfigError
 from ftlkit.registry import OBS_KINDS, TASK_NAMES, TASKS, check_name
 
@@ -131,46 +135,87 @@ def _make_env(task: str) -> MJCFBaseBulletEnv:
     """The bare env: no gymnasium TimeLimit (Task counts steps itself), DIRECT mode."""
     if task == "inverteddoublependulum":
         return InvertedDoublePendulumSwingupBulletEnv()
-    return gym.make(TASKS[task].gym_id, disable_env_checker=True).unwrapped
+    return gym.make(TASKS[task].bullet_id, disable_env_checker=True).unwrapped
 
 
-# ---------------------------------------------------------------- the task the collector steps
+# ---------------------------------------------------------------- the task, a gymnasium environment
+
+ENV_STEP_SECONDS = 0.0165  # simulated time per environment step, every task (pybullet_envs_gymnasium's scenes)
+RENDER_MODES = ("rgb_array",)
 
 
-class Task:
-    """One task with camera observations, action padding, action repeat and a time limit.
+def _check_positive(name: str, value: int) -> None:
+    if not isinstance(value, (int, np.integer)) or value < 1:
+        raise ConfigError(f"{name}: must be a positive integer, got {value!r}")
 
-    ``step`` returns (obs, reward summed over the repeat, done, info) where
-    info['env_steps'] is the number of environment steps taken (1..action_repeat)
-    and info['terminated'] is the env's own termination (not the time limit).
+
+def _check_arguments(task: str, obs: str, image_size: int, action_repeat: int, time_limit: int,
+                     pad_action_to: int | None, pad_state_to: int | None, render_mode: str | None) -> None:
+    """A ConfigError naming the first bad argument, before any env is built."""
+    check_name(task, "task")
+    if obs not in OBS_KINDS:
+        raise ConfigError(f"obs: unknown kind {obs!r}; allowed: {', '.join(OBS_KINDS)}")
+    for name, value in [("image_size", image_size), ("action_repeat", action_repeat), ("time_limit", time_limit)]:
+        _check_positive(name, value)
+    info = TASKS[task]
+    if pad_action_to is not None and pad_action_to < info.action_dim:
+        raise ConfigError(f"pad_action_to: {pad_action_to} is below the {task} action dim {info.action_dim}")
+    if pad_state_to is not None and pad_state_to < info.state_dim:
+        raise ConfigError(f"pad_state_to: {pad_state_to} is below the {task} state dim {info.state_dim}")
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ConfigError(f"render_mode: unknown mode {render_mode!r}; allowed: None, {', '.join(RENDER_MODES)}")
+
+
+class Task(gym.Env):
+    """One task with camera observations, action padding, action repeat and a time limit: the one
+    implementation, which ftlkit's collector steps and the ids of ``ftlkit.envs`` make.
+
+    Gymnasium's API: ``reset(seed=s)`` returns (obs, info), and the same seed gives the same episode
+    for the same actions (``reset()`` goes on with the env's generator, ``np_random``, which draws
+    the reset noise). ``step`` returns (obs, reward summed over the repeat, terminated, truncated,
+    info): terminated is the env's own termination, truncated the time limit (in environment
+    steps), info['env_steps'] the environment steps taken (1..action_repeat). Padding sizes default
+    to the task's true sizes; the defaults are ftlkit.config.Config's (the paper's).
     """
 
-    def __init__(self, task: str, *, obs: str, image_size: int, action_repeat: int,
-                 time_limit: int, action_size: int, state_size: int):
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 1 / (ENV_STEP_SECONDS * Config.action_repeat)}
+
+    def __init__(self, task: str, *, obs: str = Config.obs, image_size: int = Config.image_size,
+                 action_repeat: int = Config.action_repeat, time_limit: int = Config.time_limit,
+                 pad_action_to: int | None = None, pad_state_to: int | None = None,
+                 render_mode: str | None = None):
+        _check_arguments(task, obs, image_size, action_repeat, time_limit, pad_action_to, pad_state_to, render_mode)
+        info = TASKS[task]
         self.name = task
         self.env = _make_env(task)
-        self.camera = TASKS[task].camera
+        self.camera = info.camera
         self.obs_kind = obs
         self.image_size = image_size
         self.action_repeat = action_repeat
         self.time_limit = time_limit
-        self.action_size = action_size
-        self.true_action_size = TASKS[task].action_dim
-        self.state_size = state_size
-        self.obs_shape = (image_size, image_size, 3) if obs == "pixels" else (state_size,)
+        self.action_size = info.action_dim if pad_action_to is None else pad_action_to
+        self.true_action_size = info.action_dim
+        self.state_size = info.state_dim if pad_state_to is None else pad_state_to
+        self.obs_shape = (image_size, image_size, 3) if obs == "pixels" else (self.state_size,)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (self.action_size,), np.float32)
+        self.observation_space = (gym.spaces.Box(0, 255, self.obs_shape, np.uint8) if obs == "pixels"
+                                  else gym.spaces.Box(-np.inf, np.inf, self.obs_shape, np.float32))
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": 1 / (ENV_STEP_SECONDS * action_repeat)}
         self._proj = pybullet.computeProjectionMatrixFOV(fov=60, aspect=1.0, nearVal=0.05, farVal=100.0)
         self._steps = 0  # environment steps in this episode
         self._done = True  # no episode until reset
 
-    def reset(self, seed: int) -> np.ndarray:
-        """Start an episode; the same seed gives the same episode for the same actions."""
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        """Start an episode: reseed the env's generator (seed given), restore the saved bullet state."""
         connecting = self.env.physicsClientId < 0
         with _quiet_c_output() if connecting else contextlib.nullcontext():
-            self.env.reset(seed=int(seed))  # reseeds np_random, restores the saved bullet state
+            self.env.reset(seed=None if seed is None else int(seed))
+        self.np_random = self.env.np_random  # the generator of the reset noise (a new one when seeded)
         state = self._fresh_reset_state()
         self._steps = 0
         self._done = False
-        return self._observe(state)
+        return self._observe(state), {}
 
     def _fresh_reset_state(self) -> np.ndarray:
         """Recompute the reset state and potential with up-to-date link positions.
@@ -189,9 +234,9 @@ class Task:
         self.env.potential = robot.calc_potential()
         return state.astype(np.float32)
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, dict]:
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self._done:
-            raise RuntimeError(f"Task.step: the {self.name} episode is over; call reset(seed) first")
+            raise RuntimeError(f"Task.step: the {self.name} episode is over; call reset first")
         env_action = self._env_action(action)
         reward, terminated, n = 0.0, False, 0
         while n < self.action_repeat and not terminated and self._steps < self.time_limit:
@@ -199,8 +244,10 @@ class Task:
             reward += float(r)
             n += 1
             self._steps += 1
-        self._done = bool(terminated) or self._steps >= self.time_limit
-        return self._observe(state), reward, self._done, {"env_steps": n, "terminated": bool(terminated)}
+        terminated = bool(terminated)
+        truncated = not terminated and self._steps >= self.time_limit
+        self._done = terminated or truncated
+        return self._observe(state), reward, terminated, truncated, {"env_steps": n}
 
     def _env_action(self, action: np.ndarray) -> np.ndarray:
         """Drop the padding elements and clip to [-1, 1]."""
@@ -217,6 +264,10 @@ class Task:
         padded = np.zeros(self.state_size, dtype=np.float32)
         padded[: len(state)] = state
         return padded
+
+    def render(self) -> np.ndarray | None:
+        """render_mode 'rgb_array': the agent's current camera image (render_frame); None: nothing."""
+        return self.render_frame() if self.render_mode == "rgb_array" else None
 
     def render_frame(self, size: int | None = None) -> np.ndarray:
         """The current camera image, uint8 [size, size, 3] (default: the agent's image_size)."""
@@ -236,43 +287,18 @@ class Task:
         self.env.close()
 
 
-def _check_positive(name: str, value: int) -> None:
-    if not isinstance(value, (int, np.integer)) or value < 1:
-        raise ConfigError(f"{name}: must be a positive integer, got {value!r}")
-
-
-def make_task(task: str, *, obs: str = "pixels", image_size: int = 64, action_repeat: int = 2,
-              time_limit: int = 1000, pad_action_to: int | None = None,
-              pad_state_to: int | None = None) -> Task:
-    """Build one task; padding sizes default to the task's true sizes."""
-    check_name(task, "task")
-    if obs not in OBS_KINDS:
-        raise ConfigError(f"obs: unknown kind {obs!r}; allowed: {', '.join(OBS_KINDS)}")
-    for name, value in [("image_size", image_size), ("action_repeat", action_repeat), ("time_limit", time_limit)]:
-        _check_positive(name, value)
-    info = TASKS[task]
-    action_size = info.action_dim if pad_action_to is None else pad_action_to
-    if action_size < info.action_dim:
-        raise ConfigError(f"pad_action_to: {pad_action_to} is below the {task} action dim {info.action_dim}")
-    state_size = info.state_dim if pad_state_to is None else pad_state_to
-    if state_size < info.state_dim:
-        raise ConfigError(f"pad_state_to: {pad_state_to} is below the {task} state dim {info.state_dim}")
-    return Task(task, obs=obs, image_size=image_size, action_repeat=action_repeat,
-                time_limit=time_limit, action_size=action_size, state_size=state_size)
-
-
 # ---------------------------------------------------------------- pictures for checking cameras
 
 
 def first_frames(task: str, n: int = 4, image_size: int = 64, seed: int = 0) -> np.ndarray:
     """The reset frame and the next n-1 frames under seeded random actions, [n, H, W, 3]."""
-    env = make_task(task, image_size=image_size)
+    env = Task(task, image_size=image_size)
     rng = np.random.default_rng(seed)
-    frames = [env.reset(seed)]
+    frames = [env.reset(seed=seed)[0]]
     for _ in range(n - 1):
-        obs, _, done, _ = env.step(rng.uniform(-1, 1, env.action_size).astype(np.float32))
+        obs, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, env.action_size).astype(np.float32))
         frames.append(obs)
-        if done:
+        if terminated or truncated:
             break
     env.close()
     return np.stack(frames)

@@ -74,11 +74,12 @@ def record_episode(agent: Dreamer, task: Task, seed: int, view_size: int) -> tup
     """One episode of the agent's mode policy in-process, and the larger camera's frames [T+1, view, view, 3]."""
     policy = agent.policy(explore=False, seed=seed)
     policy.reset(1)
-    obs, views = [task.reset(seed)], [task.render_frame(view_size)]
+    obs, views = [task.reset(seed=seed)[0]], [task.render_frame(view_size)]
     actions, rewards, env_steps, done = [np.zeros(task.action_size, np.float32)], [0.0], 0, False
     while not done:
         action = policy.act(obs[-1][None], np.ones(1, dtype=bool))[0]
-        frame, reward, done, info = task.step(action)
+        frame, reward, terminated, truncated, info = task.step(action)
+        done = terminated or truncated
         obs.append(frame)
         views.append(task.render_frame(view_size))
         actions.append(action)

@@ -102,5 +102,5 @@ def test_a_round_mixes_resets_and_steps(parallel):
         pool.reset([0, 1], [5, 6])
         mixed = pool.run([(0, "reset", 7), (1, "step", action)])
     assert np.array_equal(apart[0], mixed[0])
-    (obs_a, reward_a, done_a, _), (obs_b, reward_b, done_b, _) = apart[1], mixed[1]
-    assert np.array_equal(obs_a, obs_b) and reward_a == reward_b and done_a == done_b
+    (obs_a, *ends_a, _), (obs_b, *ends_b, _) = apart[1], mixed[1]  # (reward, terminated, truncated)
+    assert np.array_equal(obs_a, obs_b) and ends_a == ends_b
