@@ -1,4 +1,5 @@
-"""Git stores the notebooks without outputs: the clean filter, and a checkout that stays clean after Run All and save."""
+"""Git stores the notebooks without outputs: the clean filter, and a clone that stays clean after Run All and save
+in JupyterLab, after papermill onto the notebook itself, and beside executed copies."""
 import json
 import shutil
 import subprocess
@@ -6,6 +7,7 @@ import sys
 from pathlib import Path
 
 import nbformat
+import papermill
 import pytest
 
 from ftlkit import nbclean
@@ -15,8 +17,12 @@ NOTEBOOKS = sorted((REPO / "notebooks").glob("*.ipynb"))
 
 
 def executed(path: Path) -> str:
-    """The notebook at path as JupyterLab saves it after Run All: outputs, counts and run metadata."""
+    """The notebook at path as JupyterLab saves it after Run All, papermill's parameters injected before:
+    outputs, counts, run metadata, the widgets' state."""
     nb = nbformat.read(path, as_version=4)
+    injected = nbformat.v4.new_code_cell("omega = 0.3\n", metadata={"tags": [nbclean.INJECTED]})
+    nb.cells.insert(next(i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])) + 1,
+                    injected)
     for i, cell in enumerate(nb.cells):
         cell.metadata["execution"] = {"iopub.status.busy": "2025-01-01T00:00:00"}
         if cell.cell_type == "code":
@@ -24,6 +30,7 @@ def executed(path: Path) -> str:
             cell.outputs = [nbformat.v4.new_output("stream", name="stdout", text="é 2 MB of output\n")]
     nb.metadata["language_info"] = {"name": "python", "version": "3.11.9", "mimetype": "text/x-python"}
     nb.metadata["papermill"] = {"duration": 1.0}
+    nb.metadata["widgets"] = {"application/vnd.jupyter.widget-state+json": {"state": {}, "version_major": 2}}
     return nbformat.writes(nb) + "\n"
 
 
@@ -44,28 +51,65 @@ def test_the_repository_names_the_filter_and_ignores_checkpoints():
     assert "ftlkit/nbclean.py --install" in (REPO / "run_smoke.sh").read_text()
 
 
-@pytest.mark.skipif(shutil.which("git") is None, reason="no git")
-def test_run_all_and_save_leaves_a_checkout_clean(tmp_path):
-    """A git repository set up as run_smoke.sh sets up the checkout: saving executed notebooks changes
-    nothing git would store (git status may list the file by its size until `git add` refreshes it)."""
-    git = lambda *args: subprocess.run(["git", "-C", str(tmp_path), *args], capture_output=True, text=True,  # noqa: E731
-                                       check=True).stdout
-    git("init", "-q")
-    (tmp_path / "ftlkit").mkdir()
-    shutil.copy(REPO / "ftlkit" / "nbclean.py", tmp_path / "ftlkit")
-    for name in (".gitattributes", ".gitignore"):
-        shutil.copy(REPO / name, tmp_path)
-    (tmp_path / "notebooks").mkdir()
-    shutil.copy(NOTEBOOKS[0], tmp_path / "notebooks")
-    subprocess.run([sys.executable, str(tmp_path / "ftlkit" / "nbclean.py"), "--install"], check=True)
-    git("add", ".")
-    git("-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false", "commit", "-q", "-m", "notebooks")
-    saved = tmp_path / "notebooks" / NOTEBOOKS[0].name
-    saved.write_text(executed(NOTEBOOKS[0]), encoding="utf-8")
-    (tmp_path / "notebooks" / ".ipynb_checkpoints").mkdir()
-    (tmp_path / "notebooks" / ".ipynb_checkpoints" / "a-checkpoint.ipynb").write_text("{}")
-    assert "cell" in saved.read_text() and "2 MB of output" in saved.read_text()
-    assert git("diff") == ""
+def git_in(folder: Path):
+    return lambda *args: subprocess.run(["git", "-C", str(folder), *args], capture_output=True, text=True,
+                                        check=True).stdout
+
+
+@pytest.fixture
+def clone(tmp_path):
+    """A clone of this repository set up as run_smoke.sh sets up a checkout (the filter installed), with the
+    working tree's notebooks, filter and ignore rules committed."""
+    folder = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(REPO), str(folder)], check=True)
+    for name in ["ftlkit/nbclean.py", ".gitattributes", ".gitignore"] + [f"notebooks/{p.name}" for p in NOTEBOOKS]:
+        shutil.copy(REPO / name, folder / name)
+    subprocess.run([sys.executable, str(folder / "ftlkit" / "nbclean.py"), "--install"], check=True)
+    git = git_in(folder)
     git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false", "commit", "-q", "--allow-empty",
+        "-m", "the working tree's notebooks")
     assert git("status", "--porcelain") == ""
-    assert json.loads(git("show", f"HEAD:notebooks/{NOTEBOOKS[0].name}"))["cells"][1].get("outputs", []) == []
+    return folder
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="no git")
+def test_a_notebook_saved_in_place_leaves_git_status_clean(clone):
+    git = git_in(clone)
+    saved = clone / "notebooks" / NOTEBOOKS[1].name
+    saved.write_text(executed(NOTEBOOKS[1]), encoding="utf-8")  # Run All and save, in JupyterLab
+    assert "2 MB of output" in saved.read_text() and git("diff") == ""
+    assert git("status", "--porcelain") != ""  # git's size check, before the hook
+    nbclean.post_save({"type": "notebook"}, str(saved))  # what JupyterLab calls after saving
+    assert git("status", "--porcelain") == "" and "2 MB of output" in saved.read_text()  # outputs kept on disk
+    papermill.execute_notebook(str(saved), str(saved), parameters={"omega": 0.5}, prepare_only=True)
+    assert nbclean.INJECTED in saved.read_text()  # papermill onto the notebook itself
+    subprocess.run(["python3", "ftlkit/nbclean.py", "--refresh", f"notebooks/{saved.name}"], cwd=clone, check=True,
+                   capture_output=True)
+    assert git("status", "--porcelain") == ""
+    (clone / "notebooks" / "out.ipynb").write_text(executed(NOTEBOOKS[1]), encoding="utf-8")  # an executed copy
+    (clone / "notebooks" / ".ipynb_checkpoints").mkdir()
+    (clone / "notebooks" / ".ipynb_checkpoints" / "a-checkpoint.ipynb").write_text("{}")
+    assert git("status", "--porcelain", "--untracked-files=all") == ""
+    assert json.loads(git("show", f"HEAD:notebooks/{saved.name}"))["cells"][1].get("outputs", []) == []
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="no git")
+def test_a_notebook_whose_code_changed_stays_modified_after_the_hook(clone):
+    git = git_in(clone)
+    saved = clone / "notebooks" / NOTEBOOKS[0].name
+    saved.write_text(executed(NOTEBOOKS[0]).replace("from ftlkit import study", "from ftlkit import study  # edited"),
+                     encoding="utf-8")
+    assert not nbclean.refresh(saved)
+    assert git("status", "--porcelain") == f" M notebooks/{saved.name}\n"
+
+
+def test_install_gives_the_venvs_jupyterlab_the_hook(tmp_path):
+    from jupyter_server.services.contents.filemanager import FileContentsManager
+
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    (tmp_path / ".venv").mkdir()
+    nbclean.install(tmp_path)
+    config = json.loads((tmp_path / nbclean.LAB_CONFIG).read_text())
+    manager = FileContentsManager(post_save_hook=config["FileContentsManager"]["post_save_hook"])
+    assert manager.post_save_hook is nbclean.post_save

@@ -87,14 +87,26 @@ def test_a_notebook_opens_with_the_kernel_of_this_interpreter(path):
 
 
 @pytest.fixture(scope="module")
-def source(tmp_path_factory):
+def source_notebook(tmp_path_factory):
     """01_source on two tasks: the executed notebook and its run folder, both paths given relative to the
     project root (against the kernel's notebooks/ they would name other places)."""
     folder = tmp_path_factory.mktemp("nb")
     execute("01_source.ipynb", folder / "source.ipynb", tasks=["hopper", "invertedpendulum"], steps=400,
             profile="params/smoke.yaml", out=os.path.relpath(folder / "source", study.REPO), overrides=FAST,
             progress=False)
-    return folder / "source"
+    return folder
+
+
+@pytest.fixture(scope="module")
+def source(source_notebook):
+    return source_notebook / "source"
+
+
+@pytest.mark.slow
+def test_source_notebook_says_how_02_takes_its_run(source_notebook):
+    nb = nbformat.read(source_notebook / "source.ipynb", as_version=4)
+    (last,) = nb.cells[-1].outputs
+    assert "is a source run: transfer it with (in notebooks/) papermill 02_transfer.ipynb" in last["text"]
 
 
 @pytest.mark.slow
@@ -120,17 +132,55 @@ def test_transfer_notebook_from_the_source(source, tmp_path):
     assert set(ev["task"]) == {"walker2d"} and ev["step"].max() >= 400 and (out / "done").exists()
 
 
+@pytest.mark.slow
+def test_the_same_transfer_again_says_it_is_complete(source, tmp_path):
+    out = tmp_path / "transfer"
+    arguments = dict(source=str(source), target="walker2d", omega=0.2, profile="smoke", steps=200, out=str(out),
+                     overrides=FAST, progress=False)
+    execute("02_transfer.ipynb", tmp_path / "first.ipynb", **arguments)
+    before = (out / "eval.csv").read_bytes()
+    nb = execute("02_transfer.ipynb", tmp_path / "again.ipynb", **arguments)
+    assert "complete (200 environment steps); nothing to do" in outputs_text(nb)
+    assert (out / "eval.csv").read_bytes() == before
+
+
+def test_the_default_run_folders_are_named_after_their_parameters(tmp_path):
+    source = tmp_path / "source_halfcheetah+hopper_s0"
+    folders = {study.transfer_run_folder(source, "walker2d", omega, seed, plan)
+               for omega in (0.2, 0.3, 0.5) for seed in (0, 1) for plan in ("paper", "dynamics")}
+    assert len(folders) == 12 and {f.parent for f in folders} == {study.REPO / "outputs" / "notebooks"}
+    assert study.transfer_run_folder(source, "walker2d", 0.3, 1, "paper").name == \
+        "transfer_walker2d_from_source_halfcheetah+hopper_s0_w0.3_s1"
+    assert study.source_run_folder(["halfcheetah", "hopper"], 2).name == "source_halfcheetah+hopper_s2"
+    assert study.source_run_folder(["walker2d"], 0).name == "baseline_walker2d_s0"
+    assert (parameter_defaults("01_source.ipynb")["out"], parameter_defaults("02_transfer.ipynb")["out"]) == (None, None)
+    assert parameter_defaults("02_transfer.ipynb")["source"] == study.SMOKE_SOURCE
+
+
+def outputs_text(nb):
+    return "".join(o.get("text", "") + o.get("data", {}).get("text/plain", "")
+                   for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+
+
 @pytest.mark.parametrize("notebook, parameters, message", [
     ("02_transfer.ipynb", {"omega": 1.5}, "omega: must be a number in \\[0, 1\\]; got 1.5"),
+    ("02_transfer.ipynb", {"omega": -1}, "omega: must be a number in \\[0, 1\\]; got -1"),
+    ("02_transfer.ipynb", {"omega": "abc"}, "omega: expected a number; got 'abc'"),
+    ("02_transfer.ipynb", {"source": "outputs/no_such_source"},
+     "source: outputs/no_such_source is not a run folder yet; make it first with papermill 01_source.ipynb "
+     "source.ipynb -p out outputs/no_such_source"),
     ("01_source.ipynb", {"overrides": {"bogus_key": 1}}, "unknown config key 'bogus_key'"),
     ("01_source.ipynb", {"ometa": 0.3}, "unknown notebook parameter.*ometa"),
 ])
-def test_a_bad_parameter_fails_the_notebook_naming_it(source, tmp_path, notebook, parameters, message):
+def test_a_bad_parameter_fails_the_notebook_with_one_line_naming_it(source, tmp_path, notebook, parameters,
+                                                                       message):
     out = tmp_path / "run"
-    with pytest.raises(papermill.PapermillExecutionError, match=message):
+    with pytest.raises(papermill.PapermillExecutionError, match=message) as failure:
         execute(notebook, tmp_path / "bad.ipynb", **{"source": str(source), "out": str(out), "overrides": FAST,
                                                       **parameters}
                 if notebook.startswith("02") else {"out": str(out), **parameters})
+    (line,) = failure.value.traceback  # one line, no traceback: as the command line reports it
+    assert line.startswith("error: ")
     assert not out.exists()  # refused before anything was written
 
 
@@ -152,7 +202,7 @@ def write_synthetic_run(root, run, source_tasks):
     (folder / "params.yaml").write_text(yaml.safe_dump(params))
     shift = {None: 0, 0.2: 100, 0.0: 50}[run.omega] + 10 * run.seed
     rows = [{"step": step + 7 * run.seed, "task": task, "episode": ep, "return": r + shift + 2 * ep - 1, "length": 9}
-            for task in run.tasks for step, r in zip(STEPS, BASELINE) for ep in (0, 1)]
+            for step, r in zip(STEPS, BASELINE) for task in run.tasks for ep in (0, 1)]  # as training writes it
     pd.DataFrame(rows).to_csv(folder / "eval.csv", index=False)
     (folder / "done").touch()
 
@@ -199,7 +249,6 @@ def test_omega_ablation_collects_existing_runs(synthetic, tmp_path):
     nb = execute("03_omega_ablation.ipynb", tmp_path / "ablation.ipynb", target="walker2d", run=False,
                  source_sets=[["halfcheetah", "hopper"]], omegas=[0.2, 0.0], seeds=[0, 1],
                  source_steps=600, target_steps=600, out=str(root), final_window=200)
-    text = "".join(o.get("text", "") + o.get("data", {}).get("text/plain", "")
-                   for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    text = outputs_text(nb)
     assert f"0 of {len(runs) - 1} runs are not complete" in text
     assert "115 ± 7" in text and "65 ± 7" in text

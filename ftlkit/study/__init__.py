@@ -49,7 +49,8 @@ from ftlkit.study.execute import (KERNEL, execute_run, is_up_to_date, notebook_a
                                   render_html)
 from ftlkit.study.grid import (DEFAULT_RESOURCES, GRID, GRID_KEYS, OPTIONAL_GRID_KEYS, expand, load_grid,
                                omega_ablation, report_run)
-from ftlkit.study.parameters import notebook_parameters, project_profile
+from ftlkit.study.parameters import (SMOKE_SOURCE, next_step, notebook_parameters, notebook_source, one_line_faults,
+                                     project_profile, source_run_folder, transfer_run_folder)
 from ftlkit.study.ray_backend import RAY_LOCAL_ONLY, ray_options, start_local_ray
 from ftlkit.study.runner import BACKENDS, check_parallel_memory, run_study
 from ftlkit.study.spec import (KINDS, NOTEBOOKS, OTHER_RESOURCES, PATH_PARAMETERS, REPORT_RESOURCES, RunSpec,
