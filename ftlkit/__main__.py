@@ -9,7 +9,7 @@ import warnings
 from pathlib import Path
 
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError, RunWarning
-from ftlkit import evidence, jumpstart, paper, plateau
+from ftlkit import evidence, jumpstart, paper, plateau, reproduce
 from ftlkit.config import parse_set
 from ftlkit.paths import project_path
 from ftlkit.plans import PLANS
@@ -78,12 +78,20 @@ def main(argv: list[str] | None = None) -> int:
                                        "steps, share of the updates' sampled steps (ftlkit.study.gate.task_balance)")
     p.add_argument("--run", required=True, action="append", help="a run folder with its replay (repeat for several)")
     p.add_argument("--csv", default=None, metavar="FILE", help="also write the table to FILE")
+    p = sub.add_parser("reproduce", help="rerun a published or local run from its params.yaml and compare its "
+                                         "eval.csv row by row (ftlkit.reproduce)")
+    reproduce.add_arguments(p)
     p = sub.add_parser("sweep", help="the same as study, with the grid first")
     p.add_argument("grid", help="the grid YAML, e.g. params/grid.yaml")
     _study_options(p)
     args = parser.parse_args(argv)
     if args.command in ("study", "sweep"):
         return _study(args)
+    if args.command == "reproduce":
+        try:
+            return reproduce.command(args)
+        except tuple(EXIT_CODES) as err:
+            return _fault(err, _exit_code(err), None)
     if args.command in ("publish", "manifest", "report"):
         return _publish_or_report(args)
     if args.command in ("plateau", "evidence", "jumpstart", "finding", "balance"):
@@ -248,16 +256,24 @@ def _study_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bench", default=None, metavar="FILE",
                    help="the JSON of python -m ftlkit.bench --json FILE: its hours per 1e6 environment steps "
                         "price the --dry-run (default: a constant table per profile)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key of the grid section for this invocation, e.g. seeds=[0,1] or "
+                        "target_steps=2e4 (YAML values; the dry run and the study print it)")
 
 
 def _study(args: argparse.Namespace) -> int:
     from ftlkit import study
 
     try:
-        runs = study.expand(args.grid, args.profile)
+        overrides = parse_set(args.set)
+        grid = study.grid_with(args.grid, args.profile, overrides)
+        runs = study.expand(grid, args.profile)
+        if overrides:
+            print(f"grid {args.profile} with --set " + ", ".join(f"{k}={v!r}" for k, v in overrides.items())
+                  + " (this invocation only)")
         if args.json:
             Path(args.json).write_text(json.dumps(study.runs_json(runs), indent=1))
-        section = study.load_grid(args.grid, args.profile)
+        section = study.load_grid(grid, args.profile)
         max_parallel = args.max_parallel or (section.get("max_parallel") if args.backend == "local" else None)
         if args.dry_run:
             print(study.describe(runs, args.bench, max_parallel))
@@ -270,6 +286,9 @@ def _study(args: argparse.Namespace) -> int:
         return _fault(err, _exit_code(err), None)
     counts = {s: sum(v == s for v in status.values()) for s in RunStatus}
     print("study: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
+    if status.get("report") in (RunStatus.DONE, RunStatus.SKIPPED):
+        where = project_path(results) if results is not None else Path(args.out or f"outputs/{args.profile}")
+        print(f"report: {where.resolve() / 'report.html'}")
     return 1 if counts[RunStatus.FAILED] or counts[RunStatus.BLOCKED] else 0
 
 

@@ -44,11 +44,11 @@ papermill, seconds) is importable from ftlkit.study itself.
 """
 from ftlkit.paths import REPO
 from ftlkit.study.estimates import (HOURS_PER_1E6_STEPS, collect, describe, estimate, hours_per_1e6_steps,
-                                    longest_chain, memory_lines, missing, runs_json)
+                                    longest_chain, memory_lines, missing, run_hours, runs_json)
 from ftlkit.study.execute import (KERNEL, execute_run, is_up_to_date, notebook_arguments, papermill_command,
                                   render_html)
 from ftlkit.study.grid import (DEFAULT_RESOURCES, GRID, GRID_KEYS, OPTIONAL_GRID_KEYS, expand, load_grid,
-                               omega_ablation, report_run)
+                               grid_with, omega_ablation, report_run)
 from ftlkit.study.parameters import (SMOKE_SOURCE, next_step, notebook_parameters, notebook_source, one_line_faults,
                                      project_profile, source_run_folder, transfer_run_folder)
 from ftlkit.study.ray_backend import RAY_LOCAL_ONLY, ray_options, start_local_ray

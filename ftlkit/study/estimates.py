@@ -71,6 +71,15 @@ def _rates(runs: Iterable[RunSpec], bench: str | Path | None) -> dict[str, tuple
     return {profile: hours_per_1e6_steps(profile, bench) for profile in profiles}
 
 
+def run_hours(runs: Iterable[RunSpec], bench: str | Path | None = None) -> dict[str, float | None]:
+    """Each run's estimated run-hours (its environment steps x its profile's hours per 1e6), the report
+    aside; None where no figure is known. The study's bar counts them done and left."""
+    runs = [r for r in runs if r.kind != "report"]
+    rates = _rates([r for r in runs if "profile" in r.parameters], bench)
+    rate = {r.name: rates.get(str(r.parameters.get("profile")), (None,))[0] for r in runs}
+    return {r.name: None if rate[r.name] is None else r.steps / 1e6 * rate[r.name] for r in runs}
+
+
 def estimate(runs: Iterable[RunSpec], bench: str | Path | None = None) -> list[dict[str, Any]]:
     """Per kind: runs, environment steps, gradient updates (~ steps / train_every x train_steps) and
     hours (steps x the profile's hours per 1e6 environment steps; None where no figure is known)."""

@@ -79,10 +79,15 @@ def execute_run(run: RunSpec, root: Path, retries: int = 1) -> bool:
 
     The executed notebook's lock is held meanwhile: a run that another process (a second study, or
     a Ray retry while the first attempt still runs) executes already fails at once, untouched; a run
-    that another process completed meanwhile is not executed again (its notebook is kept)."""
+    that another process completed meanwhile is not executed again (its notebook is kept). Its lock
+    file is removed once the attempts end: the run folder's own lock guards its files."""
+    lock = root / f"{run.executed}.lock"
     try:
-        with exclusive_lock(root / f"{run.executed}.lock", f"{run.name}: its notebook {root / run.executed}"):
-            return _attempts(run, root, retries)
+        with exclusive_lock(lock, f"{run.name}: its notebook {root / run.executed}"):
+            try:
+                return _attempts(run, root, retries)
+            finally:
+                lock.unlink(missing_ok=True)  # still held: a process that opens it now makes a new one
     except RunLockedError as err:
         tqdm.write(str(err))
         return False
@@ -123,6 +128,7 @@ class Progress:
         self.root, self.retries, self.status = root, retries, {}
         self.report_root = report_root or root  # where the report is executed: the results folder, if any
         self.bar = tqdm(total=len(order), unit="run", desc="study")
+        self.hours: dict[str, float | None] = {}  # each run's estimated run-hours (estimates.run_hours)
         self.on_done: Callable[[RunSpec], Any] | None = None  # called for each run that completes (publish)
         self.fault: Exception | None = None  # the first fault of on_done: no run starts after it
         self.gated: dict[str, str] = {}  # the sources that failed their gate: why
@@ -138,7 +144,7 @@ class Progress:
         if run.gate is not None and outcome in (RunStatus.DONE, RunStatus.SKIPPED):
             self._check_gate(run)
         self.bar.update(1)
-        self.bar.set_postfix(tally(self.status))
+        self.bar.set_postfix({**tally(self.status), **self.hours_done_and_left()})
         root = self.report_root if run.kind == "report" else self.root
         if outcome == RunStatus.FAILED:
             tqdm.write(f"FAILED {run.name} after {self.retries + 1} attempt(s): folder {root / run.out}, "
@@ -151,6 +157,16 @@ class Progress:
             tqdm.write(f"BLOCKED {run.name}: {'; '.join(reasons)}")
         elif outcome == RunStatus.DONE:
             tqdm.write(f"done {run.name}")
+
+    def hours_done_and_left(self) -> dict[str, str]:
+        """The bar's run-hours: those of the runs done or skipped, and of the runs still to run (the plan's
+        estimates; nothing where a run has none)."""
+        if not self.hours or None in self.hours.values():
+            return {}
+        finished = (RunStatus.DONE, RunStatus.SKIPPED)
+        done = sum(h for name, h in self.hours.items() if self.status.get(name) in finished)
+        left = sum(h for name, h in self.hours.items() if name not in self.status)
+        return {"run-hours": f"{done:.1f} done, {left:.1f} left"}
 
     def blocked(self, run: RunSpec) -> bool:
         """Whether a run it depends on failed, is blocked, or is a source that failed its gate."""

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from ftlkit import paper
-from ftlkit.config import make_config, read_yaml
+from ftlkit.config import _number, make_config, read_yaml
 from ftlkit.errors import ConfigError
 from ftlkit.paths import REPO
 from ftlkit.study.gate import check_gate
@@ -186,3 +186,25 @@ def omega_ablation(target: str, source_sets: list[list[str]] | None = None,
 def report_run(grid: Mapping | str | Path, profile: str) -> RunSpec:
     """The report run of a grid section alone (its parameters from the section's `report`)."""
     return _run("report", "report", load_grid(grid, profile).get("report", {}))
+
+
+def grid_with(grid: Mapping | str | Path, profile: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """The grid (a mapping or a YAML path) with keys of section `profile` replaced for one invocation
+    (`study --set seeds=[0,1] --set target_steps=2e4`); load_grid checks the values as the file's.
+    A number written as text (2e4) is a number; source_seed and source_seeds replace each other."""
+    grids = dict(read_yaml(grid, "grid") if isinstance(grid, (str, Path)) else grid)
+    unknown = sorted(set(overrides) - set(GRID_KEYS))
+    if unknown:
+        raise ConfigError(f"--set: unknown grid key(s) {', '.join(unknown)}; allowed: {', '.join(GRID_KEYS)}")
+    if profile not in grids or not overrides:
+        return grids
+    section = {k: v for k, v in grids[profile].items()
+               if not ({k, *overrides} >= {"source_seed", "source_seeds"} and k not in overrides)}
+    grids[profile] = {**section, **{k: _text_number(v) for k, v in overrides.items()}}
+    return grids
+
+
+def _text_number(value: Any) -> Any:
+    """A budget written as text is a number: '2e4' -> 20000 (YAML 1.1 reads it as text); other values as given."""
+    value = _number(value) if isinstance(value, str) else value
+    return int(value) if isinstance(value, float) and value.is_integer() else value

@@ -16,6 +16,7 @@ from ftlkit import memory, publish, runfolder
 from ftlkit.runfolder import RunStatus
 from ftlkit.errors import ConfigError
 from ftlkit.locks import exclusive_lock
+from ftlkit.study.estimates import run_hours
 from ftlkit.study.execute import Progress, execute_run, is_up_to_date
 from ftlkit.study.ray_backend import run_ray
 from ftlkit.study.spec import RunSpec, dependency_order, run_config, run_memory
@@ -79,13 +80,17 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
         for run in order:
             if run.kind != "report":
                 _check_existing(run, by_name, root, results, rerun_changed)
-        return _run_all(order, by_name, root, max_parallel, retries, backend, address, results)
+        status = _run_all(order, by_name, root, max_parallel, retries, backend, address, results)
+        for folder in [root] + ([results] if results is not None else []):  # a clean exit leaves no lock file
+            (folder / runfolder.STUDY_LOCK_FILE).unlink(missing_ok=True)  # removed while still held
+        return status
 
 
 def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, max_parallel: int | None,
              retries: int, backend: str, address: str | None, results: Path | None) -> dict[str, RunStatus]:
     """run_study's runs, its folders locked and checked."""
     progress = Progress(order, root, retries, results)
+    progress.hours = run_hours(order)
     if results is not None:
         order = [from_published(run, by_name, root, results) for run in order]
         progress.on_done = lambda run: publish.publish_run(root / run.out, results / run.out)
