@@ -56,3 +56,11 @@ def test_a_finished_study_leaves_no_lock_file(tmp_path):
     root = tmp_path / "study"
     assert study.run_study(runs, root) == {"a": "done", "b": "done"}
     assert not list(root.rglob("*.lock"))
+
+
+def test_the_grid_table_of_docs_studies_md_is_the_grids():
+    from ftlkit.study import gridtable
+
+    assert gridtable.DOC.read_text() == gridtable.with_table(gridtable.DOC.read_text()), \
+        "regenerate it: python -m ftlkit.study.gridtable"
+    assert gridtable.row(study.GRID, "paper").endswith("| 2e6 / 1e6 | 16, 18, 324 |")
