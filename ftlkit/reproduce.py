@@ -4,9 +4,10 @@ by row: IDENTICAL (exit 0), or the first row that differs (exit 1).
 
 The rerun takes the run's config as it is (a transfer's source: the folder its params name, beside
 the run in a published study); `--until STEPS` stops it at STEPS environment steps, a prefix of
-the run (at a multiple of eval_every its evaluations are the old run's first ones). Before it starts,
-it warns where this machine differs from what the run's sessions.csv records (the code's commit,
-the CPU, torch); after it, where the precision does. Identical rows are expected only on the same
+the run (a multiple of eval_every: its evaluations are the old run's first ones). `precision: auto`
+takes the precision the run's sessions.csv records. Before it starts, it warns where this machine
+differs from what sessions.csv records (the code's commit, the CPU, torch); after it, where the
+precision does. Identical rows are expected only on the same
 code, torch, CPU kernels and precision (docs/runs.md).
 """
 from __future__ import annotations
@@ -35,9 +36,18 @@ def check_run(run: Path, until: int | None) -> dict:
         if not (run / name).is_file():
             raise ConfigError(f"run: {run} has no {name}; give a run folder (one with params.yaml and eval.csv)")
     params = read_params(run)
-    if until is not None and not 0 < until <= params["steps"]:
-        raise ConfigError(f"until: must be an integer in [1, {params['steps']}] (the run's budget); got {until}")
+    if until is not None and not (0 < until <= params["steps"] and (until % params["eval_every"] == 0
+                                                                    or until == params["steps"])):
+        raise ConfigError(f"until: must be a multiple of eval_every ({params['eval_every']}) in [1, "
+                          f"{params['steps']}] (the run's budget), so that its evaluations are the run's; got {until}")
     return params
+
+
+def recorded_precision(params: dict, recorded: list[dict[str, str]]) -> dict[str, str]:
+    """The precision to rerun in: `precision: auto` as the run's sessions resolved it (float32 on a CPU
+    without fast bf16), so that a machine that resolves auto otherwise reruns as the run ran."""
+    precisions = {row["precision"] for row in recorded if row.get("precision")}
+    return {"precision": precisions.pop()} if params.get("precision") == "auto" and len(precisions) == 1 else {}
 
 
 def sessions(run: Path) -> list[dict[str, str]]:
@@ -82,7 +92,7 @@ def command(args: argparse.Namespace) -> int:
     here = {"code": code_version(), "cpu": cpu_model(), "torch": torch.__version__}
     for line in differences(recorded, here, PROVENANCE):
         warnings.warn(f"{line}: identical numbers are not expected", RunWarning)
-    values = {} if args.until is None else {"steps": args.until}
+    values = {**recorded_precision(params, recorded), **({} if args.until is None else {"steps": args.until})}
     source_weights = source_tasks = None
     if params["kind"] == "transfer":
         source = Path(params["source"])

@@ -45,8 +45,9 @@ def test_a_changed_row_is_named_and_so_is_other_code(smoke_source, tmp_path, cap
 
 
 @pytest.mark.parametrize("arguments, message", [
-    (["--until", "0"], "until: must be an integer in \\[1, 400\\]"),
-    (["--until", "401"], "until: must be an integer in \\[1, 400\\]"),
+    (["--until", "0"], "until: must be a multiple of eval_every"),
+    (["--until", "401"], "until: must be a multiple of eval_every"),
+    (["--until", "300"], "until: must be a multiple of eval_every \\(200\\) in \\[1, 400\\]"),
 ])
 def test_bad_input_is_one_line(smoke_source, tmp_path, capsys, arguments, message):
     assert main(["reproduce", str(smoke_source), *arguments, "--out", str(tmp_path / "x")]) == 2
