@@ -17,7 +17,7 @@ from ftlkit.collect import EnvPool
 from ftlkit.config import Config, make_config
 from ftlkit.factory import FINAL_EVAL_SEED, Stream, seed_for, task_specs
 from ftlkit.registry import TASK_NAMES
-from ftlkit.tasks import Task
+from ftlkit.tasks import ENV_STEP_SECONDS, Task
 
 IDS = ["ftlkit/HalfCheetah-v0", "ftlkit/Hopper-v0", "ftlkit/Walker2D-v0", "ftlkit/Ant-v0",
        "ftlkit/InvertedPendulum-v0", "ftlkit/InvertedDoublePendulum-v0"]  # the names
@@ -50,7 +50,7 @@ def test_kwargs_image_size_action_repeat_and_state():
     assert obs.shape == (32, 32, 3) and env.observation_space.shape == (32, 32, 3)
     _, _, terminated, truncated, info = env.step(np.zeros(3, np.float32))
     assert info["env_steps"] == 4 and not terminated and not truncated
-    assert env.unwrapped.metadata["render_fps"] == pytest.approx(1 / (0.0165 * 4))
+    assert env.unwrapped.metadata["render_fps"] == pytest.approx(1 / (ENV_STEP_SECONDS * 4))
     env.close()
     state = gym.make("ftlkit/Ant-v0", obs="state")
     with warnings.catch_warnings():
