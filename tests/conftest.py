@@ -19,7 +19,8 @@ from PIL import Image  # noqa: E402
 from ftlkit.experiment import train_run  # noqa: E402
 
 FAST = {"parallel": False, "threads": 1}
-RAY_FILES = {"test_study.py", "test_sweep_ray.py"}  # they start local Ray instances: one at a time on a machine
+# They start local Ray instances: one at a time on a machine.
+RAY_FILES = {"test_study.py", "test_sweep_ray.py", "test_ray_guard.py"}
 
 
 def assert_same_picture(today, published, name: str) -> None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import subprocess
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -17,6 +19,28 @@ from ftlkit.study.spec import RunSpec, run_memory
 # Ray's own switch for a node that only this machine reaches (its default on macOS and Windows):
 # "0" gives the node the address 127.0.0.1, so that its GCS, raylet and agents listen on loopback only.
 RAY_LOCAL_ONLY = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+# The guard of a local Ray instance: it follows the processes that ray.init started and their descendants
+# (Ray's agents among them) and kills them once the process that started Ray ends, even by SIGKILL (its
+# stdin then closes), or shuts Ray down; without it Ray's agents outlive a killed study by minutes.
+GUARD = """
+import select, sys, psutil
+roots, known = [int(pid) for pid in sys.argv[1:]], {}
+while True:
+    for pid in roots:
+        try:
+            root = psutil.Process(pid)
+            known.update({p.pid: p for p in [root, *root.children(recursive=True)]})
+        except psutil.Error:
+            pass
+    if select.select([sys.stdin], [], [], 1.0)[0]:  # end of file: the process that started Ray has ended
+        break
+for process in known.values():
+    try:
+        process.kill()  # psutil checks that the PID is still that process's
+    except psutil.Error:
+        pass
+"""
+_guards: list[subprocess.Popen] = []  # the guards of the local instances this process started
 
 
 def _ray_task(run: RunSpec, root: Path, retries: int, *dependencies: RunStatus) -> RunStatus:
@@ -51,10 +75,14 @@ def _ray_start(address: str | None, pending: list[RunSpec]) -> bool:
 
 def start_local_ray(num_cpus: int, **options: Any) -> None:
     """Start a Ray instance on this machine that listens on loopback (127.0.0.1) only: Ray has no
-    authentication. No dashboard, no usage statistics; options go to ray.init."""
+    authentication. No dashboard, no usage statistics; options go to ray.init. Its processes end with
+    this one, even when it is killed by SIGKILL (a guard process, GUARD)."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing leaves the machine
     before = os.environ.get(RAY_LOCAL_ONLY)
     os.environ[RAY_LOCAL_ONLY] = "0"
+    import psutil
+
+    children = {p.pid for p in psutil.Process().children()}
     import ray
     from ray._private import ray_constants
 
@@ -68,11 +96,25 @@ def start_local_ray(num_cpus: int, **options: Any) -> None:
             del os.environ[RAY_LOCAL_ONLY]
         else:
             os.environ[RAY_LOCAL_ONLY] = before
+    started = [str(p.pid) for p in psutil.Process().children() if p.pid not in children]
+    _guards.append(subprocess.Popen([sys.executable, "-c", GUARD, *started], stdin=subprocess.PIPE,
+                                    start_new_session=True))
     node = ray.util.get_node_ip_address()
     if not ipaddress.ip_address(node).is_loopback:
         ray.shutdown()
         raise RuntimeError(f"the local Ray instance took the address {node}, not loopback: its servers would "
                            f"listen on the network (see docs/reliability.md)")
+
+
+def stop_started_ray() -> None:
+    """Shut down the local Ray instances that this process started (at the study's end, or its SIGTERM), and
+    let their guards stop whatever outlives the shutdown; a cluster of one's own is only disconnected from."""
+    if "ray" in sys.modules and sys.modules["ray"].is_initialized():
+        sys.modules["ray"].shutdown()
+    while _guards:
+        guard = _guards.pop()
+        guard.stdin.close()
+        guard.wait(timeout=60)
 
 
 def _check_feasible(options: Mapping[str, dict[str, Any]]) -> None:
@@ -135,7 +177,7 @@ def run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retrie
                     progress.finish(run, outcome, f"Ray: {err}")
     finally:
         if started:
-            ray.shutdown()
+            stop_started_ray()
 
 
 def _next_ray_run(pending: list[RunSpec], refs: Mapping[str, Any], progress: Progress) -> RunSpec | None:
