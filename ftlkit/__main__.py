@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
 import traceback
 import warnings
 from pathlib import Path
 
-from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError, RunWarning
+from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError, RunWarning, notebook_error
 from ftlkit import evidence, jumpstart, paper, plateau, reproduce
 from ftlkit.config import parse_set
 from ftlkit.paths import project_path
@@ -101,8 +103,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.command == "balance":
                 return _balance(args.run, args.csv)
             return {"plateau": plateau, "evidence": evidence, "jumpstart": jumpstart}[args.command].command(args)
-        except ConfigError as err:
-            return _fault(err, EXIT_CODES[ConfigError], None)
+        except tuple(EXIT_CODES) as err:
+            return _fault(err, _exit_code(err), None)
 
     from ftlkit import experiment  # after parsing: --help stays fast
     from ftlkit.agent import NonFiniteError
@@ -196,24 +198,40 @@ def _publish_or_report(args: argparse.Namespace) -> int:
         root = Path(args.root).resolve()
         if not root.is_dir():
             raise ConfigError(f"root: {args.root} is not a folder")
-        with publish.results_lock(root):
-            load_evals(root)  # every run checked first: its manifest, its eval.csv
+        with publish.results_lock(root, "root"):
+            if load_evals(root).empty:  # every run checked first: its manifest, its eval.csv
+                raise ConfigError(f"root: no complete run folders below {root}")
             ok = study.execute_run(run, root)
     except tuple(EXIT_CODES) as err:
         return _fault(err, _exit_code(err), None)
-    print(f"report: {root / 'report.html'}" if ok else f"report failed: see {root / run.log}")
-    return 0 if ok else 1
+    if not ok:
+        return _report_fault(root / run.executed, root / run.log)
+    print(f"report: {root / 'report.html'}")
+    return 0
+
+
+def _report_fault(executed: Path, log: Path) -> int:
+    """A failed report as one line: the fault its notebook stopped on, with that fault's exit code (a crash: 1)."""
+    codes = {kind.__name__: code for kind, code in EXIT_CODES.items()} | {"NonFiniteError": NON_FINITE_EXIT_CODE}
+    error = notebook_error(executed)
+    if error is None or error[0] not in codes:
+        cause = "" if error is None else f" ({error[0]}: {error[1]})"
+        print(f"report failed{cause}: see {log}", file=sys.stderr)
+        return 1
+    print(f"error: {error[1]} (the report's log: {log})", file=sys.stderr)
+    return codes[error[0]]
 
 
 def _finding(root: str) -> int:
     import pandas as pd
 
-    from ftlkit.analysis import finding_table
+    from ftlkit.analysis import finding_table, load_evals
 
     table = Path(root) / "tables" / "transfer_metrics.csv"
     if not table.is_file():
         raise ConfigError(f"root: {root} has no tables/transfer_metrics.csv; render its report first "
                           f"(python -m ftlkit report --profile PROFILE --root {root})")
+    load_evals(root)  # the runs below root checked as the report checks them: manifests, eval.csv rows
     print(finding_table(pd.read_csv(table)))
     return 0
 
@@ -274,14 +292,20 @@ def _study(args: argparse.Namespace) -> int:
         if args.json:
             Path(args.json).write_text(json.dumps(study.runs_json(runs), indent=1))
         section = study.load_grid(grid, args.profile)
-        max_parallel = args.max_parallel or (section.get("max_parallel") if args.backend == "local" else None)
+        max_parallel = args.max_parallel if args.max_parallel is not None else (
+            section.get("max_parallel") if args.backend == "local" else None)
         if args.dry_run:
             print(study.describe(runs, args.bench, max_parallel))
             return 0
         results = args.results or section.get("results")
-        status = study.run_study(runs, args.out or f"outputs/{args.profile}", max_parallel, args.retries,
-                                 args.backend, args.address, None if results is None else project_path(results),
-                                 args.rerun_changed)
+        results = None if results is None else project_path(results)
+        root = Path(args.out or f"outputs/{args.profile}")
+        stop = signal.signal(signal.SIGTERM, lambda *_: _stop_study(runs, root, results))
+        try:
+            status = study.run_study(runs, root, max_parallel, args.retries, args.backend, args.address, results,
+                                     args.rerun_changed)
+        finally:
+            signal.signal(signal.SIGTERM, stop)
     except tuple(EXIT_CODES) as err:
         return _fault(err, _exit_code(err), None)
     counts = {s: sum(v == s for v in status.values()) for s in RunStatus}
@@ -290,6 +314,26 @@ def _study(args: argparse.Namespace) -> int:
         where = project_path(results) if results is not None else Path(args.out or f"outputs/{args.profile}")
         print(f"report: {where.resolve() / 'report.html'}")
     return 1 if counts[RunStatus.FAILED] or counts[RunStatus.BLOCKED] else 0
+
+
+def _stop_study(runs: list, root: Path, results: Path | None) -> None:
+    """At SIGTERM: one line of what is complete and how to resume, a local Ray instance stopped, then the
+    signal's own end; the runs being executed die with the study (PR_SET_PDEATHSIG) and resume from their
+    last checkpoint."""
+    from tqdm import tqdm
+
+    from ftlkit.runfolder import has_manifest, is_complete
+    from ftlkit.study.ray_backend import stop_started_ray
+
+    trained = [r for r in runs if r.kind != "report"]
+    complete = sum(is_complete(root / r.out) or (results is not None and has_manifest(results / r.out))
+                   for r in trained)
+    tqdm.write(f"study: stopped by SIGTERM; {complete} of {len(trained)} runs complete in {root.resolve()}"
+               f"{'' if results is None else f' or {results}'}; the runs that were running resume from their last "
+               f"checkpoint: rerun the same command to resume", file=sys.stderr)
+    stop_started_ray()
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    os.kill(os.getpid(), signal.SIGTERM)
 
 
 if __name__ == "__main__":

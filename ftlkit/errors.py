@@ -4,6 +4,9 @@ with its own exit code (ftlkit.__main__.EXIT_CODES, docs/reliability.md). Every 
 is a crash and keeps its traceback (exit 1)."""
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 
 class ConfigError(ValueError):
     """Bad input from the user: a config key or value, a path, a grid, a run folder that does not fit.
@@ -26,3 +29,17 @@ class CorruptFileError(RuntimeError):
 
 class RunWarning(UserWarning):
     """Data was lost and the run goes on without it; the message says what and how much."""
+
+
+def notebook_error(path: Path) -> tuple[str, str] | None:
+    """The exception an executed notebook (papermill's output) stopped on, as its (type name, message);
+    None where it holds no error output or cannot be read."""
+    try:
+        cells = json.loads(Path(path).read_text()).get("cells", [])
+    except (OSError, ValueError, AttributeError):
+        return None
+    for cell in cells:
+        for output in cell.get("outputs", []) if isinstance(cell, dict) else []:
+            if isinstance(output, dict) and output.get("output_type") == "error":
+                return str(output.get("ename")), str(output.get("evalue"))
+    return None

@@ -14,7 +14,7 @@ from typing import Any
 from ftlkit.errors import ConfigError
 from ftlkit.plans import omega_keys
 from ftlkit.config import MODEL_KEYS, make_config
-from ftlkit.runfolder import FINAL_EVAL_COLUMNS
+from ftlkit.runfolder import FINAL_EVAL_COLUMNS, check_manifest, has_manifest
 from ftlkit.runs import RunDir
 from ftlkit.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, task_specs
 from ftlkit.train import train
@@ -65,12 +65,17 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
 
 
 def check_evaluable(run_dir: str | Path, episodes: int) -> RunDir:
-    """The run folder, if it has a checkpoint to evaluate and episodes is positive; else a ConfigError."""
+    """The run folder, if it has weights to evaluate (a checkpoint, or a published source's weights.pt)
+    and episodes is positive, else a ConfigError; a published run's files are checked against its manifest
+    first, and the weights are verified and finite (RunDir.agent_weights)."""
     run = RunDir(run_dir)
-    if not run.has_checkpoint:
-        raise ConfigError(f"run: {run_dir} has no checkpoint.pt to evaluate")
+    if has_manifest(run.path):
+        check_manifest(run.path)
+    if not (run.has_checkpoint or run.weights_file.exists()):
+        raise ConfigError(f"run: {run_dir} has no checkpoint.pt (nor a published source's weights.pt) to evaluate")
     if episodes <= 0:
         raise ConfigError(f"episodes: must be a positive integer; got {episodes}")
+    run.agent_weights()
     return run
 
 
@@ -85,7 +90,7 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = FINAL_EVAL
     cfg = run.config()
     torch.manual_seed(seed)
     agent = build_agent(cfg)
-    agent.load_state_dict(run.load_checkpoint()["agent"])
+    agent.load_state_dict(run.agent_weights())
     rows = []
     with EnvPool(task_specs(cfg), parallel=cfg.parallel) as pool:
         policies = {"dreamer": agent.policy(explore=False, seed=seed), "random": RandomPolicy(agent.action_size, seed)}

@@ -1,4 +1,5 @@
-"""Atomic file writes (light: the standard library only), for the run folder, the replay and publishing."""
+"""Atomic file writes (light: the standard library only), for the run folder, the replay and publishing,
+and the one-line faults of a folder that cannot be written."""
 from __future__ import annotations
 
 import errno
@@ -6,7 +7,11 @@ import os
 import socket
 from pathlib import Path
 
-from ftlkit.errors import DiskFullError
+from ftlkit.errors import ConfigError, DiskFullError
+
+# What a write into a folder that cannot take it raises: a full disk, or a folder it may not write.
+FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+READ_ONLY_ERRNOS = (errno.EROFS, errno.EACCES, errno.EPERM)
 
 
 def temporary_path(path: Path) -> Path:
@@ -18,6 +23,18 @@ def disk_full(path: Path, err: OSError) -> OSError:
     """The error to raise for a failed write of path: a DiskFullError where the device is full."""
     if err.errno == errno.ENOSPC:
         return DiskFullError(f"could not write {path}: no space left on the device")
+    return err
+
+
+def write_fault(option: str, folder: Path, err: OSError, survives: str) -> OSError | ConfigError:
+    """The one-line fault of a write into folder (given by the command's option) that failed: a full disk
+    (DiskFullError), a folder that may not be written (ConfigError, bad input), else err itself (a crash);
+    `survives` says what state it leaves."""
+    if isinstance(err, DiskFullError) or err.errno in FULL_ERRNOS:
+        written = str(err) if isinstance(err, DiskFullError) else f"could not write into {folder}: no space left"
+        return DiskFullError(f"{written}; {survives} once there is space")
+    if err.errno in READ_ONLY_ERRNOS:
+        return ConfigError(f"{option}: cannot write into {folder} ({err.strerror}); {survives} once it is writable")
     return err
 
 

@@ -10,15 +10,24 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from ftlkit.errors import RunLockedError
+from ftlkit.files import write_fault
 
 
 @contextlib.contextmanager
-def exclusive_lock(path: Path, what: str) -> Iterator[None]:
+def exclusive_lock(path: Path, what: str, option: str | None = None) -> Iterator[None]:
     """Hold an exclusive OS lock on the file `path` (created if need be) for the block; `what` names
     the thing it guards in the refusal. The kernel releases the lock when its process dies, even by
-    SIGKILL, so no stale lock is ever left. The file names the holder: PID, host and start time."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a+") as f:
+    SIGKILL, so no stale lock is ever left. The file names the holder: PID, host and start time.
+    With `option` (the command's option that gave the folder), a folder that cannot be written is
+    one line of bad input (ftlkit.files.write_fault) instead of an OSError."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        f = open(path, "a+")
+    except OSError as err:
+        if option is None:
+            raise
+        raise write_fault(option, path.parent, err, "nothing was written, rerun") from err
+    with f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

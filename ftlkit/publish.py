@@ -14,12 +14,15 @@ A published run is complete only if its files match its manifest (names, sizes, 
 last: an interrupted publish leaves no manifest, and a file damaged later is refused by name. The
 published text files hold no absolute path of the machine: paths below the project root, the
 study folder, the results folder or a source's folder are written relative to it (portable_text).
-The study runner treats a published complete run as complete (ftlkit.study.run_study).
+The study runner treats a published complete run as complete (ftlkit.study.run_study); a transfer,
+evaluate and the report read a published run only once it matches its manifest.
+
+The results folder lies apart from the study (check_apart: never the study folder, inside it, or
+holding it), and publishing removes from it only files that an earlier publish's manifest lists.
 """
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import re
 import zipfile
@@ -27,20 +30,19 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError
-from ftlkit.files import atomic_write_bytes
+from ftlkit.errors import ConfigError, CorruptFileError
+from ftlkit.files import atomic_write_bytes, write_fault
 from ftlkit.paths import REPO
-from ftlkit.runfolder import (DONE_FILE, EVAL_FILE, FINAL_EVAL_FILE, MANIFEST_FILE, NOTEBOOK_FILE, PARAMS_FILE,
-                              SESSIONS_FILE, STUDY_LOCK_FILE, TRAIN_FILE, VIDEOS_DIR, TRANSFER_FILE, WEIGHTS_FILE,
-                              check_manifest, file_entries, has_manifest, is_complete, read_params)
+from ftlkit.runfolder import (CHECKPOINT_FILE, DONE_FILE, EPISODES_DIR, EVAL_FILE, FINAL_EVAL_FILE, MANIFEST_FILE,
+                              NOTEBOOK_FILE, PARAMS_FILE, SESSIONS_FILE, STUDY_LOCK_FILE, TRAIN_FILE, VIDEOS_DIR,
+                              TRANSFER_FILE, WEIGHTS_FILE, check_manifest, file_entries, has_manifest, is_complete,
+                              read_params)
 
 LIGHT_FILES = (PARAMS_FILE, EVAL_FILE, TRAIN_FILE, TRANSFER_FILE, SESSIONS_FILE, FINAL_EVAL_FILE)
 TEXT_FILES = (PARAMS_FILE, NOTEBOOK_FILE)  # the published files that may name paths
 NOTEBOOK_LIMIT = 2 * 2**20   # bytes: an executed run notebook is published below this size
 WEIGHTS_LIMIT = 20 * 2**20   # bytes: a source's weights are published below this size
-# What a publish that cannot write its folder raises: a full disk, or a folder it may not write.
-FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
-READ_ONLY_ERRNOS = (errno.EROFS, errno.EACCES, errno.EPERM)
+TRAINING_FILES = (CHECKPOINT_FILE, EPISODES_DIR)  # a run folder being trained holds them; a published one never
 
 
 def is_published(folder: str | Path) -> bool:
@@ -105,37 +107,53 @@ def portable_notebook(path: Path) -> None:
 
 @contextlib.contextmanager
 def publishing(dest: Path) -> Iterator[None]:
-    """The faults of writing a published run into dest (write_fault), each saying it is not published."""
+    """The faults of writing a published run into dest (ftlkit.files.write_fault), each saying it is not published."""
     try:
         yield
     except OSError as err:
-        raise write_fault(dest, err, f"{dest} is not published (it has no {MANIFEST_FILE}): the next study run "
-                                     f"with these results, or python -m ftlkit publish, publishes it again") from err
+        raise write_fault("to", dest, err, f"{dest} is not published (it has no {MANIFEST_FILE}): the next study "
+                                           f"run with these results, or python -m ftlkit publish, publishes it "
+                                           f"again") from err
 
 
-def write_fault(folder: Path, err: OSError, survives: str) -> OSError | ConfigError:
-    """The one-line fault of a write into folder that failed: a full disk (DiskFullError), a folder that
-    may not be written (ConfigError), else err itself (a crash); `survives` says what state it leaves."""
-    if isinstance(err, DiskFullError) or err.errno in FULL_ERRNOS:
-        written = str(err) if isinstance(err, DiskFullError) else f"could not write into {folder}: no space left"
-        return DiskFullError(f"{written}; {survives} once there is space")
-    if err.errno in READ_ONLY_ERRNOS:
-        return ConfigError(f"to: cannot write into {folder} ({err.strerror}); {survives} once it is writable")
-    return err
+def check_apart(study_dir: str | Path, results: str | Path, option: str) -> None:
+    """Refuse (ConfigError naming `option`) a results folder that is the study folder, lies inside it or holds
+    it: publishing there would write over the study's own run folders."""
+    study_dir, results = Path(study_dir).resolve(), Path(results).resolve()
+    where = ("is the study folder itself" if results == study_dir else
+             f"lies inside the study folder {study_dir}" if results.is_relative_to(study_dir) else
+             f"holds the study folder {study_dir}" if study_dir.is_relative_to(results) else None)
+    if where is not None:
+        raise ConfigError(f"{option}: the results folder {results} {where}; publish into a folder apart from the "
+                          f"study, e.g. results/<profile>")
+
+
+def written_before(dest: Path) -> list[str]:
+    """The files that an earlier publish of dest wrote there, as its manifest lists them ([] without one)."""
+    try:
+        return list(json.loads((dest / MANIFEST_FILE).read_text())["files"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
 
 
 def publish_run(run_dir: str | Path, dest: str | Path) -> Path:
     """Copy a complete run's light files (and a source's weights) into dest, portable (no absolute
-    path), the done marker and then the manifest last; files of an earlier publish that this one does
-    not write are removed."""
+    path), the done marker and then the manifest of what it wrote last. The files that an earlier
+    publish's manifest lists and this one does not write are removed; no other file of dest ever is.
+    A dest that holds a run being trained (a checkpoint, a replay) is refused."""
     from ftlkit.runs import RunDir  # torch: only where a run is published
 
     run, dest = RunDir(run_dir), Path(dest)
     if not run.complete:
         raise ConfigError(f"run: {run.path} is not complete (no 'done' marker); only complete runs are published")
+    training = [name for name in TRAINING_FILES if (dest / name).exists()]
+    if training or dest.resolve() == run.path.resolve():
+        raise ConfigError(f"to: {dest} holds a run folder of a study ({', '.join(training) or 'the run itself'}), "
+                          f"not a published run; publish into a results folder apart from the study")
     bases = path_bases(run.path) | {dest.resolve().parent}
     with publishing(dest):
         dest.mkdir(parents=True, exist_ok=True)
+        earlier = written_before(dest)
         for name in (MANIFEST_FILE, DONE_FILE):  # an interrupted publish leaves no complete-looking folder
             (dest / name).unlink(missing_ok=True)
         names = [n for n in LIGHT_FILES if (run.path / n).exists()]
@@ -150,10 +168,10 @@ def publish_run(run_dir: str | Path, dest: str | Path) -> Path:
             _publish_weights(run, dest / WEIGHTS_FILE)
             names.append(WEIGHTS_FILE)
         names += _publish_videos(run, dest)
-        for stale in (p for p in dest.rglob("*") if p.is_file() and p.relative_to(dest).as_posix() not in names):
-            stale.unlink()
+        for stale in sorted(set(earlier) - set(names) - {DONE_FILE}):
+            (dest / stale).unlink(missing_ok=True)
         atomic_write_bytes(dest / DONE_FILE, b"")
-        write_manifest(dest)
+        write_manifest(dest, names + [DONE_FILE])
     return dest
 
 
@@ -177,16 +195,17 @@ def _publish_weights(run, path: Path) -> None:
     import torch
 
     buffer = io.BytesIO()
-    torch.save(run.load_checkpoint()["agent"], buffer)
+    torch.save(run.agent_weights(), buffer)
     if buffer.tell() >= WEIGHTS_LIMIT:
         raise ConfigError(f"run: the weights of {run.path} take {buffer.tell() / 2**20:.1f} MB, over the "
                           f"{WEIGHTS_LIMIT / 2**20:.0f} MB that a published source may take")
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def write_manifest(folder: Path) -> None:
-    """The manifest of every file in the folder (ftlkit.runfolder.file_entries), written atomically."""
-    text = json.dumps({"files": file_entries(folder)}, indent=1) + "\n"
+def write_manifest(folder: Path, names: list[str] | None = None) -> None:
+    """The manifest of the files `names` in the folder (default: every file, ftlkit.runfolder.file_entries),
+    written atomically."""
+    text = json.dumps({"files": file_entries(folder, names)}, indent=1) + "\n"
     atomic_write_bytes(folder / MANIFEST_FILE, text.encode())
 
 
@@ -197,8 +216,9 @@ def publish_study(study_dir: str | Path, results: str | Path) -> list[str]:
     study_dir, results = Path(study_dir), Path(results)
     if not study_dir.is_dir():
         raise ConfigError(f"study: {study_dir} is not a folder")
+    check_apart(study_dir, results, "to")
     done = []
-    with results_lock(results):
+    with results_lock(results, "to"):
         for run in sorted(p for p in study_dir.iterdir() if is_complete(p)):
             if not is_published(results / run.name):
                 publish_run(run, results / run.name)
@@ -207,16 +227,16 @@ def publish_study(study_dir: str | Path, results: str | Path) -> list[str]:
 
 
 @contextlib.contextmanager
-def results_lock(results: Path) -> Iterator[None]:
-    """Hold the results folder's lock: one study, publish or report writes it at a time (RunLockedError)."""
+def results_lock(results: Path, option: str) -> Iterator[None]:
+    """Hold the results folder's lock: one study, publish or report writes it at a time (RunLockedError);
+    a folder that cannot be written is one line naming `option`, the command's option that gave it."""
     from ftlkit.locks import exclusive_lock
 
-    with contextlib.ExitStack() as stack:
-        try:
-            results.mkdir(parents=True, exist_ok=True)
-            stack.enter_context(exclusive_lock(results / STUDY_LOCK_FILE, f"the results folder {results}"))
-        except OSError as err:
-            raise write_fault(results, err, "nothing was written there") from err
+    try:
+        results.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise write_fault(option, results, err, "nothing was written, rerun") from err
+    with exclusive_lock(results / STUDY_LOCK_FILE, f"the results folder {results}", option):
         yield
 
 
@@ -248,7 +268,7 @@ def seal_study(results: str | Path) -> list[str]:
     results = Path(results)
     if not results.is_dir():
         raise ConfigError(f"root: {results} is not a folder")
-    with results_lock(results):
+    with results_lock(results, "root"):
         folders = sorted(p for p in results.iterdir() if (p / PARAMS_FILE).exists() and not has_manifest(p))
         for folder in folders:
             seal_run(folder)

@@ -22,6 +22,7 @@ EVAL_FILE = "eval.csv"
 TRAIN_FILE = "train.csv"
 CHECKPOINT_FILE = "checkpoint.pt"
 PREVIOUS_CHECKPOINT_FILE = "checkpoint.prev.pt"
+CHECKPOINT_DIGEST_FILE = "checkpoint.sha256"
 SESSIONS_FILE = "sessions.csv"
 LOCK_FILE = "lock"
 EPISODES_DIR = "episodes"
@@ -63,6 +64,8 @@ FILES = {
                 "and the episodes collected after the round: episode_return, episode_action (mean action)",
     CHECKPOINT_FILE: "weights, optimiser states, counters, RNG states, the replay's episode list",
     PREVIOUS_CHECKPOINT_FILE: "the checkpoint before it (a corrupt latest falls back to it)",
+    CHECKPOINT_DIGEST_FILE: "the sha256 of each checkpoint (`sha256  name` lines), written with it: a checkpoint "
+                            "whose bytes are not listed is corrupt (docs/reliability.md)",
     SESSIONS_FILE: "one row per process that trained the run: host, CPU, threads, device, precision, torch, "
                    "code (git commit), start and end step, wall seconds (ftlkit.provenance)",
     LOCK_FILE: "the one writer's OS lock: its PID and host (empty when no process holds it)",
@@ -83,8 +86,8 @@ FILES = {
                       "openloop_<task>.gif (a transfer also openloop_<task>_step0.gif: the source's model on "
                       "the target; ftlkit.video)",
     WEIGHTS_FILE: "a published source (results/): the agent's weights only, in place of its checkpoint",
-    MANIFEST_FILE: "a published run (results/): every file's size and sha256, written last (ftlkit.publish): "
-                   "a published run is complete only if its files match it",
+    MANIFEST_FILE: "a published run (results/): the size and sha256 of every file that publishing wrote, written "
+                   "last (ftlkit.publish): a published run is complete only if its files match it",
 }
 DOC = Path(__file__).resolve().parent.parent / "docs" / "runs.md"
 TABLE_START, TABLE_END = "<!-- the run folder: python -m ftlkit.runfolder -->", "<!-- end of the run folder -->"
@@ -152,12 +155,15 @@ def config_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
                   and not (k in NEWER_KEYS and k not in old) and old.get(k) != new.get(k))
 
 
-def file_entries(directory: str | Path) -> dict[str, dict[str, Any]]:
-    """Every file below the folder but the manifest: its size and sha256, by path relative to the folder."""
+def file_entries(directory: str | Path, names: list[str] | None = None) -> dict[str, dict[str, Any]]:
+    """The size and sha256 of the files `names` in the folder (default: every file below it but the
+    manifest), by path relative to the folder."""
     directory = Path(directory)
-    return {p.relative_to(directory).as_posix(): {"size": p.stat().st_size,
-                                                  "sha256": hashlib.sha256(p.read_bytes()).hexdigest()}
-            for p in sorted(directory.rglob("*")) if p.is_file() and p.name != MANIFEST_FILE}
+    if names is None:
+        names = [p.relative_to(directory).as_posix() for p in directory.rglob("*")
+                 if p.is_file() and p.name != MANIFEST_FILE]
+    return {name: {"size": (directory / name).stat().st_size,
+                   "sha256": hashlib.sha256((directory / name).read_bytes()).hexdigest()} for name in sorted(names)}
 
 
 def has_manifest(directory: str | Path) -> bool:
@@ -165,7 +171,8 @@ def has_manifest(directory: str | Path) -> bool:
 
 
 def check_manifest(directory: str | Path) -> None:
-    """Refuse (CorruptFileError naming the file) a published run whose files do not match its manifest."""
+    """Refuse (CorruptFileError: the run, the file, the expected and found sha256) a published run whose
+    files do not match its manifest."""
     directory = Path(directory)
     manifest = directory / MANIFEST_FILE
     try:
@@ -174,14 +181,11 @@ def check_manifest(directory: str | Path) -> None:
         raise CorruptFileError(f"{manifest}: not a readable manifest ({err})") from None
     for name, expected in files.items():
         path = directory / name
-        if not path.is_file():
-            raise CorruptFileError(f"{path}: missing; the manifest {manifest} lists it")
-        actual = {"size": path.stat().st_size, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
-        if actual != expected:
-            what = "size" if actual["size"] != expected.get("size") else "sha256"
-            raise CorruptFileError(f"{path}: its {what} differs from the manifest {manifest} (damaged or "
-                                   f"changed after publishing: publish it again, or restore it)")
-
+        found = "the file is missing" if not path.is_file() else hashlib.sha256(path.read_bytes()).hexdigest()
+        if found != expected.get("sha256"):
+            raise CorruptFileError(f"{directory}: {name} does not match the run's {MANIFEST_FILE}: sha256 "
+                                   f"{expected.get('sha256')} expected, {found} found (damaged or changed after "
+                                   f"publishing: publish it again, or restore it)")
 
 if __name__ == "__main__":  # python -m ftlkit.runfolder: docs/runs.md's table of the run folder made current
     DOC.write_text(with_file_table(DOC.read_text()))

@@ -17,8 +17,9 @@ from torch import Tensor
 from ftlkit.config import MODEL_KEYS, Config
 from ftlkit.errors import ConfigError
 from ftlkit.plans import PLANS, Rule
-from ftlkit.runfolder import INIT_FILE, TRANSFER_COLUMNS, TRANSFER_FILE, TRANSFERRED_FILE, read_params
-from ftlkit.runs import RunDir, safe_load
+from ftlkit.runfolder import (INIT_FILE, TRANSFER_COLUMNS, TRANSFER_FILE, TRANSFERRED_FILE, check_manifest,
+                              has_manifest, read_params)
+from ftlkit.runs import RunDir
 
 
 def match_rules(names: list[str], rules: list[Rule]) -> dict[str, Rule]:
@@ -92,8 +93,11 @@ def _norm(x: Tensor) -> float:
 
 
 def finished_source(source: str | Path) -> dict:
-    """The params of the source run, after checking it is a finished run with weights to transfer."""
+    """The params of the source run, after checking it is a finished run with weights to transfer and,
+    published, that its files match its manifest."""
     run = RunDir(source)
+    if has_manifest(run.path):
+        check_manifest(run.path)
     if not run.params_file.exists() or not (run.checkpoint_file.exists() or run.weights_file.exists()):
         raise ConfigError(f"source: {source} is not a run folder (it needs params.yaml and checkpoint.pt, "
                           f"or a published source's weights.pt)")
@@ -119,11 +123,8 @@ def check_source(source: str | Path, params: dict, cfg: Config, allow_single_sou
 
 def source_state(source: str | Path) -> dict[str, Tensor]:
     """Only the agent's weights of the source checkpoint (never its optimisers, counters or RNG), or of a
-    published source's weights.pt."""
-    run = RunDir(source)
-    if run.weights_file.exists():
-        return safe_load(run.weights_file)
-    return safe_load(run.checkpoint_file)["agent"]
+    published source's weights.pt, verified and finite (RunDir.agent_weights)."""
+    return RunDir(source).agent_weights()
 
 
 def write_audit(run: RunDir, audit: Audit) -> None:

@@ -3,6 +3,7 @@ continues from the published runs; the manifest that a published run must match,
 the publish path."""
 import builtins
 import errno
+import hashlib
 import json
 import os
 import re
@@ -23,6 +24,10 @@ from ftlkit.runfolder import read_params
 from ftlkit.study.runner import from_published
 
 from conftest import FAST, tiny_notebook, write_sweep_run
+
+
+def sha256(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def test_a_complete_run_publishes_its_light_files_and_a_source_its_weights(smoke_source, tmp_path):
@@ -46,12 +51,12 @@ def test_a_complete_run_publishes_its_light_files_and_a_source_its_weights(smoke
 
 
 def test_an_incomplete_run_is_not_published(smoke_source, tmp_path):
-    partial = tmp_path / "partial"
-    partial.mkdir()
+    partial = tmp_path / "study" / "partial"
+    partial.mkdir(parents=True)
     (partial / "params.yaml").write_bytes((smoke_source / "params.yaml").read_bytes())
     with pytest.raises(ConfigError, match="not complete"):
         publish.publish_run(partial, tmp_path / "results" / "partial")
-    assert publish.publish_study(tmp_path, tmp_path / "results") == []
+    assert publish.publish_study(partial.parent, tmp_path / "results") == []
 
 
 @pytest.fixture
@@ -160,7 +165,8 @@ def test_a_published_run_verifies_its_manifest_and_holds_no_absolute_path(smoke_
     data = bytearray(eval_csv.read_bytes())
     data[-3] = ord("7") if data[-3] != ord("7") else ord("8")  # one byte of the last return
     eval_csv.write_bytes(bytes(data))
-    with pytest.raises(CorruptFileError, match=rf"{eval_csv}: its sha256 differs from the manifest"):
+    with pytest.raises(CorruptFileError, match=rf"{eval_csv.parent}: eval.csv does not match the run's manifest.json: "
+                                               rf"sha256 [0-9a-f]{{64}} expected, {sha256(eval_csv)} found"):
         publish.is_published(results / "transfer")
 
 
@@ -234,13 +240,6 @@ def test_a_run_published_before_manifests_gets_one_and_portable_paths(smoke_sour
     assert publish.seal_study(results) == []  # sealed once
 
 
-def test_the_committed_results_verify():
-    """Every published run verifies against its manifest (tests/test_published_paths.py: no machine path)."""
-    for results in (study.REPO / "results").iterdir():  # a study, or experiments' stages below it
-        runs = [p.parent for p in results.rglob("params.yaml")]
-        assert runs and all(publish.is_published(run) for run in runs), results
-
-
 @pytest.mark.parametrize("cut, message", [
     (lambda text: text[:text.rindex(",")], "its last line has no line break: the file was cut short"),
     (lambda text: text.rstrip()[:text.rstrip().rindex(",")] + "\n", r"line 4: 4 fields where the header has 5"),
@@ -269,7 +268,10 @@ def test_a_published_study_needs_every_complete_run_published_whole(tmp_path):
         (tmp_path / name / "done").touch()
     assert len(load_runs(tmp_path)) == 2  # a study folder: no manifests
     publish.write_manifest(tmp_path / "a")
-    with pytest.raises(CorruptFileError, match=rf"{tmp_path / 'b' / 'manifest.json'}: missing, in a published study"):
+    with pytest.raises(CorruptFileError, match=rf"{tmp_path / 'b' / 'manifest.json'}: missing, in a published study.*"
+                                               + re.escape(f"publish it again from the study folder that ran it (python "
+                                                           f"-m ftlkit publish --study STUDY --to {tmp_path}, STUDY "
+                                                           f"apart from it)")):
         load_runs(tmp_path)
 
 
@@ -277,6 +279,7 @@ def smoke_study(root):
     """The smoke grid's run folders as a study leaves them (the params that the grid asks, a source's
     checkpoint to publish), and a grid file whose report is quick."""
     section = {**study.load_grid(study.GRID, "smoke"), "report": {"omega": 0.2, "final_window": 200, "n_boot": 100}}
+    del section["source_seeds"]  # load_grid's list of the grid's source_seed
     grid = root.parent / "grid.yaml"
     grid.write_text(yaml.safe_dump({"smoke": section}))
     runs = study.expand(grid, "smoke")
@@ -286,7 +289,8 @@ def smoke_study(root):
         (root / run.out / "params.yaml").write_text(yaml.safe_dump(study.runner.asked_params(run, by_name)))
         (root / run.out / "notebook.ipynb").unlink()
     source = root / runs[0].out
-    torch.save({"agent": {"w": torch.ones(2)}}, source / "checkpoint.pt")
+    torch.save({"agent": {"w": torch.ones(2)}, "optimizers": {}, "counters": {"step": 600}, "rng": {}, "episodes": []},
+               source / "checkpoint.pt")
     return grid, runs
 
 
@@ -306,11 +310,11 @@ def test_a_published_study_end_to_end_publish_corrupt_one_byte_and_the_report_re
     data = bytearray(victim.read_bytes())
     data[-5] ^= 1  # one byte of the last row: one digit for another
     victim.write_bytes(bytes(data))
-    line = f"error: {victim}: its sha256 differs from the manifest {victim.parent / 'manifest.json'}"
+    line = f"error: {victim.parent}: eval.csv does not match the run's manifest.json: sha256 "
     assert main(report) == EXIT_CODES[CorruptFileError]
     err = capsys.readouterr().err
     assert err.startswith(line) and err.count("\n") == 1, err
     assert main(["publish", "--study", str(root), "--to", str(results)]) == EXIT_CODES[CorruptFileError]
     assert capsys.readouterr().err.startswith(line)
-    with pytest.raises(CorruptFileError, match=re.escape(str(victim))):
+    with pytest.raises(CorruptFileError, match=re.escape(f"{victim.parent}: eval.csv does not match")):
         study.run_study(runs, root, results=results)

@@ -1,5 +1,6 @@
 """Crash safety, numerical faults, safe loading and bad input (each refused before compute)."""
 import errno
+import hashlib
 import os
 import random
 import re
@@ -31,8 +32,10 @@ CMD = [sys.executable, "-m", "ftlkit", "train", "--params", "smoke", "--tasks", 
        "--seed", "5", "--no-progress", "--set", "parallel=false", "--set", "threads=1", "--set", "steps=1500"]
 
 
-def folder_state(path):
-    return {p.relative_to(path): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+def folder_state(path, leave_out=()):
+    """Every file below path (but those named in leave_out) and its bytes."""
+    return {p.relative_to(path): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()
+            and p.name not in leave_out}
 
 
 @pytest.mark.slow
@@ -143,13 +146,19 @@ def test_bad_cli_input_is_refused_before_compute(smoke_source, args, needle):
     assert folder_state(smoke_source) == before  # the existing run folder is untouched
 
 
+def checkpoint_state(step: int) -> dict:
+    """A small state with every key of a run's checkpoint (ftlkit.runs.CHECKPOINT_KEYS), its weight `step`."""
+    return {"agent": {"w": torch.full((2,), float(step))}, "optimizers": {}, "counters": {"step": step},
+            "rng": {}, "episodes": []}
+
+
 def test_checkpoint_write_is_atomic(tmp_path):
     run = RunDir(tmp_path)
     for step in (1, 2):
-        run.save_checkpoint({"x": torch.full((2,), float(step)), "counters": {"step": step}})
+        run.save_checkpoint(checkpoint_state(step))
     assert not list(tmp_path.glob("*.tmp"))
-    np.testing.assert_array_equal(run.load_checkpoint()["x"].numpy(), [2.0, 2.0])
-    np.testing.assert_array_equal(safe_load(run.previous_checkpoint_file)["x"].numpy(), [1.0, 1.0])
+    np.testing.assert_array_equal(run.load_checkpoint()["agent"]["w"].numpy(), [2.0, 2.0])
+    np.testing.assert_array_equal(safe_load(run.previous_checkpoint_file)["agent"]["w"].numpy(), [1.0, 1.0])
 
 
 # ---------------------------------------------------------------- faults injected (issue 14)
@@ -184,10 +193,12 @@ def reference(tmp_path_factory):
 
 
 def crashed_run(out, monkeypatch, n):
+    """The small hopper run stopped right after its n-th checkpoint; its folder."""
     crash_after_checkpoint(monkeypatch, n)
     with pytest.raises(Crash):
         train_run(out, "smoke", ["hopper"], seed=3, overrides=SMALL, progress=False)
     monkeypatch.undo()
+    return out
 
 
 def cut_in_half(path):
@@ -220,7 +231,13 @@ def test_a_corrupt_checkpoint_without_fallback_is_one_line_naming_the_file(tmp_p
     shutil.copytree(smoke_source, ckpt.parent)
     (ckpt.parent / "checkpoint.prev.pt").unlink()
     cut_in_half(ckpt)
-    # in evaluate
+    # in evaluate: its digest differs (a run of older code, without one: not a whole torch archive)
+    assert main(["evaluate", "--run", str(ckpt.parent), "--episodes", "1"]) == EXIT_CODES[CorruptFileError]
+    assert capsys.readouterr().err == (f"error: {ckpt}: corrupt checkpoint, its sha256 "
+                                       f"{hashlib.sha256(ckpt.read_bytes()).hexdigest()} is not the one written with "
+                                       f"it ({ckpt.parent / 'checkpoint.sha256'}): its bytes changed, or another file "
+                                       f"took its place\n")
+    (ckpt.parent / "checkpoint.sha256").unlink()
     assert main(["evaluate", "--run", str(ckpt.parent), "--episodes", "1"]) == EXIT_CODES[CorruptFileError]
     assert capsys.readouterr().err == f"error: {ckpt}: corrupt checkpoint, not a whole torch archive (truncated?)\n"
     # as a transfer's source: refused before the target folder exists

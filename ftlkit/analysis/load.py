@@ -2,7 +2,9 @@
 
 A published run (one with a manifest, ftlkit.publish) is read only if its files match its manifest;
 in a published study every complete run must have one. An eval.csv that is not whole (cut short,
-a row of the wrong length, a value that is not a number) is refused by name, never read as a number.
+a row of the wrong length, a value that is not a number), that repeats a (step, task, episode), whose
+steps go backwards for a task, or whose evaluations do not follow its params.yaml's schedule (check_schedule) is
+refused by name and line, never read as a number.
 """
 
 from __future__ import annotations
@@ -45,7 +47,8 @@ def check_published(folders: list[Path]) -> None:
     unsealed = [f for f in folders if published and is_complete(f) and not has_manifest(f)]
     if unsealed:
         raise CorruptFileError(f"{unsealed[0] / MANIFEST_FILE}: missing, in a published study: the run was not "
-                               f"published whole; publish it again (python -m ftlkit publish)")
+                               f"published whole; publish it again from the study folder that ran it (python -m "
+                               f"ftlkit publish --study STUDY --to {unsealed[0].parent}, STUDY apart from it)")
 
 
 def _run_row(folder: Path) -> dict:
@@ -106,7 +109,55 @@ def read_eval_csv(path: Path) -> pd.DataFrame:
             value = row[header.index(column)]
             if not _is_finite_number(value):
                 raise CorruptFileError(f"{path}, line {line}: {column} {value!r} is not a finite number")
+    _check_order(path, header, rows[1:])
     return pd.read_csv(io.StringIO(text))
+
+
+def _check_order(path: Path, header: list[str], rows: list[list[str]]) -> None:
+    """Refuse (CorruptFileError naming the file and line) a row that repeats an earlier row's (step, task,
+    episode), or whose step is below that of the task's row before it."""
+    step, task, episode = (header.index(c) for c in ("step", "task", "episode"))
+    seen: dict[tuple, int] = {}
+    last: dict[str, str] = {}  # task -> the step of its latest row
+    for line, row in enumerate(rows, start=2):
+        key = (float(row[step]), row[task], float(row[episode]))
+        if key in seen:
+            raise CorruptFileError(f"{path}, line {line}: step {row[step]}, task {row[task]}, episode {row[episode]} "
+                                   f"repeats line {seen[key]}: a duplicated evaluation row")
+        if row[task] in last and key[0] < float(last[row[task]]):
+            raise CorruptFileError(f"{path}, line {line}: step {row[step]} of {row[task]} after its step "
+                                   f"{last[row[task]]}: the evaluation steps go backwards")
+        seen[key], last[row[task]] = line, row[step]
+
+
+def check_schedule(episodes: pd.DataFrame, params: dict, path: Path, complete: bool) -> None:
+    """Refuse (CorruptFileError naming the file) evaluations that ftlkit.train's schedule of these params
+    cannot have made: it evaluates at step 0, then at the end of the first round past each eval_every
+    boundary (a later interval each time) and once the budget `steps` is reached, then stops; each time
+    eval_episodes episodes of every task. A complete run's last evaluation reaches its budget. Params
+    without eval_every (runs made elsewhere) are not checked."""
+    every, budget = params.get("eval_every"), params.get("steps")
+    if not every or not budget or episodes.empty:
+        return
+    steps = sorted(episodes["step"].unique())
+    for before, step in zip(steps, steps[1:]):
+        if before >= budget:
+            raise CorruptFileError(f"{path}: an evaluation at step {step:g} after the one at {before:g}, which "
+                                   f"reached the budget of its params.yaml (steps {budget})")
+        if step // every <= before // every and step < budget:
+            raise CorruptFileError(f"{path}: evaluations at steps {before:g} and {step:g}, in one interval of "
+                                   f"its params.yaml's eval_every ({every}): not its schedule")
+    if complete and steps[-1] < budget:
+        raise CorruptFileError(f"{path}: the run is complete but its last evaluation is at step {steps[-1]:g}, "
+                               f"before the budget of its params.yaml (steps {budget})")
+    expected = params.get("eval_episodes")
+    counts = episodes.groupby(["step", "task"])["episode"].nunique()
+    for task in params.get("tasks") or []:
+        for step in steps:
+            found = counts.get((step, task), 0)
+            if expected is not None and found != expected or expected is None and found == 0:
+                raise CorruptFileError(f"{path}: step {step:g}: {found} evaluation episode(s) of {task}, where its "
+                                       f"params.yaml asks {expected if expected is not None else 'at least 1'}")
 
 
 def _is_finite_number(text: str) -> bool:
@@ -117,8 +168,10 @@ def _is_finite_number(text: str) -> bool:
 
 
 def _read_evals(folder: Path) -> pd.DataFrame:
-    """A run's eval.csv averaged over evaluation episodes: one row per (task, step)."""
+    """A run's eval.csv, checked against its params' schedule, averaged over evaluation episodes: one row per
+    (task, step)."""
     episodes = read_eval_csv(folder / EVAL_FILE)
+    check_schedule(episodes, read_params(folder), folder / EVAL_FILE, is_complete(folder))
     per_step = episodes.groupby(["task", "step"], as_index=False).agg(
         **{"return": ("return", "mean"), "length": ("length", "mean"), "episodes": ("episode", "size")}
     )

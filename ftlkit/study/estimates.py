@@ -109,8 +109,15 @@ def longest_chain(runs: Iterable[RunSpec]) -> int:
     return max(chain.values(), default=0)
 
 
+def check_max_parallel(max_parallel: int | None) -> None:
+    """Refuse a number of runs at a time below 1 (None: the default of the backend)."""
+    if max_parallel is not None and max_parallel < 1:
+        raise ConfigError(f"max_parallel: must be at least 1; got {max_parallel}")
+
+
 def describe(runs: list[RunSpec], bench: str | Path | None = None, max_parallel: int | None = None) -> str:
     """The runs, their dependencies and the compute they need, as text (--dry-run)."""
+    check_max_parallel(max_parallel)
     lines = [f"{len(runs)} runs:"]
     for run in runs:
         after = f"  after {', '.join(run.depends_on)}" if run.depends_on and run.kind != "report" else ""

@@ -16,6 +16,7 @@ from ftlkit import memory, publish, runfolder
 from ftlkit.runfolder import RunStatus
 from ftlkit.errors import ConfigError
 from ftlkit.locks import exclusive_lock
+from ftlkit.study.estimates import check_max_parallel
 from ftlkit.study.estimates import run_hours
 from ftlkit.study.execute import Progress, execute_run, is_up_to_date
 from ftlkit.study.ray_backend import run_ray
@@ -61,8 +62,7 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
     """
     if backend not in BACKENDS:
         raise ConfigError(f"backend: '{backend}' is not available; allowed: {', '.join(BACKENDS)}")
-    if max_parallel is not None and max_parallel < 1:
-        raise ConfigError(f"max_parallel: must be at least 1; got {max_parallel}")
+    check_max_parallel(max_parallel)
     if retries < 0:
         raise ConfigError(f"retries: must be >= 0; got {retries}")
     if address is not None and backend != "ray":
@@ -71,12 +71,14 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
     by_name = {r.name: r for r in order}
     root = Path(root).resolve()
     results = None if results is None else Path(results).resolve()
+    if results is not None:
+        publish.check_apart(root, results, "results")
     if backend == "local":
         check_parallel_memory([run for run in order if not is_up_to_date(run, root, by_name)], max_parallel or 1)
     with contextlib.ExitStack() as locks:
-        locks.enter_context(exclusive_lock(root / runfolder.STUDY_LOCK_FILE, f"the study folder {root}"))
+        locks.enter_context(exclusive_lock(root / runfolder.STUDY_LOCK_FILE, f"the study folder {root}", "out"))
         if results is not None:
-            locks.enter_context(publish.results_lock(results))
+            locks.enter_context(publish.results_lock(results, "results"))
         for run in order:
             if run.kind != "report":
                 _check_existing(run, by_name, root, results, rerun_changed)
