@@ -16,8 +16,7 @@ from ftlkit import memory, publish, runfolder
 from ftlkit.runfolder import RunStatus
 from ftlkit.errors import ConfigError
 from ftlkit.locks import exclusive_lock
-from ftlkit.study.estimates import check_max_parallel
-from ftlkit.study.estimates import run_hours
+from ftlkit.study.estimates import check_max_parallel, run_hours
 from ftlkit.study.execute import Progress, execute_run, is_up_to_date
 from ftlkit.study.ray_backend import run_ray
 from ftlkit.study.spec import RunSpec, dependency_order, run_config, run_memory
