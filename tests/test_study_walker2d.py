@@ -135,3 +135,9 @@ def test_the_balance_command_prints_and_writes_the_table(tmp_path, capsys):
     assert pd.read_csv(tmp_path / "balance.csv")["env_steps"].tolist() == [1000, 20]
     assert main(["balance", "--run", str(tmp_path / "none")]) == 2
     assert "has no episodes/" in capsys.readouterr().err
+
+
+def test_a_checked_section_loads_again():
+    checked = study.load_grid(study.GRID, "cpu-halfcheetah")  # written with source_seed: 0
+    assert checked["source_seeds"] == [0] and "source_seed" not in checked
+    assert study.load_grid({"again": checked}, "again") == checked

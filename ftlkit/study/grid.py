@@ -51,6 +51,7 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
             raise ConfigError(f"grid {profile}: {key} must be a non-empty list of {what}; got {values!r}")
     _check_omega_seeds(section, profile, checks)
     section["source_seeds"] = _source_seeds(section, profile, checks)
+    section.pop("source_seed", None)  # one key for the source seeds: the checked section loads again
     section["source_gate"] = check_gate(section.get("source_gate"), [s for sets in targets.values() for s in sets],
                                         f"grid {profile}")
     if not isinstance(section["baseline"], bool):
