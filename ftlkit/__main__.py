@@ -67,8 +67,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--profile", required=True, help="the grid section whose report parameters apply")
     p.add_argument("--root", required=True, help="the study or results folder, e.g. results/cpu")
     p.add_argument("--grid", default=str(GRID), help="the grid YAML (default params/grid.yaml)")
-    p = sub.add_parser("finding", help="print a rendered report's transfer metrics as a Markdown table (a README's)")
+    p = sub.add_parser("finding", help="print a rendered report's transfer metrics and paired comparisons as "
+                                       "Markdown tables (a README's)")
     p.add_argument("--root", required=True, help="the study or results folder of the report, e.g. results/cpu")
+    p = sub.add_parser("power", help="the seeds each comparison needs: the power of the finding's test, simulated")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--root", help="the study or results folder of a rendered report, e.g. results/cpu")
+    source.add_argument("--paper", action="store_true", help="the paper's tables (ftlkit/paper_results.csv, 3 seeds)")
+    p.add_argument("--simulations", type=int, default=None, help="simulated studies per seed count (default 1000)")
     p = sub.add_parser("plateau", help="the pendulum plateau factorial (ftlkit.plateau)")
     plateau.add_arguments(p)
     p = sub.add_parser("evidence", help="the learning check of this code: cpu baselines against random (ftlkit.evidence)")
@@ -96,10 +102,12 @@ def main(argv: list[str] | None = None) -> int:
             return _fault(err, _exit_code(err), None)
     if args.command in ("publish", "manifest", "report"):
         return _publish_or_report(args)
-    if args.command in ("plateau", "evidence", "jumpstart", "finding", "balance"):
+    if args.command in ("plateau", "evidence", "jumpstart", "finding", "power", "balance"):
         try:
             if args.command == "finding":
                 return _finding(args.root)
+            if args.command == "power":
+                return _power(args.root, args.paper, args.simulations)
             if args.command == "balance":
                 return _balance(args.run, args.csv)
             return {"plateau": plateau, "evidence": evidence, "jumpstart": jumpstart}[args.command].command(args)
@@ -223,16 +231,27 @@ def _report_fault(executed: Path, log: Path) -> int:
 
 
 def _finding(root: str) -> int:
-    import pandas as pd
+    from ftlkit.analysis import comparison_finding, finding_table, load_evals, read_finding
 
-    from ftlkit.analysis import finding_table, load_evals
-
-    table = Path(root) / "tables" / "transfer_metrics.csv"
-    if not table.is_file():
-        raise ConfigError(f"root: {root} has no tables/transfer_metrics.csv; render its report first "
-                          f"(python -m ftlkit report --profile PROFILE --root {root})")
     load_evals(root)  # the runs below root checked as the report checks them: manifests, eval.csv rows
-    print(finding_table(pd.read_csv(table)))
+    metrics, comparisons, notes = read_finding(root)
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    print(finding_table(metrics) + "\n\n" + comparison_finding(comparisons))
+    return 0
+
+
+def _power(root: str | None, paper_tables: bool, simulations: int | None) -> int:
+    from ftlkit.analysis import power, read_finding
+
+    given = {} if simulations is None else {"simulations": simulations}
+    if paper_tables:
+        print(power.power_report(power.paper_power(**given), f"{paper.SEEDS} seeds"))
+        return 0
+    _, comparisons, notes = read_finding(root)
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    print(power.power_report(power.study_power(comparisons, **given), "the study's seeds"))
     return 0
 
 

@@ -57,6 +57,8 @@ def test_a_published_report_holds_the_figures_of_todays_analysis(study):
 
 @pytest.mark.parametrize("study", REPORTED, ids=[p.name for p in REPORTED])
 def test_the_readme_states_the_published_finding(study):
-    """Paste the output of `python -m ftlkit finding --root results/<study>` into README.md when this fails."""
-    finding = analysis.finding_table(pd.read_csv(study / "tables" / "transfer_metrics.csv"))
-    assert finding in (REPO / "README.md").read_text()
+    """Paste the output of `python -m ftlkit finding --root results/<study>` when this fails: its paired comparisons
+    into README.md, its table of conditions into docs/findings.md."""
+    metrics, comparisons, _ = analysis.read_finding(study)
+    assert analysis.comparison_finding(comparisons) in (REPO / "README.md").read_text()
+    assert analysis.finding_table(metrics) in (REPO / "docs" / "findings.md").read_text()

@@ -29,7 +29,8 @@ def render(root, name):
     executed = root / f"{name}.ipynb"
     papermill.execute_notebook(str(study.REPO / "notebooks" / "04_report.ipynb"), str(executed),
                                parameters={"root": str(root), "final_window": 200, "n_boot": 200},
-                               kernel_name=study.KERNEL, engine_name=kernel.ENGINE, progress_bar=False)
+                               kernel_name=study.KERNEL, engine_name=kernel.ENGINE, progress_bar=False,
+                               cwd=str(root))  # as a study runs it: the videos link from its folder
     tables = {p.name: p.read_bytes() for p in sorted((root / "tables").iterdir())}
     return study.render_html(executed).read_text(), tables
 
@@ -54,7 +55,8 @@ def test_the_smoke_report_links_videos_and_re_renders_the_same_tables(smoke_stud
     assert {"sweep_walker2d_overall.png", "sweep_walker2d_final.png", "performance_profile.png",
             "source_curves.png"} <= figures
     header = tables["transfer_metrics.csv"].decode().splitlines()[0].split(",")
-    assert {"poi_baseline", "poi_omega0", "transfer_ratio", "time_to_threshold", "never_reached",
+    assert {"transfer_gain", "time_to_threshold", "time_to_threshold_median", "reached", "interval",
             "negative_transfer"} <= set(header)
+    assert "comparisons.csv" in tables and "the exact sign-flip test" in html and "tables/comparisons.csv" in html
     _, again = render(smoke_study, "again")
     assert again == tables  # seeded intervals, ordered rows: byte-identical

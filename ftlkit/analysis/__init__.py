@@ -10,7 +10,8 @@ metrics        per-run metrics: one row per (run, task), with the run columns
                                                default paper.FINAL_WINDOW)
     jumpstart(evals, first_k=1)                mean of the first k evaluations, and its excess over the baseline's
     area_under_curve(evals)                    trapezoid area over steps / step span (return units)
-    time_to_threshold(evals, threshold)        first step with return >= threshold (NaN if never)
+    time_to_threshold(evals, threshold)        first step with return >= threshold (NaN if never; the tables
+                                               censor it at the budget)
 conditions     condition_label(kind, omega, n_sources, ...) and the paper's order of conditions
 tables         the paper's tables
     condition_summary(evals, metric, window)   per condition: across-seed mean, std, pooled std, n_seeds
@@ -23,17 +24,28 @@ tables         the paper's tables
     source_table(evals, window)                per source run and task: first, final and best return
 comparison     the paper's own numbers (ftlkit.paper, paper_results.csv)
     paper_reference(table=None)                the paper's tables
-    paper_sweep(target, metric)                the paper's omega sweep of a target (Table 3), or None
+    paper_sweep(target, metric)                the paper's numbers of a target against omega: Table 3, else
+                                               its main tables' omegas 0.0 and 0.2
     comparison_table(ours_numeric, table)      ours beside the paper's, with a note per row
 curves         seed_curves(evals), learning_curves(evals): per seed, and mean and std across seeds
-intervals      interval(samples, statistic, ...)   seeded percentile bootstrap (scipy.stats.bootstrap),
-                                                   stratified over several samples
+intervals      t_interval(values), welch_interval(x, y)   Student's and Welch's t intervals (the means')
+               interval(samples, statistic, ...)   seeded percentile bootstrap (scipy.stats.bootstrap),
+                                                   stratified over several samples (the IQM's, the aggregates')
                iqm(values), probability_of_improvement(x, y)
+paired         comparisons over matched seeds
+    sign_flip_p(d), sign_flip_floor(n)         exact sign-flip test of per-seed differences; its least p 2 / 2^n
+    permutation_p(x, y), permutation_floor     the unpaired exact permutation test, where no seed matches
+    holm(p), compare(x, y)                     Holm's adjustment; one comparison of two seed-indexed samples
+power          the seeds a comparison needs, by simulating the test the tables use
+    power_at, seeds_needed                     simulated power at n seeds; the fewest seeds for power 0.8
+    study_power(comparisons), paper_power()    per comparison of a report, of the paper's tables
 transfer_metrics   transfer metrics (Taylor and Stone, 2009) and aggregates (Agarwal et al., 2021)
-    per_run_metrics(evals, first_k, window)    per run: jumpstart, auc, auc_raw, final
-    transfer_metrics_table(evals, ...)         per condition over seeds, with intervals: jumpstart, AUC,
-                                               final, transfer ratio, probabilities of improvement,
-                                               time to threshold, negative-transfer flags
+    per_run_metrics(evals, first_k, window)    per run: jumpstart, auc, final
+    comparisons_table(evals, ...)              each transfer against the baseline and omega 0 on jumpstart,
+                                               AUC and final: paired difference, t interval, p, Holm's p
+    transfer_metrics_table(evals, ...)         per condition over seeds, with t intervals: jumpstart, AUC,
+                                               final, transfer gain, time to threshold (censored at the
+                                               budget), negative-transfer flags
     aggregate_metrics(evals, ...)              per condition across targets: IQM of the baseline-
                                                normalised final, probabilities of improvement
     performance_profile(evals, ...)            fraction of runs above each tau, with bands
@@ -46,8 +58,11 @@ report         the study report (notebooks/04_report.ipynb)
     sweep_tables(tables)                       its sweep tables' names, each with (target, metric)
     report_figures(evals, tables, omega)       every figure of the report by name
     scale_note(runs)                           the report's first line: profiles, budgets and seeds
+    table_title(name)                          a report table's heading, from its name
     format_intervals(table, metrics)           'value [low, high]' strings for display
     finding_table(metrics)                     transfer metrics as a Markdown table (a README's finding)
+    comparison_finding(comparisons)            the paired comparisons as a Markdown table (the README's)
+    read_finding(root)                         a rendered report's two tables, checked
     style_table(table, decimals)               a table for display (rounded, blanks for NaN, no index)
 
 A condition is the set of runs that differ only in their seed (CONDITION_COLUMNS: target,
@@ -63,18 +78,22 @@ from ftlkit import paper
 from ftlkit.analysis.comparison import IDP_NOTE, comparison_table, paper_reference, paper_sweep
 from ftlkit.analysis.conditions import CONDITION_COLUMNS, condition_label
 from ftlkit.analysis.curves import learning_curves, seed_curves
-from ftlkit.analysis.intervals import CI, STATISTICS, interval, iqm, probability_of_improvement
+from ftlkit.analysis import power
+from ftlkit.analysis.intervals import (CI, STATISTICS, interval, iqm, probability_of_improvement, t_interval,
+                                       welch_interval)
+from ftlkit.analysis.paired import (ALPHA, compare, holm, permutation_floor, permutation_p, sign_flip_floor,
+                                    sign_flip_p)
 from ftlkit.analysis.load import KINDS, RUN_COLUMNS, load_evals, load_runs
 from ftlkit.analysis.metrics import (METRICS, area_under_curve, final_performance, jumpstart, overall_performance,
                                      time_to_threshold)
 from ftlkit.analysis.plots import (FIGURE_DPI, TASK_TITLES, plot_learning_curves, plot_omega_sweep,
                                    plot_performance_profile, plot_policy_evaluation, plot_source_curves)
-from ftlkit.analysis.report import (finding_table, format_intervals, report_figures, report_tables, scale_note,
-                                    style_table, sweep_tables)
-from ftlkit.analysis.tables import (SOURCE_COLUMNS, TABLE_COLUMNS, condition_summary, format_cell, format_table,
-                                    omega_table, omega_table_numeric, paper_table, paper_table_numeric, pooled_std,
-                                    source_table)
-from ftlkit.analysis.transfer_metrics import (GROUP_COLUMNS, aggregate_metrics, normalised_final,
+from ftlkit.analysis.report import (comparison_finding, finding_table, format_intervals, read_finding, report_figures,
+                                    report_tables, scale_note, style_table, sweep_tables, table_title)
+from ftlkit.analysis.tables import (SOURCE_COLUMNS, TABLE_COLUMNS, condition_summary, format_cell, format_number,
+                                    format_table, omega_table, omega_table_numeric, paper_table, paper_table_numeric,
+                                    pooled_std, source_table)
+from ftlkit.analysis.transfer_metrics import (GROUP_COLUMNS, aggregate_metrics, comparisons_table, normalised_final,
                                               per_run_metrics, performance_profile, transfer_metrics_table)
 from ftlkit.runfolder import EVAL_COLUMNS
 

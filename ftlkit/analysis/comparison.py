@@ -25,9 +25,18 @@ def paper_reference(table: str | None = None) -> pd.DataFrame:
 
 
 def paper_sweep(target: str, metric: str) -> pd.DataFrame | None:
-    """The paper's omega sweep of a target (Table 3, overall performance only), or None where it has none."""
-    table = f"sweep_{target}"
-    return paper_reference(table) if metric == "overall" and table in paper.TABLES else None
+    """The paper's numbers of a target against omega (paper_reference rows): its Table 3 sweep where the paper
+    swept the target (overall performance only), else the two omegas of its main tables, 0.0 and 0.2, of that
+    metric, with the baseline once; None for a target that the paper does not have."""
+    if target not in paper.TARGETS:
+        return None
+    sweep = f"sweep_{target}"
+    if metric == "overall" and sweep in paper.TABLES:
+        return paper_reference(sweep)
+    tables = [paper_reference(f"{metric}_omega{omega}").assign(_o=i) for i, omega in enumerate(("0.0", "0.2"))]
+    rows = pd.concat(tables, ignore_index=True)
+    rows = rows[(rows["target"] == target) & ~((rows["column"] == "Baseline") & (rows["_o"] > 0))]
+    return rows.drop(columns="_o").reset_index(drop=True)
 
 
 def _paper_std_doubts(ref: pd.DataFrame) -> list[str]:
@@ -67,7 +76,7 @@ def comparison_table(ours_numeric: pd.DataFrame, table: str) -> pd.DataFrame:
     """Ours (paper_table_numeric / omega_table_numeric) beside one of the paper's tables, with a 'note' per row.
 
     ours_std is across seeds (ddof=1), ours_pooled_std and paper_std are pooled over
-    seeds and time points (the authors' way).
+    seeds and time points (the authors' way); a doubtful paper_std is named in the note.
     """
     ref = paper_reference(table)
     metric = ref["metric"].iloc[0]
@@ -91,5 +100,5 @@ def comparison_table(ours_numeric: pd.DataFrame, table: str) -> pd.DataFrame:
     merged = merged.sort_values(["_t", "target", "_b", "_omega", "column"]).reset_index(drop=True)
     return merged[[
         "target", "omega", "column", "ours_mean", "ours_std", "ours_pooled_std", "n_seeds", "steps",
-        "paper_mean", "paper_std", "paper_std_doubt", "note",
+        "paper_mean", "paper_std", "note",
     ]]

@@ -1,4 +1,10 @@
-"""Interval estimates (scipy.stats.bootstrap) and the aggregate statistics of Agarwal et al. (2021).
+"""Interval estimates (t intervals; scipy.stats.bootstrap) and the aggregate statistics of Agarwal et al. (2021).
+
+A mean over a condition's 3 to 5 seeds gets a t interval (t_interval): a percentile bootstrap of so
+few values covers the true mean far less often than its nominal 95% (about 75% at 3 seeds, 85% at 5
+for normal data; tests/analysis/test_analysis_coverage.py measures both), because it never reaches
+beyond the sample's own range. The bootstrap (interval) stays for what has no t interval: the
+interquartile mean and rliable's aggregates across targets; the tables name the method of each.
 
 rliable (Agarwal et al., 2021) is the reference for these estimates, but it does not install
 cleanly here: it requires arch < 8, and arch 7 fails to import with pandas 3. scipy.stats.bootstrap
@@ -8,6 +14,7 @@ stratified bootstrap (runs resampled within each task, or within each condition)
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Sequence
 
 import numpy as np
@@ -16,6 +23,7 @@ from scipy import stats
 from ftlkit.errors import ConfigError
 
 CI = 0.95  # confidence level of every interval
+T_METHOD, BOOTSTRAP_METHOD = "t", "percentile bootstrap"  # the interval methods, as the tables name them
 
 
 def iqm(values: Sequence[float] | np.ndarray, axis: int | None = None):
@@ -52,6 +60,31 @@ def interval(samples: Sequence[Sequence[float]], statistic: Callable, n_boot: in
     return result.confidence_interval.low, result.confidence_interval.high
 
 
+def t_interval(values, ci: float = CI) -> tuple[np.ndarray, np.ndarray]:
+    """Student's t interval of the mean of values [..., n] (NaN below two values or for a nonfinite sd)."""
+    values = np.asarray(values, dtype=float)
+    n = values.shape[-1]
+    if n < 2:
+        nan = np.full(values.shape[:-1], np.nan)
+        return nan, nan
+    half = stats.t.ppf(0.5 + ci / 2, n - 1) * values.std(axis=-1, ddof=1) / np.sqrt(n)
+    mean = values.mean(axis=-1)
+    return mean - half, mean + half
+
+
+def welch_interval(x, y, ci: float = CI) -> tuple[float, float]:
+    """Welch's t interval of mean(x) - mean(y) for two independent samples (NaN where either has one value)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if len(x) < 2 or len(y) < 2:
+        return math.nan, math.nan
+    vx, vy = x.var(ddof=1) / len(x), y.var(ddof=1) / len(y)
+    if vx + vy == 0:
+        return float(x.mean() - y.mean()), float(x.mean() - y.mean())
+    df = (vx + vy) ** 2 / (vx ** 2 / (len(x) - 1) + vy ** 2 / (len(y) - 1))
+    half = stats.t.ppf(0.5 + ci / 2, df) * math.sqrt(vx + vy)
+    return float(x.mean() - y.mean() - half), float(x.mean() - y.mean() + half)
+
+
 def probability_of_improvement(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
     """P(X > Y) + P(X = Y) / 2 over all pairs of a run of X and a run of Y (rliable's definition)."""
     x, y = np.moveaxis(x, axis, -1)[..., :, None], np.moveaxis(y, axis, -1)[..., None, :]  # [..., n, 1], [..., 1, m]
@@ -61,10 +94,6 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray, axis: int = -1) -> 
 def mean_poi(*pairs: np.ndarray, axis: int = -1) -> np.ndarray:
     """The mean over tasks of probability_of_improvement; pairs = x_1, y_1, x_2, y_2, ..."""
     return np.mean([probability_of_improvement(x, y, axis) for x, y in zip(pairs[::2], pairs[1::2])], axis=0)
-
-
-def ratio_of_means(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
-    return np.mean(x, axis=axis) / np.mean(y, axis=axis)
 
 
 def pooled_iqm(*samples: np.ndarray, axis: int = -1) -> np.ndarray:

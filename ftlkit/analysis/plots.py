@@ -9,7 +9,7 @@ from typing import Sequence, TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from ftlkit.analysis.conditions import CONDITION_COLUMNS, ordered_targets
+from ftlkit.analysis.conditions import CONDITION_COLUMNS, omega_label, ordered_targets
 from ftlkit.analysis.curves import matches, learning_curves, seed_curves
 from ftlkit.errors import ConfigError
 
@@ -24,16 +24,25 @@ TASK_TITLES = {
     "inverteddoublependulum": "InvertedDoublePendulum",
     "ant": "Ant",
 }
-FIGURE_DPI = 80  # the report's figures/<name>.png and `evaluate --plot`'s
-# Learning curves, in inches: the figure's least width, a page's at FIGURE_DPI, so that every
-# seed's thin line reads even in one panel; a panel's least width and its height.
+FIGURE_DPI = 150  # the report's figures/<name>.png and `evaluate --plot`'s
+# Learning curves, in inches: the figure's least width, a page's, so that every seed's thin
+# line reads even in one panel; a panel's least width and its height.
 CURVES_WIDTH, PANEL_WIDTH, PANEL_HEIGHT = 13.0, 5.5, 5.0
 
 
+def steps_axis(axis) -> None:
+    """Environment steps as 0, 20k, 1M (matplotlib's EngFormatter), at most 6 ticks: long numbers do not crowd."""
+    from matplotlib.ticker import EngFormatter, MaxNLocator
+
+    axis.set_major_locator(MaxNLocator(nbins=6))
+    axis.set_major_formatter(EngFormatter(places=0, sep=""))
+
+
 def _label_panel(ax, task: str, xlabel: str = "environment steps", legend: str = "small") -> None:
-    """A task panel's title, axis labels and legend."""
+    """A task panel's title, axis labels (steps by steps_axis) and legend."""
     ax.set_title(TASK_TITLES.get(task, task))
     ax.set_xlabel(xlabel)
+    steps_axis(ax.xaxis)
     ax.set_ylabel("episode return")
     ax.legend(fontsize=legend)
 
@@ -187,8 +196,9 @@ def plot_performance_profile(profile: pd.DataFrame) -> Figure:
 def plot_omega_sweep(numeric: pd.DataFrame, paper: pd.DataFrame | None = None) -> Figure:
     """A metric against omega (omega_table_numeric of one target): per source count the across-seed
     mean with ±1 std error bars; the baseline as a horizontal line with a ±1 std band. Given `paper`
-    (paper_reference of the target's sweep table, Table 3), a second panel beside it draws the
-    paper's numbers for the same source counts, so that the two shapes read side by side."""
+    (comparison.paper_sweep: the target's Table 3, or the omegas 0.0 and 0.2 of the paper's main
+    tables), a second panel beside it draws the paper's numbers for the same source counts, so that
+    the two shapes read side by side."""
     import matplotlib.pyplot as plt
 
     if numeric["target"].nunique() != 1:
@@ -206,7 +216,8 @@ def plot_omega_sweep(numeric: pd.DataFrame, paper: pd.DataFrame | None = None) -
         fig, (ax, ax_paper) = plt.subplots(1, 2, figsize=(10, 3.2))
         _draw_sweep(ax, numeric, f"{title}, ours")
         kinds = ["baseline" if column == "Baseline" else "transfer" for column in paper["column"]]
-        _draw_sweep(ax_paper, paper.assign(kind=kinds), f"the paper's Table 3 ({metric}, 1e6 steps)")
+        source = "Table 3" if paper["table"].str.startswith("sweep_").all() else "tables at ω 0.0 and 0.2"
+        _draw_sweep(ax_paper, paper.assign(kind=kinds), f"the paper's {source} ({metric}, 1e6 steps)")
     fig.tight_layout()
     return fig
 
@@ -221,6 +232,8 @@ def _draw_sweep(ax, rows: pd.DataFrame, title: str) -> None:
         if not pd.isna(row["std"]):
             ax.axhspan(row["mean"] - row["std"], row["mean"] + row["std"], color="tab:green", alpha=0.15, linewidth=0)
     ax.set_title(title, fontsize="medium")
+    omegas = sorted(set(rows.loc[rows["kind"] == "transfer", "omega"].astype(float)))
+    ax.set_xticks(omegas, [omega_label(o) for o in omegas])  # the omegas drawn, as the paper writes them
     ax.set_xlabel("ω")
     ax.set_ylabel("episode return")
     ax.legend(fontsize="small")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Sequence
 
 import pandas as pd
@@ -10,10 +12,13 @@ from ftlkit import paper
 from ftlkit.analysis.comparison import comparison_table, paper_reference, paper_sweep
 from ftlkit.analysis.conditions import RUN_CONDITION_COLUMNS, omega_label, ordered_targets
 from ftlkit.analysis.intervals import STATISTICS
+from ftlkit.analysis.load import load_runs
+from ftlkit.analysis.paired import PAIRED
 from ftlkit.analysis.metrics import METRICS
-from ftlkit.analysis.plots import plot_learning_curves, plot_omega_sweep, plot_performance_profile, plot_source_curves
-from ftlkit.analysis.tables import omega_table_numeric, paper_table_numeric, source_table
-from ftlkit.analysis.transfer_metrics import aggregate_metrics, performance_profile, transfer_metrics_table
+from ftlkit.analysis.plots import TASK_TITLES, plot_learning_curves, plot_omega_sweep, plot_performance_profile, plot_source_curves
+from ftlkit.analysis.tables import format_number, omega_table_numeric, paper_table_numeric, source_table
+from ftlkit.analysis.transfer_metrics import (aggregate_metrics, comparisons_table, performance_profile,
+                                              transfer_metrics_table)
 from ftlkit.errors import ConfigError
 
 
@@ -30,7 +35,8 @@ def report_tables(
     <metric>_omega<w>    paper_table_numeric for w = omega and 0.0, metric overall and final
     sweep_<target>_<metric>   omega_table_numeric of each target with transfer runs
     transfer_metrics     transfer_metrics_table: jumpstart, AUC, final (`statistic` over seeds), transfer
-                         ratio, probabilities of improvement, time to threshold, negative transfer
+                         gain, time to threshold (censored at the budget), negative transfer
+    comparisons          comparisons_table: each transfer against the baseline and omega 0, paired by seed
     aggregate_metrics    aggregate_metrics: IQM and probabilities of improvement across targets
     performance_profile  performance_profile of the baseline-normalised final return
     sources              source_table: each source run's first, final and best return on each of its tasks
@@ -53,6 +59,7 @@ def report_tables(
     if targets:
         tables["transfer_metrics"] = transfer_metrics_table(
             evals, window=window, n_boot=n_boot, seed=seed, statistic=statistic)
+        tables["comparisons"] = comparisons_table(evals, window=window)
         tables["aggregate_metrics"] = aggregate_metrics(evals, window, n_boot, seed)
         tables["performance_profile"] = performance_profile(evals, window, n_boot=n_boot, seed=seed)
     if (evals["kind"] == "source").any():
@@ -73,12 +80,41 @@ def sweep_tables(tables: dict[str, pd.DataFrame]) -> dict[str, tuple[str, str]]:
     return {name: (name.split("_")[1], name.split("_")[-1]) for name in tables if name.startswith("sweep_")}
 
 
+TABLE_TITLES = {
+    "transfer_metrics": "Transfer metrics per condition",
+    "comparisons": "Each transfer against the baseline and ω 0, paired by seed",
+    "aggregate_metrics": "Aggregates across targets",
+    "performance_profile": "Performance profile",
+    "sources": "The source runs on their tasks",
+}
+
+
+def table_title(name: str) -> str:
+    """A report table's heading, from its name (report_tables): 'Final return at ω = 0.2',
+    'HalfCheetah: overall return against ω', 'The paper beside ours: ...'."""
+    if name in TABLE_TITLES:
+        return TABLE_TITLES[name]
+    if name.startswith("paper_sweep_"):
+        target = name.removeprefix("paper_sweep_")
+        return f"The paper beside ours: {TASK_TITLES.get(target, target)}, overall return against ω (Table 3)"
+    if name.startswith("paper_"):
+        ours = table_title(name.removeprefix("paper_"))
+        return f"The paper beside ours: {ours[0].lower()}{ours[1:]}"
+    if name.startswith("sweep_"):
+        (target, metric), = sweep_tables({name: None}).values()
+        return f"{TASK_TITLES.get(target, target)}: {metric} return against ω"
+    metric, _, omega = name.partition("_omega")
+    if metric in METRICS and omega:
+        return f"{metric.capitalize()} return at ω = {omega}"
+    raise ConfigError(f"table {name!r} is not one of the report's (report_tables)")
+
+
 def report_figures(evals: pd.DataFrame, tables: dict[str, pd.DataFrame], omega: float = paper.HEADLINE_OMEGA) -> dict:
     """Every figure of the study report by name (the report saves each to figures/<name>.png at plots.FIGURE_DPI),
     from its evals and its report_tables:
 
     learning_curves           the curves of omega, omega 0 and the baseline, one panel per target
-    sweep_<target>_<metric>   plot_omega_sweep of each sweep table, beside the paper's Table 3 where it has one
+    sweep_<target>_<metric>   plot_omega_sweep of each sweep table, beside the paper's (comparison.paper_sweep)
     performance_profile       where the table has rows
     source_curves             where there are source runs
     """
@@ -124,8 +160,8 @@ def format_intervals(table: pd.DataFrame, metrics: Sequence[str], keep: Sequence
     def cell(value: float, low: float, high: float) -> str:
         if pd.isna(value):
             return ""
-        text = f"{value:,.{decimals}f}"
-        return text if pd.isna(low) else f"{text} [{low:,.{decimals}f}, {high:,.{decimals}f}]"
+        text = format_number(value, decimals)
+        return text if pd.isna(low) else f"{text} [{format_number(low, decimals)}, {format_number(high, decimals)}]"
 
     out = table[list(keep)].copy()
     for m in metrics:
@@ -133,45 +169,122 @@ def format_intervals(table: pd.DataFrame, metrics: Sequence[str], keep: Sequence
     return out
 
 
-# The finding's columns (finding_table): a transfer_metrics column and its heading.
+def format_p(p: float) -> str:
+    """A p value: 4 decimals below 0.1 (0.0625, the least p of 5 paired seeds, reads whole), else 2; '' if NaN."""
+    return "" if pd.isna(p) else f"{p:.4f}" if p < 0.1 else f"{p:.2f}"
+
+
+def _condition_name(row: pd.Series, several_sources: bool) -> str:
+    """A finding's name of a condition: 'ω 0.2' (with its source count where a study has several), 'baseline'."""
+    if row["kind"] != "transfer":
+        return str(row["kind"])
+    label = f"ω {omega_label(row['omega'])}" + (f", {int(row['n_sources'])} tasks" if several_sources else "")
+    return label if row["plan"] == "paper" else f"{label} ({row['plan']})"
+
+
+def _seed_span(seeds: str) -> str:
+    """Seeds as a finding writes them: a run of 3 or more consecutive seeds as '0-4' ('3 4 5 against 0 1 2':
+    '3-5 against 0-2')."""
+    def span(part: str) -> str:
+        numbers = [int(n) for n in part.split()]
+        consecutive = len(numbers) > 2 and numbers == list(range(numbers[0], numbers[-1] + 1))
+        return f"{numbers[0]}-{numbers[-1]}" if consecutive else part
+    return " against ".join(span(part) for part in str(seeds).split(" against "))
+
+
+def _markdown(head: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
+
+
+# The finding's per-condition columns (finding_table): a transfer_metrics column and its heading.
 FINDING_COLUMNS = {"jumpstart": "jumpstart", "auc": "AUC", "final": "final",
-                   "time_to_threshold": "steps to baseline's final", "poi_baseline": "P(> baseline)",
-                   "poi_omega0": "P(> ω 0)"}
+                   "time_to_threshold": "steps to baseline's final (seeds reaching it)"}
 
 
 def finding_table(metrics: pd.DataFrame) -> str:
-    """A report's transfer metrics (tables/transfer_metrics.csv) as a Markdown table for a README: per
-    condition each metric as 'value [95% interval]', the seeds that never reach the threshold named."""
-    probabilities = [m for m in FINDING_COLUMNS if m.startswith("poi_")]
-    returns = [m for m in FINDING_COLUMNS if m not in probabilities]
-    cells = pd.concat([format_intervals(metrics, returns, keep=(), decimals=0),
-                       format_intervals(metrics, probabilities, keep=(), decimals=2)], axis=1)[list(FINDING_COLUMNS)]
-    never = [f" ({n} of {seeds} never)" if n else "" for n, seeds in zip(metrics["never_reached"], metrics["n_seeds"])]
-    cells["time_to_threshold"] = (cells["time_to_threshold"] + never).str.lstrip()
+    """A report's transfer metrics (tables/transfer_metrics.csv) as a Markdown table: per condition each metric
+    as 'value [95% interval]'; the steps to the threshold as their restricted mean (a seed that never reaches it
+    counts its budget) with the seeds that reach it."""
+    cells = format_intervals(metrics, list(FINDING_COLUMNS), keep=(), decimals=0)
+    reached = [f" ({r} of {n})" for r, n in zip(metrics["reached"], metrics["n_seeds"])]
+    cells["time_to_threshold"] = cells["time_to_threshold"] + reached
     several_sources = metrics.loc[metrics["kind"] == "transfer", "n_sources"].nunique() > 1
-
-    def condition(row) -> str:
-        if row["kind"] != "transfer":
-            return str(row["kind"])
-        label = f"ω {omega_label(row['omega'])}" + (f", {int(row['n_sources'])} tasks" if several_sources else "")
-        return label if row["plan"] == "paper" else f"{label} ({row['plan']})"
-
     several = metrics["target"].nunique() > 1
     head = (["target"] if several else []) + ["condition", "seeds", *FINDING_COLUMNS.values()]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for (_, row), (_, formatted) in zip(metrics.iterrows(), cells.iterrows()):
-        first = ([row["target"]] if several else []) + [condition(row), str(int(row["n_seeds"]))]
-        lines.append("| " + " | ".join(first + list(formatted)) + " |")
-    return "\n".join(lines)
+    rows = [([row["target"]] if several else []) + [_condition_name(row, several_sources), str(int(row["n_seeds"]))]
+            + list(formatted) for (_, row), (_, formatted) in zip(metrics.iterrows(), cells.iterrows())]
+    return _markdown(head, rows)
+
+
+def comparison_finding(comparisons: pd.DataFrame) -> str:
+    """A report's comparisons (tables/comparisons.csv) as a Markdown table: per transfer condition and what it is
+    compared against, the test where some are unpaired (paired or unpaired), its seeds and least possible p, and
+    per metric the mean difference [95% t interval] beside 'p (Holm's p)'."""
+    metrics = list(dict.fromkeys(comparisons["metric"]))
+    several_sources = comparisons["n_sources"].nunique() > 1
+    several = comparisons["target"].nunique() > 1
+    unpaired = not comparisons["test"].str.startswith(PAIRED).all()  # else every row is paired: no test column
+    head = (["target"] if several else []) + ["condition", "against"] + (["test"] if unpaired else []) + [
+        "seeds", "least p"]
+    for metric in metrics:
+        head += [f"Δ {FINDING_COLUMNS[metric]}", "p (Holm)"]
+    rows = []
+    for _, group in comparisons.groupby(["target", "label", "against"], sort=False):
+        first = group.iloc[0]
+        row = ([first["target"]] if several else []) + [_condition_name(first, several_sources), str(first["against"])]
+        row += ([first["test"].split(" ")[0]] if unpaired else []) + [_seed_span(first["seeds"]),
+                                                                       format_p(first["p_floor"])]
+        for metric in metrics:
+            c = group[group["metric"] == metric].iloc[0]
+            row += [format_intervals(group[group["metric"] == metric].rename(columns=lambda n: n.replace(
+                        "difference", "d")), ["d"], keep=(), decimals=0)["d"].iloc[0],
+                    f"{format_p(c['p'])} ({format_p(c['p_holm'])})"]
+        rows.append(row)
+    return _markdown(head, rows)
+
+
+def read_finding(root: str | os.PathLike) -> tuple[pd.DataFrame, pd.DataFrame, list[str]]:
+    """A rendered report's transfer metrics and comparisons (tables/*.csv), with a note for each comparison that
+    fell back to the unpaired test. A ConfigError naming root where it is not a study, its report is not
+    rendered, it has nothing to compare, or its conditions have one seed each."""
+    root = Path(root)
+    if not root.is_dir():
+        raise ConfigError(f"root: {root} is not a folder")
+    if load_runs(root).empty:
+        raise ConfigError(f"root: {root} holds no complete run folder (params.yaml, eval.csv and done): "
+                          "it is not a study")
+    paths = [root / "tables" / f"{name}.csv" for name in ("transfer_metrics", "comparisons")]
+    for path in paths:
+        if not path.is_file():
+            raise ConfigError(f"root: {root} has no tables/{path.name}; render its report first "
+                              f"(python -m ftlkit report --profile PROFILE --root {root})")
+    metrics, comparisons = (pd.read_csv(path) for path in paths)
+    if comparisons.empty:
+        raise ConfigError(f"root: {root} has no comparison: it needs transfer runs and a baseline or an omega 0 "
+                          "transfer to compare them with")
+    if metrics["n_seeds"].max() < 2:
+        raise ConfigError(f"root: {root}: every condition has 1 seed; a comparison needs 2 or more of each "
+                          "(the grid section's seeds)")
+    unpaired = comparisons[~comparisons["test"].str.startswith(PAIRED)].drop_duplicates(["target", "label", "against"])
+    notes = [f"{row['label']} against {row['against']} ({row['target']}) shares no seed ({row['seeds']}): "
+             f"compared unpaired ({row['test']} test)" for _, row in unpaired.iterrows()]
+    return metrics, comparisons, notes
+
+
+P_COLUMNS = ("p", "p_floor", "p_holm")  # p values, shown by format_p
 
 
 def style_table(table: pd.DataFrame, decimals: int = 1):
-    """A table for display: numbers rounded to `decimals` (whole-number columns without decimals,
-    omegas as the paper writes them), missing values blank, no index. Returns a pandas Styler."""
+    """A table for display: numbers rounded to `decimals` (whole-number columns without decimals, omegas as the
+    paper writes them, p values by format_p, no '-0'), missing values blank, no index. Returns a pandas Styler."""
     def number_format(column: str):
         if column.startswith("omega"):
             return omega_label
-        return "{:,.0f}" if (table[column].dropna() % 1 == 0).all() else f"{{:,.{decimals}f}}"
+        if column in P_COLUMNS:
+            return format_p
+        whole = (table[column].dropna() % 1 == 0).all()
+        return lambda value: format_number(value, 0 if whole else decimals)
 
     formats = {c: number_format(c) for c in table.select_dtypes("number").columns}
     return table.style.format(formats, na_rep="").hide(axis="index")

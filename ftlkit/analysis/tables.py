@@ -94,13 +94,19 @@ def omega_table_numeric(
     return _table_cells(summary[keep], ["omega", "column"])
 
 
+def format_number(value: float, decimals: int = 0, commas: bool = True) -> str:
+    """A number rounded to `decimals` (with thousands commas); one that rounds to zero has no sign ('0', not '-0')."""
+    text = f"{value:{',' if commas else ''}.{decimals}f}"
+    return text.lstrip("-") if text.startswith("-") and not text.strip("-0.,") else text
+
+
 def format_cell(mean: float, std: float, decimals: int = 0) -> str:
     """'mean ± std' rounded like the paper; just the mean if std is undefined (one seed), '' if no mean."""
     if pd.isna(mean):
         return ""
     if pd.isna(std):
-        return f"{mean:.{decimals}f}"
-    return f"{mean:.{decimals}f} ± {std:.{decimals}f}"
+        return format_number(mean, decimals, commas=False)
+    return f"{format_number(mean, decimals, commas=False)} ± {format_number(std, decimals, commas=False)}"
 
 
 def format_table(

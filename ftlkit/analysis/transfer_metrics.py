@@ -3,31 +3,42 @@
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 from ftlkit.analysis.conditions import CONDITION_COLUMNS, KIND_ORDER, row_label, ordered_targets, sort_conditions
 from ftlkit.analysis.curves import matches
-from ftlkit.analysis.intervals import (STATISTICS, fraction_above, mean_poi, pooled_iqm, ratio_of_means, interval,
-                                       probability_of_improvement)
-from ftlkit.analysis.metrics import per_run_metric, area_under_curve, final_performance, jumpstart, time_to_threshold
+from ftlkit.analysis.intervals import (BOOTSTRAP_METHOD, STATISTICS, T_METHOD, fraction_above, interval, mean_poi,
+                                       pooled_iqm, t_interval)
+from ftlkit.analysis.paired import ALPHA, PAIRED, UNPAIRED, compare, holm
+from ftlkit.analysis.metrics import area_under_curve, final_performance, jumpstart, time_to_threshold
 from ftlkit import paper
 from ftlkit.errors import ConfigError
 
+STRATIFIED_METHOD = f"{BOOTSTRAP_METHOD} (stratified)"  # the aggregates' intervals
 GROUP_COLUMNS = ["kind", "plan", "omega", "omega_dynamics", "n_sources", "steps", "profile"]  # a condition, any target
 _MATCH_COLUMNS = ["target", "task", "plan", "omega_dynamics", "n_sources", "source_tasks", "steps", "profile"]
+COMPARED = {"jumpstart": "jumpstart_return", "auc": "auc", "final": "final"}  # a compared metric: its per-run column
+# Holm's families: per target, the outcomes (AUC and final) together, the jumpstart (the step-0 policy) apart.
+FAMILIES = {"jumpstart": "jumpstart", "auc": "outcome", "final": "outcome"}
+COMPARISON_COLUMNS = [
+    "label", "against", "metric", "test", "seeds", "n", "n_against", "mean", "sd", "mean_against", "sd_against",
+    "difference", "difference_low", "difference_high", "difference_sd", "interval", "p", "p_floor", "family",
+    "p_holm",
+]
+OMEGA0 = "ω 0"  # what a transfer is compared against, beside the baseline
+_INTERVALS = {PAIRED: f"{T_METHOD} (paired differences)", UNPAIRED: "Welch t"}
 
 
 def per_run_metrics(evals: pd.DataFrame, first_k: int = 1, window: float = paper.FINAL_WINDOW) -> pd.DataFrame:
-    """Per baseline and transfer run: jumpstart (and jumpstart_return), auc (normalised), auc_raw, final."""
+    """Per baseline and transfer run: jumpstart (and jumpstart_return), auc (normalised), final."""
     runs = evals[evals["kind"].isin(["baseline", "transfer"])]
     keys = ["run", "task"]
     per_run = jumpstart(runs, first_k)
     per_run = per_run.merge(area_under_curve(runs)[keys + ["auc"]], on=keys)
-    raw = per_run_metric(runs, "auc_raw", lambda c: float(np.trapezoid(c["return"], c["step"])))
-    per_run = per_run.merge(raw[keys + ["auc_raw"]], on=keys)
     return per_run.merge(final_performance(runs, window)[keys + ["final"]], on=keys)
 
 
@@ -51,11 +62,73 @@ def _matching(per_run: pd.DataFrame, condition: dict, kind: str, omega: float | 
     return per_run[mask]
 
 
+def _by_seed(runs: pd.DataFrame, column: str) -> pd.Series:
+    """A metric of a condition's runs indexed by seed (one run a seed)."""
+    repeated = sorted(set(runs["seed"][runs["seed"].duplicated()]))
+    if repeated:
+        raise ConfigError(f"evals holds several runs with seed(s) {repeated} of one condition; filter it first")
+    return runs.set_index("seed")[column]
+
+
+def _references(per_run: pd.DataFrame, condition: dict) -> dict[str, pd.DataFrame]:
+    """What a transfer condition is compared against: the baseline, and the omega = 0 transfer of its source
+    set and plan (not for omega 0 itself); each where it has runs."""
+    references = {"baseline": _matching(per_run, condition, "baseline")}
+    if condition["omega"] != 0:
+        references[OMEGA0] = _matching(per_run, condition, "transfer", 0.0)
+    return {name: runs for name, runs in references.items() if len(runs)}
+
+
+def comparisons_table(evals: pd.DataFrame, first_k: int = 1, window: float = paper.FINAL_WINDOW,
+                      per_run: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Each transfer condition against the baseline and against omega = 0, on jumpstart, AUC and final
+    (COMPARED), one row per (condition, reference, metric) with the condition's columns and COMPARISON_COLUMNS:
+
+    test, seeds, n       paired sign-flip on the seeds both ran (transfer seed k against baseline seed k), or the
+                         unpaired permutation test where they share none (paired.compare)
+    difference           the mean of the per-seed differences, with its 95% t interval (`interval` names it)
+    p, p_floor           the test's two-sided p and the least p it can give at that n (2 / 2^n paired)
+    family, p_holm       Holm's adjustment over a family of the table's comparisons on one target (FAMILIES:
+                         those of AUC and final together, those of the jumpstart apart; family: their number)
+    """
+    per_run = per_run_metrics(evals, first_k, window) if per_run is None else per_run
+    rows = []
+    for condition, group in _conditions(per_run):
+        if condition["kind"] != "transfer":
+            continue
+        for against, reference in _references(per_run, condition).items():
+            for metric, column in COMPARED.items():
+                result = compare(_by_seed(group, column), _by_seed(reference, column))
+                rows.append({**condition, "label": row_label(condition), "against": against, "metric": metric,
+                             **result, "interval": _INTERVALS[result["test"].split(" (")[0]]})
+    table = pd.DataFrame(rows, columns=CONDITION_COLUMNS + COMPARISON_COLUMNS)
+    for _, family in table.groupby([table["target"], table["metric"].map(FAMILIES)], sort=False):
+        table.loc[family.index, "family"] = int(family["p"].notna().sum())
+        table.loc[family.index, "p_holm"] = holm(family["p"].to_numpy(float))
+    return table
+
+
 def _first_steps(evals: pd.DataFrame, thresholds: dict[str, float]) -> dict[tuple[str, str], float]:
     """Per (run, task): time_to_threshold at its task's threshold (NaN if never, or if the task has none)."""
     per_task = [time_to_threshold(rows, thresholds[task]) for task, rows in evals.groupby("task") if task in thresholds]
     firsts = pd.concat(per_task) if per_task else pd.DataFrame(columns=["run", "task", "time_to_threshold"])
     return dict(zip(zip(firsts["run"], firsts["task"]), firsts["time_to_threshold"]))
+
+
+def restricted_mean_time(first: np.ndarray, budget: np.ndarray) -> np.ndarray:
+    """Each run's time to threshold censored at its budget: min(first step, budget), the budget if never (NaN)."""
+    return np.where(np.isnan(first), budget, np.minimum(first, budget))
+
+
+def median_time(first: np.ndarray, budget: np.ndarray) -> float:
+    """The Kaplan-Meier median time to threshold, a run that never reaches it censored at its budget
+    (scipy.stats.ecdf): NaN where fewer than half the runs reach it."""
+    reached = ~np.isnan(first)
+    if not reached.any():
+        return math.nan
+    cdf = stats.ecdf(stats.CensoredData(uncensored=first[reached], right=budget[~reached])).cdf
+    above = cdf.quantiles[(cdf.probabilities >= 0.5) & np.isin(cdf.quantiles, first[reached])]
+    return float(above[0]) if len(above) else math.nan
 
 
 def transfer_metrics_table(
@@ -67,71 +140,66 @@ def transfer_metrics_table(
     seed: int = 0,
     statistic: str = "mean",
 ) -> pd.DataFrame:
-    """Per baseline and transfer condition, over its seeds, with 95% percentile bootstrap intervals (<m>_low, <m>_high):
+    """Per baseline and transfer condition, over its seeds:
 
-    jumpstart, auc, final   `statistic` (mean or iqm) of the per-run metric (per_run_metrics)
-    transfer_ratio          the transfer's mean raw area under the curve over the baseline's
-    poi_baseline            probability that a transfer run's final beats a baseline run's
-    poi_omega0              the same against the omega = 0 runs of the same source set and plan
+    seeds                   the seeds it ran
+    jumpstart, auc, final   `statistic` (mean or iqm) of the per-run metric (per_run_metrics), with its 95%
+                            interval (<m>_low, <m>_high): t for the mean, the seeded percentile bootstrap for
+                            the iqm (`interval` names it)
+    transfer_gain           the paired AUC gain over the baseline (comparisons_table) over the baseline's own
+                            gain, its AUC minus its first evaluation (an untrained agent's return): 0 is no
+                            transfer, 1 a gain as large as the baseline's learning; NaN where the baseline's
+                            AUC is not above its start
     threshold               the task's return threshold: `thresholds[task]`, by default the baseline's mean final
-    time_to_threshold       mean first step reaching it over the seeds that do (its interval resamples those seeds);
-                            never_reached: the seeds that do not
-    negative_transfer       the metrics whose interval lies wholly below the baseline ('' if none)
+    reached                 the seeds whose evaluation reaches it
+    time_to_threshold       its restricted mean: a seed's first step at the threshold, or its budget if it never
+                            gets there (censored), averaged, with its t interval (cut to [0, budget]);
+                            time_to_threshold_median, the
+                            Kaplan-Meier median (NaN where fewer than half the seeds reach it)
+    negative_transfer       the metrics on which the transfer is below the baseline by its paired test (Holm's
+                            p below paired.ALPHA; '' if none)
     """
     if statistic not in STATISTICS:
         raise ConfigError(f"statistic must be one of {tuple(STATISTICS)}, got {statistic!r}")
     stat = STATISTICS[statistic]
     per_run = per_run_metrics(evals, first_k, window)
+    comparisons = comparisons_table(evals, first_k, window, per_run)
     base_final = per_run[per_run["kind"] == "baseline"].groupby("task")["final"].mean().to_dict()
     thresholds = {**base_final, **(thresholds or {})}
     first = _first_steps(evals[evals["run"].isin(per_run["run"])], thresholds)
     per_run = per_run.assign(first_step=[first.get(key, math.nan) for key in zip(per_run["run"], per_run["task"])])
     rows = []
     for condition, group in _conditions(per_run):
-        row = {**condition, "label": row_label(condition), "n_seeds": len(group)}
-        for metric in ("jumpstart", "auc", "final"):
+        row = {**condition, "label": row_label(condition), "n_seeds": len(group),
+               "seeds": " ".join(map(str, sorted(group["seed"]))),
+               "interval": T_METHOD if statistic == "mean" else BOOTSTRAP_METHOD}
+        for metric in COMPARED:
             values = group[metric].to_numpy(float)
             row[metric] = float(stat(values))
-            row[f"{metric}_low"], row[f"{metric}_high"] = map(float, interval([values], stat, n_boot, seed))
-        baseline = _matching(per_run, condition, "baseline")
-        omega0 = _matching(per_run, condition, "transfer", 0.0)
-        comparisons = {
-            "transfer_ratio": (ratio_of_means, "auc_raw", baseline),
-            "poi_baseline": (probability_of_improvement, "final", baseline),
-            "poi_omega0": (probability_of_improvement, "final", omega0),
-        }
-        for name, (fn, metric, other) in comparisons.items():
-            own = condition["kind"] == "baseline" or (name == "poi_omega0" and condition["omega"] == 0)
-            samples = [group[metric].to_numpy(float), other[metric].to_numpy(float)]
-            if own or not len(other):
-                row[name] = row[f"{name}_low"] = row[f"{name}_high"] = math.nan
-                continue
-            row[name] = float(fn(*samples))
-            row[f"{name}_low"], row[f"{name}_high"] = map(float, interval(samples, fn, n_boot, seed))
-        steps = group["first_step"]
-        reached = steps.dropna().to_numpy(float)
+            low, high = t_interval(values) if statistic == "mean" else interval([values], stat, n_boot, seed)
+            row[f"{metric}_low"], row[f"{metric}_high"] = float(low), float(high)
+        own = comparisons[(comparisons["label"] == row["label"])
+                          & np.logical_and.reduce([matches(comparisons[c], condition[c]) for c in CONDITION_COLUMNS])]
+        row["transfer_gain"] = _transfer_gain(own, _matching(per_run, condition, "baseline"))
+        budget = group["steps"].to_numpy(float)
+        times = restricted_mean_time(group["first_step"].to_numpy(float), budget)
         row["threshold"] = thresholds.get(condition["task"], math.nan)
-        row["time_to_threshold"] = float(reached.mean()) if len(reached) else math.nan
-        row["time_to_threshold_low"], row["time_to_threshold_high"] = (
-            map(float, interval([reached], STATISTICS["mean"], n_boot, seed)) if len(reached) else (math.nan, math.nan))
-        row["never_reached"] = int(steps.isna().sum())
-        row["negative_transfer"] = _negative_transfer(row, baseline, stat) if condition["kind"] == "transfer" else ""
+        row["reached"] = int(group["first_step"].notna().sum())
+        row["time_to_threshold"] = float(times.mean())
+        low, high = t_interval(times)  # within [0, budget], where every censored time lies
+        row["time_to_threshold_low"], row["time_to_threshold_high"] = float(max(low, 0)), float(min(high, budget.max()))
+        row["time_to_threshold_median"] = median_time(group["first_step"].to_numpy(float), budget)
+        below = own[(own["against"] == "baseline") & (own["p_holm"] < ALPHA) & (own["difference"] < 0)]
+        row["negative_transfer"] = ", ".join(below["metric"])
         rows.append(row)
     return pd.DataFrame(rows)
 
 
-def _negative_transfer(row: dict, baseline: pd.DataFrame, stat: Callable) -> str:
-    """The metrics of a transfer condition whose interval lies wholly below the baseline's value."""
-    if not len(baseline):
-        return ""
-    below = {
-        "jumpstart": row["jumpstart_high"] < 0,
-        "auc": row["auc_high"] < stat(baseline["auc"].to_numpy(float)),
-        "final": row["final_high"] < stat(baseline["final"].to_numpy(float)),
-        "transfer_ratio": row["transfer_ratio_high"] < 1,
-        "poi_baseline": row["poi_baseline_high"] < 0.5,
-    }
-    return ", ".join(name for name, flag in below.items() if flag)
+def _transfer_gain(comparisons: pd.DataFrame, baseline: pd.DataFrame) -> float:
+    """The AUC gain over the baseline (paired) over the baseline's AUC above its first evaluation."""
+    gain = comparisons[(comparisons["against"] == "baseline") & (comparisons["metric"] == "auc")]["difference"]
+    learning = baseline["auc"].mean() - baseline["jumpstart_return"].mean() if len(baseline) else math.nan
+    return float(gain.iloc[0] / learning) if len(gain) and learning > 0 else math.nan
 
 
 def normalised_final(per_run: pd.DataFrame) -> pd.DataFrame:
@@ -162,7 +230,8 @@ def _task_samples(group: pd.DataFrame, column: str) -> list[np.ndarray]:
 
 def aggregate_metrics(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW, n_boot: int = 10_000,
                       seed: int = 0) -> pd.DataFrame:
-    """Per condition across its targets (rliable's aggregates, stratified bootstrap over each target's runs):
+    """Per condition across its targets (rliable's aggregates, stratified bootstrap over each target's runs;
+    `interval` names it: at 3 to 5 runs a target it covers less than its 95%, tests/analysis/test_analysis_coverage):
 
     iqm_score       IQM of the baseline-normalised final return (normalised_final) of all its runs
     poi_baseline    probability of improvement over the baseline, averaged over targets
@@ -173,7 +242,7 @@ def aggregate_metrics(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW, n
     rows = []
     for condition, group in _groups(per_run):
         row = {**condition, "label": row_label(condition), "n_runs": len(group),
-               "targets": "+".join(ordered_targets(group["target"]))}
+               "targets": "+".join(ordered_targets(group["target"])), "interval": STRATIFIED_METHOD}
         scores = _task_samples(group, "score")
         row["score_targets"] = "+".join(ordered_targets(group.loc[group["score"].notna(), "target"]))
         row["iqm_score"] = float(pooled_iqm(*scores)) if scores else math.nan
@@ -211,6 +280,7 @@ def performance_profile(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW,
         statistic = fraction_above(taus)
         low, high = interval(samples, statistic, n_boot, seed)
         label = row_label(condition)
-        rows += [{**condition, "label": label, "tau": tau, "fraction": frac, "fraction_low": lo, "fraction_high": hi}
-                 for tau, frac, lo, hi in zip(taus, statistic(*samples), low, high)]
-    return pd.DataFrame(rows, columns=GROUP_COLUMNS + ["label", "tau", "fraction", "fraction_low", "fraction_high"])
+        rows += [{**condition, "label": label, "tau": tau, "fraction": frac, "fraction_low": lo, "fraction_high": hi,
+                  "interval": STRATIFIED_METHOD} for tau, frac, lo, hi in zip(taus, statistic(*samples), low, high)]
+    return pd.DataFrame(rows, columns=GROUP_COLUMNS + ["label", "tau", "fraction", "fraction_low", "fraction_high",
+                                                       "interval"])

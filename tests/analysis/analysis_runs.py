@@ -28,10 +28,10 @@ def write_run(root, name, kind, tasks, seed, returns, omega=None, source_tasks=N
         "source": str(root / "source") if transfer else None, "source_tasks": source_tasks, "profile": "test",
     }
     (folder / "params.yaml").write_text(yaml.safe_dump(params))
-    rows = [
+    rows = [  # as an evaluation writes them: every task's episodes at a step, then the next step
         {"step": step, "task": task, "episode": ep, "return": r + (2 * ep - 1), "length": 1000}
-        for task in tasks
         for step, r in zip(STEPS, returns)
+        for task in tasks
         for ep in (0, 1)
     ]
     pd.DataFrame(rows).to_csv(folder / "eval.csv", index=False)

@@ -7,7 +7,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis_runs import STEPS, WINDOW, evals, root, write_run  # noqa: F401 (fixtures)
+from scipy import stats
+
+from analysis_runs import SHAPE, STEPS, WINDOW, evals, root, write_run  # noqa: F401 (fixtures)
 from ftlkit import analysis as A
 from ftlkit.analysis.intervals import pooled_iqm
 
@@ -76,40 +78,79 @@ def test_transfer_metrics_table(evals):
     table = A.transfer_metrics_table(evals[evals["target"] == "hopper"], window=WINDOW, n_boot=500)
     assert list(table["label"]) == ["transfer ω=0.0 (2 tasks)", "transfer ω=0.2 (2 tasks)", "baseline"]
     t = table[table["label"] == "transfer ω=0.2 (2 tasks)"].iloc[0]
-    assert (t["jumpstart"], t["auc"], t["final"], t["n_seeds"]) == (100, 115, 130, 3)
-    for metric in ("jumpstart", "auc", "final", "transfer_ratio"):
-        assert t[f"{metric}_low"] <= t[metric] <= t[f"{metric}_high"]
-    # AUC over [10k, 50k]: baseline seeds 5, 15, 25 (x 40k), transfer + 100 each: (115 / 15)
-    assert t["transfer_ratio"] == pytest.approx(115 / 15)
-    assert (t["poi_baseline"], t["poi_omega0"]) == (1.0, 1.0)  # every transfer run ends above every other
+    assert (t["jumpstart"], t["auc"], t["final"], t["n_seeds"], t["seeds"]) == (100, 115, 130, 3, "0 1 2")
+    # finals 120, 130, 140: a t interval of 130 ± t(2) 10 / sqrt(3)
+    half = stats.t.ppf(0.975, 2) * 10 / math.sqrt(3)
+    assert (t["final_low"], t["final_high"]) == pytest.approx((130 - half, 130 + half)) and t["interval"] == "t"
+    # AUC 115 against the baseline's 15 (paired: 100 a seed) over the baseline's AUC above its first return (15 - 10)
+    assert t["transfer_gain"] == pytest.approx(100 / 5)
     # threshold: the baseline's mean final, 30; transfer seeds reach it at their first evaluation
-    assert (t["threshold"], t["time_to_threshold"], t["never_reached"]) == (30, 10_000, 0)
+    assert (t["threshold"], t["time_to_threshold"], t["reached"], t["time_to_threshold_median"]) == (30, 10_000, 3,
+                                                                                                    10_000)
     assert (t["time_to_threshold_low"], t["time_to_threshold_high"]) == (10_000, 10_000)
     assert t["negative_transfer"] == ""
-    omega0 = table[table["label"] == "transfer ω=0.0 (2 tasks)"].iloc[0]
-    assert math.isnan(omega0["poi_omega0"]) and omega0["poi_baseline"] == 1.0
     base = table[table["label"] == "baseline"].iloc[0]
-    assert math.isnan(base["transfer_ratio"]) and math.isnan(base["poi_baseline"])
-    assert (base["time_to_threshold"], base["never_reached"]) == (50_000, 0)  # each seed's last evaluation
+    assert math.isnan(base["transfer_gain"])
+    assert (base["time_to_threshold"], base["reached"]) == (50_000, 3)  # each seed's last evaluation
     strict = A.transfer_metrics_table(evals[evals["target"] == "hopper"], window=WINDOW, thresholds={"hopper": 155},
                                       n_boot=100)
     s = strict[strict["label"] == "transfer ω=0.2 (2 tasks)"].iloc[0]
-    assert (s["time_to_threshold"], s["never_reached"]) == (50_000, 2)  # only seed 2 reaches 155 (at 50k: 160)
-    assert math.isnan(s["time_to_threshold_low"])  # one seed that reaches it: no interval
+    # only seed 2 reaches 155 (at 50k: 160); the other two are censored at the budget, 50k
+    assert (s["time_to_threshold"], s["reached"]) == (50_000, 1) and math.isnan(s["time_to_threshold_median"])
+    iqm = A.transfer_metrics_table(evals[evals["target"] == "hopper"], window=WINDOW, n_boot=200, statistic="iqm")
+    assert iqm["interval"].tolist() == ["percentile bootstrap"] * 3
     with pytest.raises(ValueError, match="statistic"):
         A.transfer_metrics_table(evals, statistic="median")
 
 
-def test_negative_transfer_is_flagged(root):
-    for seed in range(3):  # a transfer far below the baseline at every evaluation
+def test_a_seed_that_never_reaches_the_threshold_counts_its_budget(tmp_path):
+    """Seed 0 reaches 100 at 10k, seeds 1 and 2 never: conditioned on success the time was 10k; censored
+    at the 50k budget it is (10k + 50k + 50k) / 3, and the Kaplan-Meier median is not reached."""
+    for seed, returns in enumerate([[100] * 5, [0] * 5, [0] * 5]):
+        write_run(tmp_path, f"transfer_s{seed}", "transfer", ["hopper"], seed, returns, omega=0.2,
+                  source_tasks=["walker2d"])
+    for seed in range(3):
+        write_run(tmp_path, f"baseline_s{seed}", "baseline", ["hopper"], seed, [0, 0, 0, 100, 100])
+    table = A.transfer_metrics_table(A.load_evals(tmp_path), window=WINDOW, thresholds={"hopper": 100})
+    t = table[table["kind"] == "transfer"].iloc[0]
+    assert (t["time_to_threshold"], t["reached"]) == (pytest.approx(110_000 / 3), 1)
+    assert math.isnan(t["time_to_threshold_median"])
+    assert 0 <= t["time_to_threshold_low"] < t["time_to_threshold"] < t["time_to_threshold_high"] <= 50_000
+    base = table[table["kind"] == "baseline"].iloc[0]  # every baseline seed reaches it at 40k
+    assert (base["time_to_threshold"], base["reached"], base["time_to_threshold_median"]) == (40_000, 3, 40_000)
+    budget = np.full(3, 50_000.0)
+    assert A.transfer_metrics.median_time(np.array([10_000, 20_000, math.nan]), budget) == 20_000
+    assert A.transfer_metrics.median_time(np.array([math.nan] * 3), budget) != A.transfer_metrics.median_time(
+        np.array([math.nan] * 3), budget)  # NaN: none reach it
+
+
+def test_negative_transfer_is_flagged_by_the_paired_test(root):
+    for seed in range(7):  # a transfer far below the baseline at every evaluation, 7 seeds: the floor 2 / 128
+        if seed >= 3:
+            write_run(root, f"baseline/hopper/s{seed}", "baseline", ["hopper"], seed, [r + 10 * seed for r in SHAPE])
         write_run(root, f"transfer/w0.5/hopper/s{seed}", "transfer", ["hopper"], seed, [-100 + seed] * 5, omega=0.5,
                   source_tasks=["halfcheetah", "walker2d"])
-    table = A.transfer_metrics_table(A.load_evals(root), window=WINDOW, n_boot=500)
+    evals = A.load_evals(root)
+    hopper = evals[evals["target"] == "hopper"]
+    table = A.transfer_metrics_table(hopper, window=WINDOW, n_boot=100)
     row = table[table["label"] == "transfer ω=0.5 (2 tasks)"].iloc[0]
-    assert row["negative_transfer"] == "jumpstart, auc, final, transfer_ratio, poi_baseline"
-    assert row["never_reached"] == 3 and math.isnan(row["time_to_threshold"]) and row["poi_omega0"] == 0.0
+    comparisons = A.comparisons_table(hopper, window=WINDOW)
+    own = comparisons[(comparisons["label"] == row["label"]) & (comparisons["against"] == "baseline")]
+    # the 7 seeds' differences all below 0: p = 2 / 2^7. Holm's families: the jumpstart's 5 comparisons (omega 0,
+    # 0.2 and 0.5 against the baseline, 0.2 and 0.5 against omega 0; the others at p 0.25, 3 seeds), and the 10
+    # of AUC and final together
+    assert own["metric"].tolist() == ["jumpstart", "auc", "final"] and own["p"].tolist() == [2 / 128] * 3
+    assert own["p_holm"].tolist() == pytest.approx([5 * 2 / 128, 10 * 2 / 128, 10 * 2 / 128])
+    assert comparisons.groupby("metric")["family"].first().to_dict() == {"auc": 10, "final": 10, "jumpstart": 5}
+    assert row["negative_transfer"] == ""  # Holm's 0.078 and 0.16 are not below 0.05: not shown
+    assert row["reached"] == 0 and row["time_to_threshold"] == 50_000
     good = table[table["label"] == "transfer ω=0.2 (2 tasks)"].iloc[0]
     assert good["negative_transfer"] == ""
+    assert len(comparisons[comparisons["label"] == row["label"]]) == 6  # against the baseline and omega 0, 3 each
+    alone = hopper[(hopper["kind"] == "baseline") | (hopper["omega"] == 0.5)]  # the one comparison of each metric
+    assert A.comparisons_table(alone, window=WINDOW)["p_holm"].tolist() == pytest.approx([2 / 128, 4 / 128, 4 / 128])
+    flagged = A.transfer_metrics_table(alone, window=WINDOW)
+    assert flagged.loc[flagged["kind"] == "transfer", "negative_transfer"].item() == "jumpstart, auc, final"
 
 
 def test_aggregate_metrics_and_performance_profile(evals):

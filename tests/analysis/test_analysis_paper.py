@@ -67,8 +67,16 @@ def test_comparison_table(evals):
     assert len(sweep) == 19
 
 
-def test_paper_sweep_is_table_3_where_the_paper_swept_the_target():
+def test_paper_sweep_is_table_3_where_the_paper_swept_the_target_else_its_two_omegas():
     sweep = A.paper_sweep("halfcheetah", "overall")
     assert set(sweep["table"]) == {"sweep_halfcheetah"} and len(sweep) == 19
-    assert A.paper_sweep("halfcheetah", "final") is None  # Table 3 reports overall performance only
-    assert A.paper_sweep("invertedpendulum", "overall") is None  # no sweep of this target in the paper
+    # Table 3 reports overall performance only: the final sweep has the main tables' omegas 0.0 and 0.2,
+    # 3 source sets each, and the baseline once (Table 2's final: 2614 and 2820 from 2 tasks, baseline 2264)
+    final = A.paper_sweep("halfcheetah", "final")
+    assert set(final["table"]) == {"final_omega0.0", "final_omega0.2"} and len(final) == 7
+    two = final[final["column"] == "2 Tasks"].sort_values("omega")
+    assert two["mean"].tolist() == [2614, 2820]
+    assert final.loc[final["column"] == "Baseline", "mean"].tolist() == [2264]
+    pendulum = A.paper_sweep("invertedpendulum", "overall")  # no Table 3 sweep of this target
+    assert set(pendulum["table"]) == {"overall_omega0.0", "overall_omega0.2"} and len(pendulum) == 7
+    assert A.paper_sweep("pong", "overall") is None

@@ -28,7 +28,8 @@ def test_report_tables(evals):
     tables = A.report_tables(evals, omega=0.2, window=WINDOW, n_boot=200)
     assert list(tables) == [
         "overall_omega0.2", "final_omega0.2", "overall_omega0.0", "final_omega0.0",
-        "sweep_hopper_overall", "sweep_hopper_final", "transfer_metrics", "aggregate_metrics", "performance_profile",
+        "sweep_hopper_overall", "sweep_hopper_final", "transfer_metrics", "comparisons", "aggregate_metrics",
+        "performance_profile",
         "sources", "paper_overall_omega0.2", "paper_final_omega0.2", "paper_overall_omega0.0", "paper_final_omega0.0",
         "paper_sweep_hopper",
     ]
@@ -80,10 +81,30 @@ def test_the_sweep_beside_the_papers_table_3(evals):
 
 
 def test_style_table():
-    table = pd.DataFrame({"omega": [0.0, math.nan], "n_seeds": [3.0, math.nan], "mean": [1.25, 2.0], "note": ["a", ""]})
+    table = pd.DataFrame({"omega": [0.0, math.nan], "n_seeds": [3.0, math.nan], "mean": [1.25, -0.04],
+                          "p_holm": [0.0625, 0.5], "note": ["a", ""]})
     html = A.style_table(table, decimals=1).to_html()
     cells = [td.split(">", 1)[1] for td in html.split("<td ")[1:]]
-    assert [c.split("<", 1)[0] for c in cells] == ["0.0", "3", "1.2", "a", "", "", "2.0", ""]
+    assert [c.split("<", 1)[0] for c in cells] == ["0.0", "3", "1.2", "0.0625", "a", "", "", "0.0", "0.50", ""]
+
+
+def test_no_number_is_printed_as_minus_zero():
+    assert [A.format_number(v) for v in (-0.0, -0.4, -4.5e-14, -0.6, -1234.5)] == ["0", "0", "0", "-1", "-1,234"]
+    assert A.format_number(-0.04, 1) == "0.0" and A.format_cell(-0.3, 12.0) == "0 ± 12"
+    table = pd.DataFrame({"m": [-1e-13], "m_low": [-25.2], "m_high": [25.2]})
+    assert A.format_intervals(table, ["m"], keep=())["m"].item() == "0.0 [-25.2, 25.2]"
+
+
+def test_a_report_table_is_titled_by_what_it_shows(evals):
+    tables = A.report_tables(evals, omega=0.2, window=WINDOW, n_boot=100)
+    titles = {name: A.table_title(name) for name in tables}
+    assert titles["final_omega0.2"] == "Final return at ω = 0.2"
+    assert titles["sweep_hopper_overall"] == "Hopper: overall return against ω"
+    assert titles["paper_overall_omega0.0"] == "The paper beside ours: overall return at ω = 0.0"
+    assert titles["paper_sweep_hopper"] == "The paper beside ours: Hopper, overall return against ω (Table 3)"
+    assert not any("_" in title for title in titles.values())  # no table's raw name as its title
+    with pytest.raises(ValueError, match="not one of the report's"):
+        A.table_title("nonsense")
 
 
 def test_plot_policy_evaluation_one_panel_per_task_and_named_columns():

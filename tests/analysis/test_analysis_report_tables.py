@@ -55,25 +55,76 @@ def test_the_scale_note_names_episodes_that_depart_from_the_protocol(evals):
     assert "episodes" not in A.scale_note(runs, single) and A.scale_note(runs, single) == A.scale_note(runs)
 
 
-def test_the_finding_is_the_transfer_metrics_as_markdown(evals, tmp_path, capsys):
+def _render_tables(evals, root, **thresholds):
+    """The two tables of a rendered report that `finding` and `power` read, written under root/tables."""
+    metrics = A.transfer_metrics_table(evals, window=WINDOW, thresholds=thresholds or None, n_boot=200)
+    comparisons = A.comparisons_table(evals, window=WINDOW)
+    (root / "tables").mkdir(exist_ok=True)
+    metrics.to_csv(root / "tables" / "transfer_metrics.csv", index=False)
+    comparisons.to_csv(root / "tables" / "comparisons.csv", index=False)
+    return metrics, comparisons
+
+
+def test_the_finding_is_the_transfer_metrics_and_the_paired_comparisons_as_markdown(evals, tmp_path, capsys):
     ip = evals[evals["target"] == "invertedpendulum"]
-    metrics = A.transfer_metrics_table(ip, window=WINDOW, thresholds={"invertedpendulum": -45}, n_boot=200)
+    metrics, comparisons = _render_tables(ip, tmp_path, invertedpendulum=-45)
     lines = A.finding_table(metrics).splitlines()
     assert lines[0].split(" | ")[:2] == ["| condition", "seeds"] and len(lines) == 2 + len(metrics)
     assert all(line.count("|") == lines[0].count("|") for line in lines)
     transfer, baseline = (next(line for line in lines if line.startswith(f"| {kind} |")).split(" | ")
                           for kind in ("ω 0.2", "baseline"))
-    row = metrics[metrics["kind"] == "transfer"].iloc[0]
-    assert transfer[4] == f"{row['final']:,.0f} [{row['final_low']:,.0f}, {row['final_high']:,.0f}]" == "-50 [-60, -40]"
-    assert transfer[5] == "10,000 (2 of 3 never)"  # only the seed at -40 reaches -45, at its first evaluation
-    assert transfer[6].startswith("1.00 [")  # every transfer run ends above every baseline run
-    assert baseline[5] == "(3 of 3 never)"
+    assert transfer[4] == "-50 [-75, -25]"  # finals -60, -50, -40: -50 ± t(2) 10 / sqrt(3)
+    # only the seed at -40 reaches -45, at its first evaluation (10k); the others count their budget, 50k; its
+    # t interval (± 57,000) cut to [0, the budget]
+    assert transfer[5] == "36,667 [0, 50,000] (1 of 3) |"
+    assert baseline[5] == "50,000 [50,000, 50,000] (0 of 3) |"
+    assert baseline[2] == "0 [-50, 50]"  # the baseline's jumpstart: -20, 0, 20
+    (compared,) = A.comparison_finding(comparisons).splitlines()[2:]  # the transfer against the baseline
+    # per seed -60 - -120, -50 - -100, -40 - -80: 60, 50, 40, all of one sign, so p is the floor 2 / 2^3;
+    # Holm's family of AUC and final holds 2 comparisons
+    assert compared.split(" | ")[:4] == ["| ω 0.2", "baseline", "0-2", "0.25"]  # all paired: no test column
+    assert compared.split(" | ")[-2:] == ["50 [25, 75]", "0.25 (0.50) |"]
     several = A.finding_table(pd.concat([metrics, metrics.assign(target="hopper")])).splitlines()
     assert several[0].startswith("| target | condition")  # two targets: each row names its own
     from ftlkit.__main__ import main
-    (tmp_path / "tables").mkdir()
-    metrics.to_csv(tmp_path / "tables" / "transfer_metrics.csv", index=False)
     assert main(["finding", "--root", str(tmp_path)]) == 0
-    assert capsys.readouterr().out.splitlines() == lines
-    assert main(["finding", "--root", str(tmp_path / "tables")]) == 2
-    assert "render its report first" in capsys.readouterr().err
+    out = capsys.readouterr()
+    assert out.out == A.finding_table(metrics) + "\n\n" + A.comparison_finding(comparisons) + "\n" and not out.err
+
+
+def test_finding_and_power_refuse_a_folder_that_is_not_a_study_or_has_one_seed(evals, tmp_path, capsys):
+    from ftlkit.__main__ import main
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for command in (["finding"], ["power", "--simulations", "20"]):
+        assert main([*command, "--root", str(empty)]) == 2
+        assert "holds no complete run folder" in capsys.readouterr().err
+        assert main([*command, "--root", str(tmp_path)]) == 2  # a study whose report is not rendered
+        assert "render its report first" in capsys.readouterr().err
+    one = tmp_path / "one"
+    write_run(one, "baseline", "baseline", ["hopper"], 0, [0] * 5)
+    write_run(one, "transfer", "transfer", ["hopper"], 0, [10] * 5, omega=0.2, source_tasks=SOURCES)
+    _render_tables(A.load_evals(one), one)
+    for command in (["finding"], ["power", "--simulations", "20"]):
+        assert main([*command, "--root", str(one)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: root:") and "every condition has 1 seed" in err and len(err.splitlines()) == 1
+
+
+def test_conditions_that_share_no_seed_are_compared_unpaired_and_say_so(tmp_path, capsys):
+    for seed in range(3):
+        write_run(tmp_path, f"baseline_s{seed}", "baseline", ["hopper"], seed, [10 * seed] * 5)
+        write_run(tmp_path, f"transfer_s{seed + 3}", "transfer", ["hopper"], seed + 3, [100 + seed] * 5, omega=0.2,
+                  source_tasks=SOURCES)
+    _, comparisons = _render_tables(A.load_evals(tmp_path), tmp_path)
+    assert set(comparisons["test"]) == {"unpaired permutation"}
+    assert comparisons["p"].tolist() == [2 / 20] * 3  # every transfer run above every baseline run: 2 / C(6, 3)
+    from ftlkit.__main__ import main
+    assert main(["finding", "--root", str(tmp_path)]) == 0
+    out = capsys.readouterr()
+    assert "| ω 0.2 | baseline | unpaired | 3-5 against 0-2 | 0.10 |" in out.out
+    assert out.err == ("note: transfer ω=0.2 (2 tasks) against baseline (hopper) shares no seed (3 4 5 against "
+                       "0 1 2): compared unpaired (unpaired permutation test)\n")
+    assert main(["power", "--root", str(tmp_path), "--simulations", "50"]) == 0
+    out = capsys.readouterr()
+    assert "unpaired" in out.err and "| hopper | transfer ω=0.2 (2 tasks) | baseline | final | 3 |" in out.out
