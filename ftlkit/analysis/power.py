@@ -94,7 +94,10 @@ def _power_row(row: dict, paired: bool, alpha: float, power: float, simulations:
     level = alpha / row["family"]
     difference, sd, sd_against = row["difference"], row["sd"], row["sd_against"]
     spread = sd if paired else math.sqrt(sd ** 2 + sd_against ** 2)
-    effect = difference / spread if spread > 0 else math.copysign(math.inf, difference) if difference else 0.0
+    if not np.isfinite(spread):  # one run: no spread to simulate
+        effect = math.nan
+    else:
+        effect = difference / spread if spread > 0 else math.copysign(math.inf, difference) if difference else 0.0
     n = int(row["n"])
     at_n = (power_at([n], difference, sd, level, paired, sd_against, simulations, seed)[0]
             if n >= 2 and np.isfinite(difference) and np.isfinite(spread) else math.nan)
@@ -166,9 +169,9 @@ def power_report(table: pd.DataFrame, seeds_used: str) -> str:
             f"power at {seeds_used}", f"seeds for {POWER:g}"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in table.to_dict("records"):
-        needed = ("no difference" if row["difference"] == 0 else f"> {MAX_SEEDS}" if pd.isna(row["seeds_needed"])
-                  else str(int(row["seeds_needed"])))
-        sd = f"{row['sd']:.0f}" if pd.isna(row["sd_against"]) else f"{row['sd']:.0f}, {row['sd_against']:.0f}"
+        needed = ("no difference" if row["difference"] == 0 else "no spread (1 seed)" if pd.isna(row["effect"])
+                  else f"> {MAX_SEEDS}" if pd.isna(row["seeds_needed"]) else str(int(row["seeds_needed"])))
+        sd = ", ".join(f"{v:.0f}" for v in (row["sd"], row["sd_against"]) if not pd.isna(v))
         cells = [row["target"], row["label"], row["against"], row["metric"], str(int(row["n"])),
                  f"{row['difference']:.0f}", sd, f"{row['effect']:.2f}", f"{row['level']:.4f}",
                  "" if pd.isna(row["power"]) else f"{row['power']:.2f}", needed]
