@@ -70,11 +70,11 @@ def seeds_needed(difference: float, sd: float, level: float, paired: bool = True
     doubles n, then bisects (power grows with n)."""
     if difference == 0 or not np.isfinite(difference) or not (sd >= 0) or (not paired and not (sd_against >= 0)):
         return None
+
     def reaches(n: int) -> bool:
         return bool(power_at([n], difference, sd, level, paired, sd_against, simulations, seed)[0] >= power)
 
-    exact = [n for n in range(2, MAX_SEEDS + 1)
-             if (2 ** n if paired else math.comb(2 * n, n)) <= EXACT_PATTERNS]
+    exact = [n for n in range(2, MAX_SEEDS + 1) if (2 ** n if paired else math.comb(2 * n, n)) <= EXACT_PATTERNS]
     for n in exact:
         if _floor(n, paired) <= level and reaches(n):
             return n
