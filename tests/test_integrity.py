@@ -429,7 +429,6 @@ def test_a_failed_report_prints_its_cause_with_its_exit_code(tmp_path, capsys):
 
     section = {**study.load_grid(study.GRID, "smoke"), "seeds": [0],
                "report": {"omega": 0.2, "final_window": -200, "n_boot": 100}}  # the notebook refuses it
-    del section["source_seeds"]  # load_grid's list of the grid's source_seed
     grid, root = tmp_path / "grid.yaml", tmp_path / "study"
     grid.write_text(yaml.safe_dump({"smoke": section}))
     runs_ = study.expand(grid, "smoke")
