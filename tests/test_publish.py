@@ -279,7 +279,6 @@ def smoke_study(root):
     """The smoke grid's run folders as a study leaves them (the params that the grid asks, a source's
     checkpoint to publish), and a grid file whose report is quick."""
     section = {**study.load_grid(study.GRID, "smoke"), "report": {"omega": 0.2, "final_window": 200, "n_boot": 100}}
-    del section["source_seeds"]  # load_grid's list of the grid's source_seed
     grid = root.parent / "grid.yaml"
     grid.write_text(yaml.safe_dump({"smoke": section}))
     runs = study.expand(grid, "smoke")

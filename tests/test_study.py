@@ -20,6 +20,7 @@ from ftlkit.__main__ import main
 from ftlkit.config import read_yaml
 from ftlkit.errors import RunLockedError
 from ftlkit.locks import exclusive_lock
+from ftlkit.runs import CHECKPOINT_KEYS
 
 from conftest import tiny_notebook, write_sweep_run
 
@@ -353,7 +354,9 @@ def fake_execute(executed):
         (root / run.out).mkdir(parents=True, exist_ok=True)
         (root / run.out / "params.yaml").write_text(yaml.safe_dump(run.asked))
         if run.kind == "source":
-            torch.save({"agent": {"w": torch.ones(1)}}, root / run.out / "checkpoint.pt")
+            state = {"agent": {"w": torch.ones(1)}, "optimizers": {}, "counters": {}, "rng": {}, "episodes": []}
+            assert tuple(state) == CHECKPOINT_KEYS  # a run's checkpoint, as RunDir reads it
+            torch.save(state, root / run.out / "checkpoint.pt")
         (root / run.out / "done").touch()
         return True
     return execute
