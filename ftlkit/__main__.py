@@ -86,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
                                        "steps, share of the updates' sampled steps (ftlkit.study.gate.task_balance)")
     p.add_argument("--run", required=True, action="append", help="a run folder with its replay (repeat for several)")
     p.add_argument("--csv", default=None, metavar="FILE", help="also write the table to FILE")
+    p.add_argument("--losses", type=int, default=0, metavar="BATCHES",
+                   help="also each task's world-model terms, imagined return and policy statistics on BATCHES "
+                        "replay batches of its own episodes, with the run's final weights (task_losses)")
     p = sub.add_parser("reproduce", help="rerun a published or local run from its params.yaml and compare its "
                                          "eval.csv row by row (ftlkit.reproduce)")
     reproduce.add_arguments(p)
@@ -109,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.command == "power":
                 return _power(args.root, args.paper, args.simulations)
             if args.command == "balance":
-                return _balance(args.run, args.csv)
+                return _balance(args.run, args.csv, args.losses)
             return {"plateau": plateau, "evidence": evidence, "jumpstart": jumpstart}[args.command].command(args)
         except tuple(EXIT_CODES) as err:
             return _fault(err, _exit_code(err), None)
@@ -255,12 +258,17 @@ def _power(root: str | None, paper_tables: bool, simulations: int | None) -> int
     return 0
 
 
-def _balance(runs: list[str], csv: str | None) -> int:
+def _balance(runs: list[str], csv: str | None, batches: int = 0) -> int:
     import pandas as pd
 
-    from ftlkit.study.gate import task_balance
+    from ftlkit.study.gate import task_balance, task_losses
 
-    table = pd.concat([task_balance(run).assign(run=Path(run).name) for run in runs])
+    if batches < 0:
+        raise ConfigError(f"losses: must be a number of batches >= 0; got {batches}")
+    tables = [task_balance(run) for run in runs]
+    if batches:
+        tables = [table.merge(task_losses(run, batches), on="task") for table, run in zip(tables, runs)]
+    table = pd.concat([t.assign(run=Path(run).name) for t, run in zip(tables, runs)])
     table = table[["run", *table.columns[:-1]]]
     print(table.to_string(index=False, float_format="{:.3f}".format))
     if csv is not None:

@@ -56,6 +56,13 @@ class Replay:
         self.episodes: list[Episode] = []
         self.next_index = 0  # of the next episode's file: after every one listed, kept or lost
 
+    @classmethod
+    def of(cls, episodes: list[Episode]) -> "Replay":
+        """A replay of these episodes in memory only, no folder: to sample from a subset (a diagnosis)."""
+        replay = cls.__new__(cls)
+        replay.directory, replay.names, replay.episodes, replay.next_index = None, [], list(episodes), len(episodes)
+        return replay
+
     def __len__(self) -> int:
         return len(self.episodes)
 

@@ -1,5 +1,6 @@
 """The walker2d study's set-up (issue 41): two source seeds, the even/odd pairing, paired seeds,
 its profile, and the source gate that the study runner enforces."""
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -141,3 +142,17 @@ def test_a_checked_section_loads_again():
     checked = study.load_grid(study.GRID, "cpu-halfcheetah")  # written with source_seed: 0
     assert checked["source_seeds"] == [0] and "source_seed" not in checked
     assert study.load_grid({"again": checked}, "again") == checked
+
+
+def test_task_losses_give_each_tasks_terms_and_reward_scale_and_touch_nothing(smoke_source):
+    from ftlkit.replay import load_episode
+    from ftlkit.study.gate import task_losses
+
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in smoke_source.rglob("*"))
+    table = task_losses(smoke_source, batches=2).set_index("task")
+    assert list(table.index) == ["hopper", "invertedpendulum"]
+    assert table.notna().all().all() and (table["policy_std"] > 0).all() and (table["kl"] >= 0).all()
+    rewards = [load_episode(p).reward[1:] for p in sorted((smoke_source / "episodes").glob("*invertedpendulum*"))]
+    assert table.loc["invertedpendulum", "reward_mean"] == pytest.approx(np.concatenate(rewards).mean())
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in smoke_source.rglob("*")) == before
+    assert main(["balance", "--run", str(smoke_source), "--losses", "-1"]) == 2

@@ -83,3 +83,42 @@ def task_balance(folder: str | Path) -> pd.DataFrame:
     sampled = table["episodes"] * table["window"]
     table["sampled_share"] = sampled / sampled.sum()
     return table[["episodes", "env_steps", "step_share", "sampled_share"]].reset_index()
+
+
+def task_losses(folder: str | Path, batches: int = 20, seed: int = 0) -> pd.DataFrame:
+    """Why a multi-task source may fall short on one task: its world model's terms (image_ll,
+    reward_ll, kl), the imagined return and the policy's statistics at the real states, computed per
+    task on `batches` replay batches of that task's episodes alone (the run's batch shape), with its
+    final weights; and each task's rewards per decision (mean and std), the scale that the shared
+    reward and value heads must fit. Reads the run's replay and checkpoint: a local run folder."""
+    import numpy as np
+    import torch
+
+    from ftlkit.agent import METRICS
+    from ftlkit.factory import build_agent
+    from ftlkit.replay import Replay, load_episode
+    from ftlkit.runs import RunDir
+
+    run = RunDir(folder)
+    cfg = run.config()
+    agent = build_agent(cfg)
+    agent.load_state_dict(run.agent_weights())
+    episodes = [load_episode(path) for path in sorted(run.episodes_dir.glob("*.npz"))]  # read only
+    rows = []
+    for task in cfg.tasks:
+        one = Replay.of([ep for ep in episodes if ep.task == task])
+        rng = np.random.default_rng(seed)
+        metrics = []
+        with torch.no_grad():
+            for _ in range(batches):
+                batch = agent.to_batch(one.sample(cfg.batch_size, cfg.batch_length, rng, cfg.replay_sampling))
+                _, post, terms = agent.world_model_loss(batch)
+                with torch.enable_grad():  # the imagination's ops as in training; nothing is stepped
+                    _, _, returns, weights, stats = agent.imagination_loss(post, batch.mask)
+                metrics.append([*(t.item() for t in terms[:3]), (returns * weights).sum().item() / weights.sum().item(),
+                                *stats.tolist()])
+        names = ["image_ll", "reward_ll", "kl", "imagined_return", *METRICS[-3:]]
+        rewards = np.concatenate([ep.reward[1:] for ep in one.episodes])
+        rows.append({"task": task, **dict(zip(names, np.mean(metrics, axis=0))),
+                     "reward_mean": float(rewards.mean()), "reward_std": float(rewards.std())})
+    return pd.DataFrame(rows)
