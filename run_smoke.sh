@@ -17,4 +17,4 @@ if git rev-parse --is-inside-work-tree >/dev/null 2>&1; then
     python3 ftlkit/nbclean.py --install
 fi
 .venv/bin/python -m ftlkit study --profile smoke --out outputs/smoke "$@"
-echo "report: outputs/smoke/report.html; the notebooks (Run All works as opened): .venv/bin/jupyter lab (here), then open notebooks/"
+echo "the notebooks (Run All works as opened): .venv/bin/jupyter lab (here), then open notebooks/"
