@@ -17,6 +17,7 @@ import pandas as pd
 
 from ftlkit.errors import ConfigError
 from ftlkit.runfolder import EVAL_FILE, read_params
+from ftlkit.study.spec import is_number
 
 GATE_KEYS = ("task", "above", "last")
 DEFAULT_LAST = 0.1  # the last tenth of the source's budget
@@ -33,10 +34,9 @@ def check_gate(gate: Any, source_sets: list[list[str]], where: str) -> dict[str,
     lacking = [sorted(tasks) for tasks in source_sets if gate["task"] not in tasks]
     if lacking:
         raise ConfigError(f"{where}: source_gate.task '{gate['task']}' is not a task of the source set(s) {lacking}")
-    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
-    if not number(gate["above"]):
+    if not is_number(gate["above"]):
         raise ConfigError(f"{where}: source_gate.above must be a number (a return); got {gate['above']!r}")
-    if not (number(gate["last"]) and 0 < gate["last"] <= 1):
+    if not (is_number(gate["last"]) and 0 < gate["last"] <= 1):
         raise ConfigError(f"{where}: source_gate.last must be a fraction of the budget in (0, 1]; got {gate['last']!r}")
     return dict(gate)
 
