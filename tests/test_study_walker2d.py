@@ -156,3 +156,9 @@ def test_task_losses_give_each_tasks_terms_and_reward_scale_and_touch_nothing(sm
     assert table.loc["invertedpendulum", "reward_mean"] == pytest.approx(np.concatenate(rewards).mean())
     assert sorted((p.name, p.stat().st_mtime_ns) for p in smoke_source.rglob("*")) == before
     assert main(["balance", "--run", str(smoke_source), "--losses", "-1"]) == 2
+
+
+def test_task_losses_repeat_their_table(smoke_source):
+    from ftlkit.study.gate import task_losses
+
+    pd.testing.assert_frame_equal(task_losses(smoke_source, batches=1), task_losses(smoke_source, batches=1))

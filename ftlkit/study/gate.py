@@ -90,7 +90,8 @@ def task_losses(folder: str | Path, batches: int = 20, seed: int = 0) -> pd.Data
     reward_ll, kl), the imagined return and the policy's statistics at the real states, computed per
     task on `batches` replay batches of that task's episodes alone (the run's batch shape), with its
     final weights; and each task's rewards per decision (mean and std), the scale that the shared
-    reward and value heads must fit. Reads the run's replay and checkpoint: a local run folder."""
+    reward and value heads must fit. Reads the run's replay and checkpoint: a local run folder.
+    `seed` draws the batches and the imagination's noise, so a call repeats its table."""
     import numpy as np
     import torch
 
@@ -108,6 +109,7 @@ def task_losses(folder: str | Path, batches: int = 20, seed: int = 0) -> pd.Data
     for task in cfg.tasks:
         one = Replay.of([ep for ep in episodes if ep.task == task])
         rng = np.random.default_rng(seed)
+        torch.manual_seed(seed)  # the imagination's noise: the same table on every call
         metrics = []
         with torch.no_grad():
             for _ in range(batches):
