@@ -74,7 +74,7 @@ def test_bad_source_keys_are_refused_naming_the_key(changes, message):
         study.load_grid(section(**changes), "smoke")
 
 
-def write_source(folder, returns_by_step, steps=100_000):
+def write_source(folder, returns_by_step):
     """A complete source folder whose halfcheetah evaluations return `returns_by_step` (3 episodes each)."""
     folder.mkdir(parents=True)
     rows = [(step, task, k, ret if task == "halfcheetah" else 50.0, 10)
@@ -96,8 +96,8 @@ def test_the_gate_averages_the_last_tenth_of_the_gate_task(tmp_path):
 def test_the_runner_blocks_the_transfers_of_a_source_that_fails_its_gate(tmp_path, capsys):
     runs = [run for run in study.expand(section(source_gate={"task": "halfcheetah", "above": -267}), "smoke")
             if run.kind != "report"]
-    write_source(tmp_path / "source_halfcheetah+hopper_s0", {540: -1200.0, 600: -1100.0}, steps=600)
-    write_source(tmp_path / "source_halfcheetah+hopper_s1", {540: -100.0, 600: -50.0}, steps=600)
+    write_source(tmp_path / "source_halfcheetah+hopper_s0", {540: -1200.0, 600: -1100.0})
+    write_source(tmp_path / "source_halfcheetah+hopper_s1", {540: -100.0, 600: -50.0})
     (tmp_path / "transfer_walker2d_from_halfcheetah+hopper_w0.2_s1").mkdir()
     (tmp_path / "transfer_walker2d_from_halfcheetah+hopper_w0.2_s1" / DONE_FILE).write_text("")
     status = study.run_study(runs, tmp_path)  # the only run left to execute would be from source s0
