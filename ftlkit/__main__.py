@@ -234,26 +234,32 @@ def _report_fault(executed: Path, log: Path) -> int:
 
 
 def _finding(root: str) -> int:
-    from ftlkit.analysis import comparison_finding, finding_table, load_evals, read_finding
+    from ftlkit.analysis import comparison_finding, finding_table, load_evals
 
     load_evals(root)  # the runs below root checked as the report checks them: manifests, eval.csv rows
-    metrics, comparisons, notes = read_finding(root)
-    for note in notes:
-        print(f"note: {note}", file=sys.stderr)
+    metrics, comparisons = _read_finding(root)
     print(finding_table(metrics) + "\n\n" + comparison_finding(comparisons))
     return 0
 
 
+def _read_finding(root: str):
+    """A rendered report's transfer metrics and comparisons (analysis.read_finding), its notes printed to stderr."""
+    from ftlkit.analysis import read_finding
+
+    metrics, comparisons, notes = read_finding(root)
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    return metrics, comparisons
+
+
 def _power(root: str | None, paper_tables: bool, simulations: int | None) -> int:
-    from ftlkit.analysis import power, read_finding
+    from ftlkit.analysis import power
 
     given = {} if simulations is None else {"simulations": simulations}
     if paper_tables:
         print(power.power_report(power.paper_power(**given), f"{paper.SEEDS} seeds"))
         return 0
-    _, comparisons, notes = read_finding(root)
-    for note in notes:
-        print(f"note: {note}", file=sys.stderr)
+    _, comparisons = _read_finding(root)
     print(power.power_report(power.study_power(comparisons, **given), "the study's seeds"))
     return 0
 
@@ -338,8 +344,7 @@ def _study(args: argparse.Namespace) -> int:
     counts = {s: sum(v == s for v in status.values()) for s in RunStatus}
     print("study: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
     if status.get("report") in (RunStatus.DONE, RunStatus.SKIPPED):
-        where = project_path(results) if results is not None else Path(args.out or f"outputs/{args.profile}")
-        print(f"report: {where.resolve() / 'report.html'}")
+        print(f"report: {(results if results is not None else root).resolve() / 'report.html'}")
     return 1 if counts[RunStatus.FAILED] or counts[RunStatus.BLOCKED] else 0
 
 
