@@ -13,6 +13,9 @@ collects whole episodes until at least `train_every` environment steps are gathe
 With `envs_per_task` k, a round does k x `train_steps` updates and collects at least
 k x `train_every` steps, so the updates per environment step stay the paper's
 (ftlkit.train.updates_per_round; docs/gpu.md on the staleness this adds).
+Where a round's episodes overshoot `train_every`, `round_updates: fixed` (Dreamer v1's loop)
+does fewer updates per step; `ratio` holds the run at `train_steps` per `train_every` steps, as
+the authors' code does (docs/study.md section 2).
 """
 from __future__ import annotations
 
@@ -36,6 +39,7 @@ DEVICES = ("auto", "cpu", "cuda")
 PLAN_NAMES = tuple(PLANS)
 INITS = ("keras", "torch")
 REPLAY_SAMPLINGS = ("episode", "task", "step")
+ROUND_UPDATES = ("fixed", "ratio")
 IMAGE_SIZES = (64,)  # the Dreamer conv encoder and decoder are built for 64x64 images
 
 # Dreamer v1's fixed layer counts (not config keys): hidden layers of the reward, value and
@@ -69,6 +73,7 @@ class Config:
     prefill: int = 5000  # random environment steps first (multi-task: one random episode per task)
     train_every: int = 1000  # least environment steps a round collects (multi-task: one episode a task at a time)
     train_steps: int = 100  # gradient updates per training round
+    round_updates: str = "fixed"  # fixed: train_steps a round; ratio: train_steps per train_every steps held
     eval_every: int = 10_000  # environment steps between evaluations
     eval_episodes: int = 1  # episodes per evaluation and task
     batch_size: int = 50  # sequences per batch
@@ -188,6 +193,7 @@ def validate(cfg: Config) -> Config:
     _choice("device", cfg.device, DEVICES)
     _choice("init", cfg.init, INITS)
     _choice("replay_sampling", cfg.replay_sampling, REPLAY_SAMPLINGS)
+    _choice("round_updates", cfg.round_updates, ROUND_UPDATES)
     if cfg.obs == "pixels":
         _choice("image_size", cfg.image_size, IMAGE_SIZES)
     positive = ("steps", "action_repeat", "time_limit", "envs_per_task", "train_every", "train_steps",

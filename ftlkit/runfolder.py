@@ -130,7 +130,7 @@ RUNTIME_KEYS = ("device", "parallel", "threads", "malloc_keep", "compile")
 # Derived keys added after runs were written: a params.yaml without them still resumes.
 NEWER_KEYS = ("source_kind",)
 # What a params.yaml written before a key existed implies for it: the behaviour of that time.
-LEGACY_VALUES = {"init": "torch", "replay_sampling": "step"}
+LEGACY_VALUES = {"init": "torch", "replay_sampling": "step", "round_updates": "fixed"}
 
 
 def params_config(params: dict[str, Any]) -> Config:

@@ -39,6 +39,7 @@ class Counters:
     episodes: int = 0      # training episodes collected (prefill included)
     eval_rounds: int = 0
     evals: int = 0         # index of the last eval_every boundary evaluated
+    prefill_end: int = 0   # environment steps when the prefill ended (round_updates: ratio counts from it)
 
 
 def train(cfg: Config, out: str, source_weights: dict[str, Tensor] | None = None,
@@ -94,6 +95,7 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer, audit:
             board.evaluation(counters.step, returns)
             policy = RandomPolicy(agent.action_size, seed_for(cfg.seed, Stream.EXPLORE, 0))
             collect(pool, policy, prefill_steps(cfg), replay, counters, cfg, bar)
+            counters.prefill_end = counters.step
             checkpoint(run, agent, replay, rng, counters)
             session.update(counters.step)
 
@@ -140,7 +142,7 @@ def episode_statistics(episodes: list[Episode]) -> dict[str, float]:
 
 def train_agent(agent: Dreamer, replay: Replay, rng: np.random.Generator, cfg: Config,
                 counters: Counters, run: RunDir, started: float) -> dict[str, float]:
-    """updates_per_round(cfg) updates on windows sampled by replay_sampling; their mean metrics,
+    """updates_per_round(cfg, counters) updates on windows sampled by replay_sampling; their mean metrics,
     train.csv's row for the round (the loop adds the episodes collected after it).
 
     Each batch is sampled and copied to the device while the update before it runs (Prefetcher).
@@ -148,7 +150,7 @@ def train_agent(agent: Dreamer, replay: Replay, rng: np.random.Generator, cfg: C
     which names the first bad update; nothing of the round is logged or checkpointed then.
     Timing columns: update_s, seconds per update; wall_s, seconds since this process started
     the run (or its resumption), so that consecutive rows time one whole training round."""
-    start, updates = time.perf_counter(), updates_per_round(cfg)
+    start, updates = time.perf_counter(), updates_per_round(cfg, counters)
     sample = lambda: replay.sample(cfg.batch_size, cfg.batch_length, rng, cfg.replay_sampling)  # noqa: E731
     batches = Prefetcher(lambda: agent.to_batch(sample()), updates, agent.device)
     history = torch.stack([agent.update(batch) for batch in batches]).cpu().numpy()  # [updates, len(METRICS)]
@@ -165,10 +167,18 @@ def train_agent(agent: Dreamer, replay: Replay, rng: np.random.Generator, cfg: C
     return row
 
 
-def updates_per_round(cfg: Config) -> int:
-    """train_steps per copy of each task's environment: a round collects envs_per_task times as
-    many episodes as with one copy, so the updates per environment step stay the paper's."""
-    return cfg.train_steps * cfg.envs_per_task
+def updates_per_round(cfg: Config, counters: Counters | None = None) -> int:
+    """The next round's updates: train_steps per copy of each task's environment (a round collects
+    envs_per_task times as many episodes as with one copy, so the updates per environment step stay
+    the paper's). round_updates 'ratio' adds what earlier rounds' overshoot past train_every steps
+    left unpaid: the run holds train_steps updates per train_every steps collected since the prefill,
+    the coming round's included. Where every round collects exactly train_every steps, both agree;
+    without counters, the nominal rate (a benchmark's estimate)."""
+    per_round = cfg.train_steps * cfg.envs_per_task
+    if cfg.round_updates == "fixed" or counters is None:
+        return per_round
+    collected = counters.step - counters.prefill_end + cfg.train_every * cfg.envs_per_task
+    return cfg.train_steps * collected // cfg.train_every - counters.updates
 
 
 def prefill_steps(cfg: Config) -> int:

@@ -18,6 +18,7 @@
 #   baseline      one from-scratch run per target and seed
 #   report        parameters of notebooks/04_report.ipynb
 #   overrides     (optional) config keys given to every run's notebook, e.g. {envs_per_task: 2}
+#   source_overrides (optional) config keys given to the source runs only, over `overrides`
 #   results       (optional) the published study in the repository (ftlkit.publish): runs complete
 #                 there are skipped, runs that complete are published there, the report is made there
 #   max_parallel  (optional) runs at a time on this machine (--backend local) unless --max-parallel
@@ -129,6 +130,9 @@ cpu-walker2d:
   baseline: true
   report: {omega: 0.2, final_window: 10000}
   overrides: {threads: 1}
+  # the sources' data balance (docs/findings.md, stated before they ran): the targets' 50 updates per
+  # 1,000 steps held whatever the episodes' lengths, and each task's windows in proportion to its steps
+  source_overrides: {round_updates: ratio, replay_sampling: step}
   max_parallel: 2
   resources: {num_cpus: 1, num_gpus: 0}
   results: results/cpu-walker2d

@@ -7,6 +7,8 @@ import pytest
 from ftlkit import study
 from ftlkit.__main__ import main
 from ftlkit.config import profile_path, read_yaml
+from ftlkit.episode import Episode
+from ftlkit.replay import Replay
 from ftlkit.runfolder import DONE_FILE, EVAL_FILE, RunStatus
 from ftlkit.study.gate import check_gate, gate_failure, task_balance
 
@@ -121,8 +123,30 @@ def test_task_balance_counts_each_tasks_episodes_steps_and_sampled_share(tmp_pat
     assert table["episodes"].to_dict() == {"halfcheetah": 2, "hopper": 2}
     assert table["env_steps"].to_dict() == {"halfcheetah": 2000, "hopper": 80}
     assert table.loc["hopper", "step_share"] == pytest.approx(80 / 2080)
-    # windows: halfcheetah 20 and 20, hopper 10 and 20 -> hopper's share of the sampled steps 15 / 35
-    assert table.loc["hopper", "sampled_share"] == pytest.approx(15 / 35)
+    # windows: halfcheetah 20 and 20, hopper 11 and 20 -> hopper's share of the sampled steps 31 / 71
+    assert table.loc["hopper", "sampled_share"] == pytest.approx(31 / 71)
+
+
+@pytest.mark.parametrize("sampling", ["episode", "step", "task"])
+def test_task_balance_predicts_what_the_replay_samples(tmp_path, sampling):
+    """The sampled shares are the replay's own: windows drawn by Replay.sample, their unmasked steps
+    counted per task (hopper's observations are 1, halfcheetah's 0), against task_balance's model."""
+    length, lengths = 8, {"halfcheetah": [40, 40], "hopper": [3, 5, 12, 20, 2]}
+    replay = Replay(tmp_path / "run" / "episodes")
+    replay.restore([])
+    for task, decisions in [(t, d) for t, ds in lengths.items() for d in ds]:
+        replay.add(Episode(task, np.full((decisions + 1, 1), task == "hopper", np.uint8),
+                           np.zeros((decisions + 1, 1), np.float32), np.zeros(decisions + 1, np.float32), 2 * decisions))
+    (tmp_path / "run" / "params.yaml").write_text(f"replay_sampling: {sampling}\nbatch_length: {length}\n"
+                                                  f"action_repeat: 2\n")
+    rng, sampled = np.random.default_rng(0), {"halfcheetah": 0.0, "hopper": 0.0}
+    for _ in range(200):
+        batch = replay.sample(50, length, rng, sampling)
+        sampled["hopper"] += float((batch["obs"][..., 0] * batch["mask"]).sum())
+        sampled["halfcheetah"] += float(((1 - batch["obs"][..., 0]) * batch["mask"]).sum())
+    measured = sampled["hopper"] / sum(sampled.values())
+    predicted = task_balance(tmp_path / "run").set_index("task").loc["hopper", "sampled_share"]
+    assert measured == pytest.approx(predicted, abs=0.02)
 
 
 def test_the_balance_command_prints_and_writes_the_table(tmp_path, capsys):

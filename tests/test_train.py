@@ -101,6 +101,29 @@ def test_a_multitask_round_gathers_train_every_steps_of_short_episodes(tmp_path)
     assert tasks.count("hopper") == tasks.count("walker2d") > 2 * len(rows)  # balanced, several per round
 
 
+
+def test_round_updates_ratio_repays_a_rounds_overshoot_in_the_next(tmp_path):
+    """round_updates 'ratio': after every round the run has done train_steps updates per train_every
+    steps collected since the prefill, the coming round's train_every included (the authors' schedule),
+    where 'fixed' (above) does train_steps a round whatever the round's overshoot."""
+    out = tmp_path / "src"
+    train_run(out, "smoke", ["hopper", "walker2d"], seed=0,
+              overrides={**FAST, "steps": 400, "train_every": 40, "round_updates": "ratio"}, progress=False)
+    rows = pd.read_csv(out / "train.csv")
+    since_prefill = rows["step"] - rows["step"].iloc[0]
+    assert (rows["updates"] == 2 * (since_prefill + 40) // 40).all()
+    assert rows["updates"].diff().max() > 2  # an overshoot was repaid
+    assert yaml.safe_load((out / "params.yaml").read_text())["round_updates"] == "ratio"
+
+
+def test_round_updates_agree_where_rounds_collect_exactly_train_every_steps():
+    from ftlkit.config import make_config
+    fixed, ratio = (make_config("smoke", {"round_updates": rule, "envs_per_task": 2}) for rule in ("fixed", "ratio"))
+    for n in range(5):  # n rounds done, each of exactly envs_per_task x train_every steps
+        counters = train_mod.Counters(step=300 + n * 200, updates=n * 4, prefill_end=300)
+        assert train_mod.updates_per_round(ratio, counters) == train_mod.updates_per_round(fixed, counters) == 4
+    assert train_mod.updates_per_round(ratio, train_mod.Counters(step=300 + 250, updates=4, prefill_end=300)) == 5
+
 @pytest.mark.slow
 def test_cli_train_parallel(tmp_path):
     import subprocess

@@ -61,27 +61,31 @@ def gate_failure(folder: Path, gate: Mapping[str, Any], budget: int) -> str | No
 
 def task_balance(folder: str | Path) -> pd.DataFrame:
     """What each task of a run got of its data, from its replay's episode names (index-task-decisions.npz):
-    episodes, environment steps, and the share of the updates' sampled steps. Under replay_sampling
-    'episode' each window of a batch draws an episode uniformly, then batch_length steps of it (fewer
-    in an episode that is shorter), so a task's share of what the updates see is its episodes times
-    their mean window, not its share of the environment steps."""
+    episodes, environment steps, and the share of the updates' sampled steps. Each window of a batch
+    holds batch_length steps of its episode (fewer in an episode that is shorter), and the episode is
+    drawn by replay_sampling: 'episode' uniformly, so a task's share of what the updates see is its
+    episodes times their mean window, not its share of the environment steps; 'step' in proportion to
+    its windows (ftlkit.replay); 'task' a task uniformly first."""
     folder = Path(folder)
     names = sorted((folder / "episodes").glob("*.npz"))
     if not names:
         raise ConfigError(f"run: {folder} has no episodes/ (task_balance reads a run folder before it is published)")
     params = read_params(folder)
-    if params.get("replay_sampling") != "episode":
-        raise ConfigError(f"run: {folder} samples its replay by {params.get('replay_sampling')!r}; "
-                          f"task_balance models replay_sampling 'episode' only")
+    sampling, length = params.get("replay_sampling"), params["batch_length"]
     episodes = pd.DataFrame([name.stem.split("-")[1:] for name in names], columns=["task", "decisions"])
     episodes["decisions"] = episodes["decisions"].astype(int)
-    episodes["window"] = episodes["decisions"].clip(upper=params["batch_length"])
+    episodes["window"] = (episodes["decisions"] + 1).clip(upper=length)  # a window's steps: decisions + the reset
+    draws = {"episode": lambda: 1.0,  # how often each episode is drawn, up to a constant
+             "step": lambda: (episodes["decisions"] - length + 2).clip(lower=1),
+             "task": lambda: 1.0 / episodes.groupby("task")["task"].transform("size")}
+    if sampling not in draws:
+        raise ConfigError(f"run: {folder} samples its replay by {sampling!r}; allowed: {', '.join(draws)}")
+    episodes["sampled"] = episodes["window"] * draws[sampling]()
     table = episodes.groupby("task").agg(episodes=("decisions", "size"), decisions=("decisions", "sum"),
-                                         window=("window", "mean"))
+                                         sampled=("sampled", "sum"))
     table["env_steps"] = table["decisions"] * params["action_repeat"]
     table["step_share"] = table["env_steps"] / table["env_steps"].sum()
-    sampled = table["episodes"] * table["window"]
-    table["sampled_share"] = sampled / sampled.sum()
+    table["sampled_share"] = table["sampled"] / table["sampled"].sum()
     return table[["episodes", "env_steps", "step_share", "sampled_share"]].reset_index()
 
 

@@ -16,9 +16,10 @@ from ftlkit.study.spec import (NOTEBOOKS, OTHER_RESOURCES, REPORT_RESOURCES, Run
 
 GRID = REPO / "params" / "grid.yaml"
 GRID_KEYS = ("targets", "omegas", "seeds", "omega_seeds", "source_seed", "source_seeds", "source_gate",
-             "source_steps", "target_steps", "baseline", "report", "overrides", "resources", "results", "max_parallel")
-OPTIONAL_GRID_KEYS = ("omega_seeds", "source_seed", "source_seeds", "source_gate", "report", "overrides", "resources",
-                      "results", "max_parallel")
+             "source_steps", "target_steps", "baseline", "report", "overrides", "source_overrides", "resources", "results",
+             "max_parallel")
+OPTIONAL_GRID_KEYS = ("omega_seeds", "source_seed", "source_seeds", "source_gate", "report", "overrides",
+                      "source_overrides", "resources", "results", "max_parallel")
 # What a run asks of Ray when its grid section has no `resources`; num_gpus 'auto': 1 where the
 # cluster has a GPU, else 0. The report always asks for 1 CPU.
 DEFAULT_RESOURCES = {"paper": {"num_cpus": 4, "num_gpus": "auto"}, "cpu": {"num_cpus": 2, "num_gpus": 0},
@@ -61,7 +62,7 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
     max_parallel = section.get("max_parallel", 1)
     if not (is_number(max_parallel, integer=True) and max_parallel >= 1):
         raise ConfigError(f"grid {profile}: max_parallel must be an integer >= 1; got {max_parallel!r}")
-    for key in ("report", "overrides"):
+    for key in ("report", "overrides", "source_overrides"):
         if not isinstance(section.get(key, {}), Mapping):
             raise ConfigError(f"grid {profile}: {key} must be a mapping of names to values")
     section["resources"] = check_resources(section.get("resources", DEFAULT_RESOURCES.get(profile, OTHER_RESOURCES)),
@@ -133,6 +134,7 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
     section = load_grid(grid, profile)
     common = {"profile": profile}
     every = {"overrides": section.get("overrides"), "resources": section["resources"]}
+    source_every = {**every, "overrides": {**(section.get("overrides") or {}), **section.get("source_overrides", {})}}
     sources: dict[tuple[frozenset[str], int], RunSpec] = {}
     runs: list[RunSpec] = []
     source_seeds = section["source_seeds"]
@@ -145,7 +147,7 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
                 if key not in sources:
                     sources[key] = _run(_source_name(tasks, seed), "source",
                                         {**common, "tasks": list(tasks), "steps": section["source_steps"],
-                                         "seed": seed}, tasks=tasks, gate=section["source_gate"], **every)
+                                         "seed": seed}, tasks=tasks, gate=section["source_gate"], **source_every)
         for s in every_seed:  # seed by seed: a study stopped part-way has comparable conditions
             if section["baseline"] and s in section["seeds"]:
                 runs.append(_run(f"baseline_{target}_s{s}", "baseline",
