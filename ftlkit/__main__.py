@@ -10,17 +10,17 @@ import traceback
 import warnings
 from pathlib import Path
 
-from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError, RunWarning, notebook_error
-from ftlkit import evidence, jumpstart, paper, plateau, reproduce
+from ftlkit.errors import (EXIT_CODES, NON_FINITE_EXIT_CODE, ConfigError, NonFiniteError, RunLockedError, RunWarning,
+                           notebook_error)
+from ftlkit import paper
+from ftlkit.investigations import evidence, jumpstart, plateau
+from ftlkit.study import reproduce
 from ftlkit.config import parse_set
 from ftlkit.paths import project_path
-from ftlkit.plans import PLANS
-from ftlkit.runfolder import EVAL_FILE, LOG_FILE, RunStatus
+from ftlkit.transfer.plans import PLANS
+from ftlkit.training.run_files import EVAL_FILE, LOG_FILE, RunStatus
 from ftlkit.study import GRID
 
-# Exit codes of the faults reported as one `error: ...` line (docs/reliability.md); a crash exits 1.
-EXIT_CODES = {ConfigError: 2, RunLockedError: 3, DiskFullError: 5, CorruptFileError: 6}
-NON_FINITE_EXIT_CODE = 4  # ftlkit.agent.NonFiniteError: a loss or gradient norm became NaN or infinite
 _PYTHON_FORMAT_WARNING = warnings.formatwarning
 
 
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--target", required=True, help="target task short name")
     p.add_argument("--omega", type=float, default=None,
                    help=f"fraction omega in [0, 1] (default: the paper's {paper.HEADLINE_OMEGA})")
-    p.add_argument("--plan", default=None, choices=tuple(PLANS), help="transfer plan (ftlkit/plans.py; default: paper)")
+    p.add_argument("--plan", default=None, choices=tuple(PLANS), help="transfer plan (ftlkit/transfer/plans.py; default: paper)")
     p.add_argument("--allow-single-source", action="store_true",
                    help="accept a finished single-task run (a baseline or a transfer) as the source")
     p.add_argument("--params", default=None, help="profile or YAML (default: the source run's profile, with its model sizes)")
@@ -75,12 +75,12 @@ def main(argv: list[str] | None = None) -> int:
     source.add_argument("--root", help="the study or results folder of a rendered report, e.g. results/cpu")
     source.add_argument("--paper", action="store_true", help="the paper's tables (ftlkit/paper_results.csv, 3 seeds)")
     p.add_argument("--simulations", type=int, default=None, help="simulated studies per seed count (default 1000)")
-    p = sub.add_parser("plateau", help="the pendulum plateau factorial (ftlkit.plateau)")
+    p = sub.add_parser("plateau", help="the pendulum plateau factorial (ftlkit.investigations.plateau)")
     plateau.add_arguments(p)
-    p = sub.add_parser("evidence", help="the learning check of this code: cpu baselines against random (ftlkit.evidence)")
+    p = sub.add_parser("evidence", help="the learning check of this code: cpu baselines against random (ftlkit.investigations.evidence)")
     evidence.add_arguments(p)
     p = sub.add_parser("jumpstart", help="a transfer's step-0 agent beside its fresh one: returns, actions and reward "
-                                         "terms (ftlkit.jumpstart)")
+                                         "terms (ftlkit.investigations.jumpstart)")
     jumpstart.add_arguments(p)
     p = sub.add_parser("balance", help="what each task of multi-task runs got of the data: episodes, environment "
                                        "steps, share of the updates' sampled steps (ftlkit.study.gate.task_balance)")
@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="also each task's world-model terms, imagined return and policy statistics on BATCHES "
                         "replay batches of its own episodes, with the run's final weights (task_losses)")
     p = sub.add_parser("reproduce", help="rerun a published or local run from its params.yaml and compare its "
-                                         "eval.csv row by row (ftlkit.reproduce)")
+                                         "eval.csv row by row (ftlkit.study.reproduce)")
     reproduce.add_arguments(p)
     p = sub.add_parser("sweep", help="the same as study, with the grid first")
     p.add_argument("grid", help="the grid YAML, e.g. params/grid.yaml")
@@ -117,8 +117,7 @@ def main(argv: list[str] | None = None) -> int:
         except tuple(EXIT_CODES) as err:
             return _fault(err, _exit_code(err), None)
 
-    from ftlkit import experiment  # after parsing: --help stays fast
-    from ftlkit.agent import NonFiniteError
+    from ftlkit.training import experiment  # after parsing: --help stays fast
     try:
         if args.command == "evaluate":
             return _evaluate(args.run, args.episodes, args.plot, args.video)
@@ -164,8 +163,8 @@ def _format_warning(message, category, filename, lineno, line=None) -> str:
 def _evaluate(runs: list[str], episodes: int, plot: str | None, video: bool = False) -> int:
     import pandas as pd
 
-    from ftlkit.experiment import check_evaluable, evaluate_run
-    from ftlkit.video import check_videoable, write_run_videos
+    from ftlkit.training.experiment import check_evaluable, evaluate_run
+    from ftlkit.training.video import check_videoable, write_run_videos
 
     if plot is not None and Path(plot).suffix.lower() not in (".png", ".svg", ".pdf"):
         raise ConfigError(f"plot: {plot} must end in .png, .svg or .pdf")
@@ -192,7 +191,8 @@ def _evaluate(runs: list[str], episodes: int, plot: str | None, video: bool = Fa
 
 
 def _publish_or_report(args: argparse.Namespace) -> int:
-    from ftlkit import publish, study
+    from ftlkit import study
+    from ftlkit.study import publish
 
     try:
         if args.command == "publish":
@@ -305,7 +305,7 @@ def _study_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dry-run", action="store_true", help="print the runs, dependencies and compute; run nothing")
     p.add_argument("--json", default=None, metavar="FILE", help="write the list of runs to FILE as JSON")
     p.add_argument("--bench", default=None, metavar="FILE",
-                   help="the JSON of python -m ftlkit.bench --json FILE: its hours per 1e6 environment steps "
+                   help="the JSON of python -m ftlkit.investigations.bench --json FILE: its hours per 1e6 environment steps "
                         "price the --dry-run (default: a constant table per profile)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key of the grid section for this invocation, e.g. seeds=[0,1] or "
@@ -354,7 +354,7 @@ def _stop_study(runs: list, root: Path, results: Path | None) -> None:
     last checkpoint."""
     from tqdm import tqdm
 
-    from ftlkit.runfolder import has_manifest, is_complete
+    from ftlkit.training.run_files import has_manifest, is_complete
     from ftlkit.study.ray_backend import stop_started_ray
 
     trained = [r for r in runs if r.kind != "report"]

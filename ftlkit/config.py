@@ -12,7 +12,7 @@ collects whole episodes until at least `train_every` environment steps are gathe
   `train_every` steps need (the authors' code trains every `train_every` steps).
 With `envs_per_task` k, a round does k x `train_steps` updates and collects at least
 k x `train_every` steps, so the updates per environment step stay the paper's
-(ftlkit.train.updates_per_round; docs/gpu.md on the staleness this adds).
+(ftlkit.training.train.updates_per_round; docs/gpu.md on the staleness this adds).
 Where a round's episodes overshoot `train_every`, `round_updates: fixed` (Dreamer v1's loop)
 does fewer updates per step; `ratio` holds the run at `train_steps` per `train_every` steps, as
 the authors' code does (docs/study.md section 2).
@@ -27,10 +27,11 @@ from typing import Any
 import yaml
 
 from ftlkit import paper
+from ftlkit.envs import registry
 from ftlkit.errors import ConfigError
-from ftlkit.plans import PLANS, omega_keys
-from ftlkit.registry import OBS_KINDS as OBS_MODES
-from ftlkit.registry import TASK_NAMES, action_dim, check_tasks, state_dim
+from ftlkit.transfer.plans import PLANS, omega_keys
+from ftlkit.envs.registry import OBS_KINDS as OBS_MODES
+from ftlkit.envs.registry import TASK_NAMES, action_dim, check_tasks, state_dim
 
 PARAMS_DIR = Path(__file__).resolve().parent.parent / "params"
 
@@ -55,7 +56,7 @@ class Config:
     # run
     profile: str = "paper"  # the profile the values came from: params/<profile>.yaml
     tasks: list[str] = dataclasses.field(default_factory=lambda: ["halfcheetah"])  # several: a multi-task source
-    obs: str = "pixels"  # pixels (64x64 RGB, the paper) or state (the proprioceptive vector)
+    obs: str = registry.OBS  # pixels (64x64 RGB, the paper) or state (the proprioceptive vector)
     steps: int = paper.TARGET_STEPS  # budget in environment steps, all tasks together
     seed: int = 0  # seeds torch, numpy and the environment resets
     device: str = "auto"  # auto: CUDA if present, else cpu
@@ -64,9 +65,9 @@ class Config:
     threads: int = 0  # CPU threads for torch; 0: one per core (a CUDA run: 2)
     malloc_keep: bool = True  # glibc keeps freed memory for reuse (no page faults; more resident memory)
     # environment
-    image_size: int = 64  # image side in pixels
-    action_repeat: int = 2  # environment steps per agent decision
-    time_limit: int = 1000  # environment steps per episode
+    image_size: int = registry.IMAGE_SIZE  # image side in pixels
+    action_repeat: int = registry.ACTION_REPEAT  # environment steps per agent decision
+    time_limit: int = registry.TIME_LIMIT  # environment steps per episode
     envs_per_task: int = 1  # environments per task
     parallel: bool = True  # step each environment in its own process (workers; the last in this one)
     # schedule

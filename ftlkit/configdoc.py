@@ -19,7 +19,7 @@ from typing import Any
 
 from ftlkit import config
 from ftlkit.config import PARAMS_DIR, Config, make_config, profile_path, read_yaml
-from ftlkit.registry import TASK_NAMES
+from ftlkit.envs.registry import TASK_NAMES
 
 GRID_NAME = "grid"  # params/grid.yaml holds the study grids, not a profile
 

@@ -1,7 +1,7 @@
-"""The project's error types. `ConfigError` is bad input; the others (and ftlkit.agent's
-NonFiniteError) are faults of a run that the command line reports as one `error: ...` line, each
-with its own exit code (ftlkit.__main__.EXIT_CODES, docs/reliability.md). Every other exception
-is a crash and keeps its traceback (exit 1)."""
+"""The project's error types and their exit codes. `ConfigError` is bad input; the others are faults
+of a run that the command line reports as one `error: ...` line, each with its own exit code
+(EXIT_CODES, NON_FINITE_EXIT_CODE; docs/reliability.md). Every other exception is a crash and keeps
+its traceback (exit 1)."""
 from __future__ import annotations
 
 import json
@@ -27,8 +27,18 @@ class CorruptFileError(RuntimeError):
     file that does not match its manifest, an eval.csv cut short; the message names the file."""
 
 
+class NonFiniteError(FloatingPointError):
+    """A loss or gradient norm became NaN or infinite (training), or a checkpoint's weights hold such values."""
+
+
 class RunWarning(UserWarning):
     """Data was lost and the run goes on without it; the message says what and how much."""
+
+
+# Exit codes of the faults reported as one `error: ...` line (docs/reliability.md); a crash exits 1.
+# NonFiniteError has its own: the commands that train catch it apart from the others.
+EXIT_CODES: dict[type[Exception], int] = {ConfigError: 2, RunLockedError: 3, DiskFullError: 5, CorruptFileError: 6}
+NON_FINITE_EXIT_CODE = 4  # NonFiniteError: a loss or gradient norm became NaN or infinite
 
 
 def notebook_error(path: Path) -> tuple[str, str] | None:

@@ -19,7 +19,7 @@
 #   report        parameters of notebooks/04_report.ipynb
 #   overrides     (optional) config keys given to every run's notebook, e.g. {envs_per_task: 2}
 #   source_overrides (optional) config keys given to the source runs only, over `overrides`
-#   results       (optional) the published study in the repository (ftlkit.publish): runs complete
+#   results       (optional) the published study in the repository (ftlkit.study.publish): runs complete
 #                 there are skipped, runs that complete are published there, the report is made there
 #   max_parallel  (optional) runs at a time on this machine (--backend local) unless --max-parallel
 #                 says otherwise; default 1

@@ -10,7 +10,7 @@ train runs sheeprl's own command line, `python -m sheeprl exp=dreamer_v1 env=gym
 `settings(cfg)` (each beside the profile's key in results/parity/settings.md), its logs and a checkpoint every
 eval_every environment steps in outputs/parity/<run>/sheeprl/; then evaluate. evaluate rebuilds sheeprl's
 player from each checkpoint (step 0: the run's initialisation, rebuilt from its seed as sheeprl builds it)
-and runs ftlkit.train.evaluate on it: the same EnvPool, reset seeds, episodes and eval.csv rows as an ftlkit
+and runs ftlkit.training.train.evaluate on it: the same EnvPool, reset seeds, episodes and eval.csv rows as an ftlkit
 run of that seed (eval_episodes episodes every eval_every steps, the policy's mode). The evaluation at step
 s draws the player's latent samples from torch seeded with s. It writes results/parity/<run>/: eval.csv,
 command.txt (train's command line), config.yaml (sheeprl's resolved configuration) and sessions.csv
@@ -37,7 +37,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from ftlkit.config import ACTOR_LAYERS, REWARD_LAYERS, VALUE_LAYERS, Config, make_config, parse_set  # noqa: E402
-from ftlkit.registry import TASKS  # noqa: E402
+from ftlkit.envs.registry import TASKS  # noqa: E402
 
 PROFILE = "cpu-halfcheetah"
 TASK = "halfcheetah"
@@ -75,7 +75,7 @@ def settings(cfg: Config) -> list[Setting]:
                 ("env=gym", f"env.id='{env_id}'", f"env.wrapper.id='ftlkit.envs:{env_id}'",
                  f"+env.wrapper.image_size={cfg.image_size}", f"env.screen_size={cfg.image_size}",
                  "env.grayscale=False", f"algo.cnn_keys.encoder=[{CNN_KEY}]", "algo.mlp_keys.encoder=[]"),
-                "the same gymnasium environment, ftlkit.tasks.Task (64x64x3 uint8; sheeprl only moves the channels first)"),
+                "the same gymnasium environment, ftlkit.envs.tasks.Task (64x64x3 uint8; sheeprl only moves the channels first)"),
         Setting("action repeat", f"action_repeat {cfg.action_repeat}",
                 (f"+env.wrapper.action_repeat={cfg.action_repeat}", "env.action_repeat=1"),
                 "the environment repeats, as in ftlkit (rewards summed, stopping at a termination); sheeprl's own "
@@ -151,7 +151,7 @@ def settings(cfg: Config) -> list[Setting]:
                 "the policy's mode, from step 0",
                 (f"checkpoint.every={decisions(cfg.eval_every)}", "checkpoint.keep_last=null",
                  "checkpoint.save_last=True", "algo.run_test=False"),
-                "scripts/peer.py evaluate runs ftlkit.train.evaluate on each checkpoint: ftlkit's resets, "
+                "scripts/peer.py evaluate runs ftlkit.training.train.evaluate on each checkpoint: ftlkit's resets, "
                 "episodes and eval.csv. sheeprl's greedy player acts: the most likely of 100 samples of the "
                 "tanh-Normal (Dreamer v1's SampleDist mode), where ftlkit's mode is tanh of the Normal's mean; "
                 "both sample the posterior"),
@@ -216,7 +216,7 @@ def write_session(results: Path, started: str, steps: int, wall_s: float) -> Non
     """sessions.csv with ftlkit's provenance columns: the training process's machine and wall time."""
     import torch
 
-    from ftlkit.provenance import SESSION_COLUMNS, code_version, cpu_model
+    from ftlkit.training.provenance import SESSION_COLUMNS, code_version, cpu_model
 
     row = {"started": started, "host": platform.node(), "cpu": cpu_model(), "cores": os.cpu_count(), "threads": 1,
            "device": "cpu", "precision": "float32", "torch": torch.__version__,
@@ -232,10 +232,10 @@ def write_session(results: Path, started: str, steps: int, wall_s: float) -> Non
 
 
 class EvalRows:
-    """The one part of a RunDir that ftlkit.train.evaluate writes to: eval.csv."""
+    """The one part of a RunDir that ftlkit.training.train.evaluate writes to: eval.csv."""
 
     def __init__(self, path: Path):
-        from ftlkit.runfolder import EVAL_COLUMNS
+        from ftlkit.training.run_files import EVAL_COLUMNS
 
         self.eval_file, self.columns = path, EVAL_COLUMNS
         with open(path, "w", newline="") as f:
@@ -268,7 +268,7 @@ class PeerPolicy:
 
 
 class PeerAgent:
-    """What ftlkit.train.evaluate asks of an agent: its mode policy."""
+    """What ftlkit.training.train.evaluate asks of an agent: its mode policy."""
 
     def __init__(self, player, fabric):
         self.player, self.fabric = player, fabric
@@ -290,7 +290,7 @@ def checkpoints(logs: Path, cfg: Config) -> dict[int, Path]:
 
 
 def evaluate(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
-    """ftlkit.train.evaluate on the initial player and on every checkpoint's; results/<run>/eval.csv."""
+    """ftlkit.training.train.evaluate on the initial player and on every checkpoint's; results/<run>/eval.csv."""
     import gymnasium as gym
     import torch
     from lightning import Fabric
@@ -299,10 +299,10 @@ def evaluate(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
     from sheeprl.utils.env import make_env
     from sheeprl.utils.utils import dotdict
 
-    from ftlkit.collect import EnvPool
-    from ftlkit.factory import task_specs
-    from ftlkit.train import Counters
-    from ftlkit.train import evaluate as ftlkit_evaluate
+    from ftlkit.training.collect import EnvPool
+    from ftlkit.training.factory import task_specs
+    from ftlkit.training.train import Counters
+    from ftlkit.training.train import evaluate as ftlkit_evaluate
 
     torch.set_num_threads(1)
     config = logs / LOG_VERSION / "config.yaml"

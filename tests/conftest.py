@@ -16,7 +16,7 @@ import pytest  # noqa: E402
 import yaml  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from ftlkit.experiment import train_run  # noqa: E402
+from ftlkit.training.experiment import train_run  # noqa: E402
 
 FAST = {"parallel": False, "threads": 1}
 # They start local Ray instances: one at a time on a machine.
@@ -52,10 +52,10 @@ def smoke_source(tmp_path_factory):
 
 def published_transfer(transfer, source, root):
     """A transfer and its source laid out as a published study holds them: the source beside the transfer,
-    which names it by its folder's name (ftlkit.publish.portable_params) and keeps no checkpoint.pt,
+    which names it by its folder's name (ftlkit.study.publish.portable_params) and keeps no checkpoint.pt,
     init.pt, transferred.pt, videos or replay."""
-    from ftlkit.publish import portable_params
-    from ftlkit.runfolder import read_params
+    from ftlkit.study.publish import portable_params
+    from ftlkit.training.run_files import read_params
 
     shutil.copytree(source, root / source.name, ignore=shutil.ignore_patterns("episodes", "videos"))
     published = root / transfer.name

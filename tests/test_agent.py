@@ -1,7 +1,7 @@
 import numpy as np
 import torch
 
-from ftlkit.agent import METRICS, Dreamer
+from ftlkit.model.dreamer import METRICS, Dreamer
 from ftlkit.config import make_config
 
 SMOKE = {"tasks": ["hopper"], "threads": 1}

@@ -9,12 +9,12 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from ftlkit import agent as agent_module
-from ftlkit import bench, opsprofile
+from ftlkit.model import dreamer
+from ftlkit.investigations import bench, opsprofile
 from ftlkit.config import make_config
-from ftlkit.experiment import train_run
-from ftlkit.networks import ConvEncoder
-from ftlkit.replay import load_episode
+from ftlkit.training.experiment import train_run
+from ftlkit.model.networks import ConvEncoder
+from ftlkit.training.replay import load_episode
 
 KEYS = ("decisions_per_s_serial", "decisions_per_s_parallel", "update_s", "precision", "flops_per_update",
         "achieved_flops", "peak_flops_fp32", "peak_flops_bf16", "utilization", "peak_memory_mb",
@@ -46,8 +46,8 @@ def test_bench_isa_runs_as_on_an_avx2_cpu(tmp_path, capsys):
 
 def test_update_timing_of_a_compiled_update_counts_the_eager_ones_flops(monkeypatch):
     """A compiled update takes no dispatch mode: the FLOPs and operators come from an eager copy."""
-    compile_losses = agent_module.Dreamer.compile_losses
-    monkeypatch.setattr(agent_module.Dreamer, "compile_losses", lambda self: compile_losses(self, backend="eager"))
+    compile_losses = dreamer.Dreamer.compile_losses
+    monkeypatch.setattr(dreamer.Dreamer, "compile_losses", lambda self: compile_losses(self, backend="eager"))
     eager, compiled = (bench.update_timing(make_config("smoke", {"compile": c}), repeats=1, warmup=1) for c in (False, True))
     assert compiled["flops_per_update"] == eager["flops_per_update"] > 0
     assert compiled["kernels_per_update"] == eager["kernels_per_update"]

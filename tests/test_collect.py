@@ -1,12 +1,12 @@
-"""Tests of ftlkit.collect: episode layout, parallel == serial, short episodes, worker errors."""
+"""Tests of ftlkit.training.collect: episode layout, parallel == serial, short episodes, worker errors."""
 
 import pickle
 
 import numpy as np
 import pytest
 
-from ftlkit.collect import EnvPool, RandomPolicy, TaskSpec, WorkerError, run_episodes
-from ftlkit.episode import Episode
+from ftlkit.training.collect import EnvPool, RandomPolicy, TaskSpec, WorkerError, run_episodes
+from ftlkit.training.episode import Episode
 
 # Two tasks padded to a common action size; short time limits keep the test fast.
 SPECS = [TaskSpec("hopper", time_limit=40, pad_action_to=3),

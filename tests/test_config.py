@@ -4,7 +4,7 @@ import pytest
 import yaml
 
 from ftlkit.config import make_config, parse_set
-from ftlkit.runfolder import params_config, resolved_params
+from ftlkit.training.run_files import params_config, resolved_params
 
 
 def test_profiles_load_and_paper_matches_study():

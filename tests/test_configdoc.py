@@ -5,7 +5,7 @@ import dataclasses
 
 from ftlkit import configdoc
 from ftlkit.config import KEYS, PRECISIONS, Config
-from ftlkit.plans import PLANS
+from ftlkit.transfer.plans import PLANS
 from ftlkit.paths import REPO
 
 DOC = REPO / "docs" / "config.md"

@@ -12,7 +12,7 @@ import pytest
 # mmap and unmaps it on free unless keep_freed_memory has run. mallinfo2 counts the bytes in
 # mmapped blocks (hblkhd) and the free bytes kept in the heap (fordblks): a property of the
 # allocator, the same on every CPU and under any load (the page faults it saves are measured by
-# `python -m ftlkit.bench --page-faults`).
+# `python -m ftlkit.investigations.bench --page-faults`).
 PROBE = """
 import ctypes, json, sys
 from ftlkit import cpu

@@ -7,12 +7,13 @@ import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from ftlkit import bench, cpu
-from ftlkit.agent import METRICS, Dreamer
+from ftlkit import cpu
+from ftlkit.investigations import bench
+from ftlkit.model.dreamer import METRICS, Dreamer
 from ftlkit.config import make_config
-from ftlkit.prefetch import Prefetcher
-from ftlkit.replay import Replay
-from ftlkit.train import steps_per_round, updates_per_round
+from ftlkit.training.prefetch import Prefetcher
+from ftlkit.training.replay import Replay
+from ftlkit.training.train import steps_per_round, updates_per_round
 
 SMOKE = {"tasks": ["hopper"], "threads": 1}
 

@@ -6,8 +6,8 @@ import torch
 from torch import nn
 
 from ftlkit.config import make_config
-from ftlkit.initialisation import glorot_limit
-from ftlkit.factory import build_agent
+from ftlkit.model.initialisation import glorot_limit
+from ftlkit.training.factory import build_agent
 
 SIZES = {"deter_size": 64, "stoch_size": 16, "hidden_size": 48, "units": 80, "cnn_depth": 8}
 

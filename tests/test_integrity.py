@@ -18,16 +18,19 @@ import pytest
 import torch
 import yaml
 
-from ftlkit import publish, study, video
-from ftlkit.__main__ import EXIT_CODES, NON_FINITE_EXIT_CODE, main
+from ftlkit import study
+from ftlkit.study import publish
+from ftlkit.training import video
+from ftlkit.__main__ import main
+from ftlkit.errors import EXIT_CODES, NON_FINITE_EXIT_CODE
 from ftlkit.analysis import load_evals
 from ftlkit.analysis.load import check_schedule, read_eval_csv
 from ftlkit.errors import ConfigError, CorruptFileError, RunWarning
-from ftlkit.experiment import train_run
-from ftlkit.agent import NonFiniteError
-from ftlkit.runfolder import check_manifest, has_manifest, is_complete, read_params
-from ftlkit import runs
-from ftlkit.runs import CHECKPOINT_KEYS, RunDir, safe_load
+from ftlkit.training.experiment import train_run
+from ftlkit.errors import NonFiniteError
+from ftlkit.training.run_files import check_manifest, has_manifest, is_complete, read_params
+from ftlkit.training import run_dir
+from ftlkit.training.run_dir import CHECKPOINT_KEYS, RunDir, safe_load
 
 from test_reliability import SMALL, SMALL_CLI, Crash, crashed_run, folder_state, reference  # noqa: F401
 
@@ -239,7 +242,7 @@ def test_a_crash_while_a_checkpoint_is_replaced_leaves_each_file_verifiable(tmp_
     run = RunDir(tmp_path)
     run.save_checkpoint(state(1))
     run.save_checkpoint(state(2))
-    real = runs.atomic_write_bytes
+    real = run_dir.atomic_write_bytes
     for crash_at, latest in (("checkpoint.pt", 2), ("checkpoint.sha256", 3)):
         writes = []
 
@@ -249,7 +252,7 @@ def test_a_crash_while_a_checkpoint_is_replaced_leaves_each_file_verifiable(tmp_
                 raise Crash  # before the rename of the checkpoint, or of the digest file after it
             real(path, data, previous)
 
-        monkeypatch.setattr(runs, "atomic_write_bytes", write)
+        monkeypatch.setattr(run_dir, "atomic_write_bytes", write)
         with pytest.raises(Crash):
             run.save_checkpoint(state(3))
         monkeypatch.undo()

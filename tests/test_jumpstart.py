@@ -1,11 +1,11 @@
-"""The jumpstart taken apart (ftlkit.jumpstart, python -m ftlkit jumpstart) on smoke transfers."""
+"""The jumpstart taken apart (ftlkit.investigations.jumpstart, python -m ftlkit jumpstart) on smoke transfers."""
 import pytest
 import torch
 
-from ftlkit import jumpstart
+from ftlkit.investigations import jumpstart
 from ftlkit.__main__ import main
-from ftlkit.experiment import transfer_run
-from ftlkit.runs import RunDir
+from ftlkit.training.experiment import transfer_run
+from ftlkit.training.run_dir import RunDir
 
 from conftest import FAST, published_transfer
 

@@ -1,6 +1,6 @@
 import torch
 
-from ftlkit import losses
+from ftlkit.model import losses
 
 
 def direct_lambda_return(reward, value, bootstrap, gamma, lam):

@@ -1,9 +1,9 @@
 """The memory estimate's parameter count, from the config sizes alone, against the real model."""
 import pytest
 
-from ftlkit import memory
+from ftlkit.training import memory
 from ftlkit.config import make_config
-from ftlkit.factory import build_agent
+from ftlkit.training.factory import build_agent
 
 
 @pytest.mark.parametrize("profile", ["smoke", "cpu", "paper"])

@@ -98,7 +98,7 @@ def test_a_notebook_saved_in_place_leaves_git_status_clean(clone):
 def test_a_notebook_whose_code_changed_stays_modified_after_the_hook(clone):
     git = git_in(clone)
     saved = clone / "notebooks" / NOTEBOOKS[0].name
-    saved.write_text(executed(NOTEBOOKS[0]).replace("from ftlkit import study", "from ftlkit import study  # edited"),
+    saved.write_text(executed(NOTEBOOKS[0]).replace("from ftlkit import notebook as nb", "from ftlkit import notebook as nb  # edited"),
                      encoding="utf-8")
     assert not nbclean.refresh(saved)
     assert git("status", "--porcelain") == f" M notebooks/{saved.name}\n"

@@ -7,6 +7,7 @@ synthetic run folders whose table values are known by hand.
 import ast
 import inspect
 import os
+import subprocess
 import sys
 
 import nbformat
@@ -19,8 +20,8 @@ from jupyter_client.kernelspec import KernelSpecManager
 from jupyter_client.manager import KernelManager
 
 from ftlkit import paper, study
-from ftlkit.study import kernel
-from ftlkit.experiment import transfer_run
+from ftlkit.study import papermill_engine
+from ftlkit.training.experiment import transfer_run
 
 from conftest import FAST
 
@@ -31,7 +32,7 @@ NOTEBOOKS = sorted(FOLDER.glob("*.ipynb"))
 def execute(name, output, **parameters):
     """The notebook executed as JupyterLab runs it: the kernel's working directory is notebooks/."""
     return papermill.execute_notebook(str(FOLDER / name), str(output), parameters=parameters,
-                                      kernel_name=study.KERNEL, engine_name=kernel.ENGINE, progress_bar=False,
+                                      kernel_name=study.KERNEL, engine_name=papermill_engine.ENGINE, progress_bar=False,
                                       cwd=str(FOLDER))
 
 
@@ -50,10 +51,35 @@ def test_committed_notebooks_are_clean_and_declare_their_parameters(path):
     assert list(inspected) == annotated  # papermill --help-notebook lists every parameter
     assert all(p["help"] for p in inspected.values()), "every parameter needs a comment"
     assert code.index(cell) == 1 and "_before = set(globals())" in code[0].source
-    assert "study.notebook_parameters(globals(), _before)" in code[2].source
+    assert "nb.parameters(globals(), _before)" in code[2].source
     paths = [name for name, p in inspected.items() if p["inferred_type_name"] in ("path", "Optional[path]")]
     assert paths and "A relative path is relative to the project root" in cell.source
     assert set(paths) <= set(study.PATH_PARAMETERS)
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_a_notebook_uses_only_the_public_notebook_api(path):
+    """From ftlkit a notebook imports ftlkit.notebook (as nb) and ftlkit.analysis, nothing else, and every nb.X it
+    uses is in ftlkit.notebook.__all__ (the study's executor and the training code stay behind it)."""
+    from ftlkit import notebook
+
+    tree = ast.parse("\n".join(c.source for c in nbformat.read(path, as_version=4).cells if c.cell_type == "code"))
+    imported = {(n.module or "") + ":" + ",".join(a.name for a in n.names) for n in ast.walk(tree)
+                if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("ftlkit")}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names
+                 if a.name.startswith("ftlkit")}
+    assert imported <= {"ftlkit:notebook", "ftlkit:analysis"}
+    used = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
+            and n.value.id == "nb"}
+    assert used and used <= set(notebook.__all__)
+    assert all(getattr(notebook, name) is not None for name in used)
+
+
+def test_the_notebook_api_imports_neither_torch_nor_papermill_until_asked():
+    code = ("import sys, ftlkit.notebook as nb; print(sorted({m for m in sys.modules} & {'torch', 'papermill', "
+            "'ftlkit.training.experiment'}), nb.run_study.__module__, nb.train_run.__module__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["[]", "ftlkit.study.runner", "ftlkit.training.experiment"]
 
 
 def parameter_defaults(name):

@@ -7,10 +7,10 @@ import pytest
 import torch
 from torch import nn
 
-from ftlkit import kernels, reference
-from ftlkit.agent import METRICS, Dreamer
+from ftlkit.model import fast, reference
+from ftlkit.model.dreamer import METRICS, Dreamer
 from ftlkit.config import make_config
-from ftlkit.kernels import SplitBiasConvTranspose2d, SubPixelConvTranspose2d, WindowConv
+from ftlkit.model.fast import SplitBiasConvTranspose2d, SubPixelConvTranspose2d, WindowConv
 
 
 def build(precision="float32", seed=0, fast=True):
@@ -44,19 +44,21 @@ def no_noise(monkeypatch):
     torch._dynamo.trace_rules.clear_lru_cache()
 
 
-def test_optimised_update_equals_straightforward_in_float32(no_noise):
-    """The fast agent's update against reference.update on the plain networks. Among the
-    differences: the update imagines from all B x T states, the padding weighed zero (a window
-    of the batch is padded); the reference selects the real states first."""
-    fast, slow = build(), build(fast=False)
-    assert isinstance(fast.rssm, kernels.FusedRSSM) and not isinstance(slow.rssm, kernels.FusedRSSM)
-    data = arrays(fast)
+@pytest.mark.parametrize("speed", [True, False], ids=["fast", "plain"])
+def test_the_update_equals_the_reference_in_float32(no_noise, speed):
+    """Dreamer.update, on the fast drop-ins (training's) and on the plain networks, against reference.update on the
+    plain networks. Among the differences: the update imagines from all B x T states, the padding weighed zero (a
+    window of the batch is padded); the reference selects the real states first."""
+    agent, plain = build(fast=speed), build(fast=False)
+    assert isinstance(agent.rssm, fast.FusedRSSM) == speed and not isinstance(plain.rssm, fast.FusedRSSM)
+    assert isinstance(agent.actor, fast.FastActor) == speed
+    data = arrays(agent)
     for _ in range(3):
-        got = dict(zip(METRICS, fast.update(fast.to_batch(data)).tolist()))
-        want = reference.update(slow, slow.to_batch(data))
+        got = dict(zip(METRICS, agent.update(agent.to_batch(data)).tolist()))
+        want = reference.update(plain, plain.to_batch(data))
         for key, value in want.items():
             assert got[key] == pytest.approx(value, rel=1e-4, abs=1e-4), key
-    for (name, a), b in zip(fast.state_dict().items(), slow.state_dict().values()):
+    for (name, a), b in zip(agent.state_dict().items(), plain.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5, msg=name)
 
 
@@ -77,7 +79,7 @@ def test_bf16_training_run_tracks_float32(tmp_path):
     world model's loss follows the float32 run's, and both learn."""
     import pandas as pd
 
-    from ftlkit.experiment import train_run
+    from ftlkit.training.experiment import train_run
 
     logs = {}
     for precision in ("float32", "bfloat16"):
@@ -95,44 +97,44 @@ def test_bf16_training_run_tracks_float32(tmp_path):
 
 
 def test_gru_cell_and_its_fused_step_equal_torch_gru_cell():
-    from ftlkit.rssm import GRUCell
+    from ftlkit.model.rssm import GRUCell
     torch.manual_seed(0)
     ours, ref = GRUCell(7, 5), torch.nn.GRUCell(7, 5)
     ours.load_state_dict(ref.state_dict())
     x, h = torch.randn(4, 7), torch.randn(4, 5)
     torch.testing.assert_close(ours(x, h), ref(x, h))
-    gates = kernels.gru_hidden_gates(h, ref.weight_hh.t(), ref.bias_hh)
-    torch.testing.assert_close(kernels.gru_step(x, h, ref.weight_ih.t(), ref.bias_ih, *gates), ref(x, h))
+    gates = fast.gru_hidden_gates(h, ref.weight_hh.t(), ref.bias_hh)
+    torch.testing.assert_close(fast.gru_step(x, h, ref.weight_ih.t(), ref.bias_ih, *gates), ref(x, h))
 
 
 def test_fast_layers_keep_the_plain_parameters_and_the_gradients_layout(no_noise):
     """accelerate changes no parameter name or value, and every gradient comes back laid out like
     its parameter (fused Adam reads it so), in float32 and in bf16."""
     for precision in ("float32", "bfloat16"):
-        fast, slow = build(precision), build(precision, fast=False)
-        assert list(fast.state_dict()) == list(slow.state_dict())
-        for a, b in zip(fast.state_dict().values(), slow.state_dict().values()):
+        agent, plain = build(precision), build(precision, fast=False)
+        assert list(agent.state_dict()) == list(plain.state_dict())
+        for a, b in zip(agent.state_dict().values(), plain.state_dict().values()):
             assert torch.equal(a, b) and a.stride() == b.stride()
-        fast.update(fast.to_batch(arrays(fast)))
-        for name, p in fast.named_parameters():
+        agent.update(agent.to_batch(arrays(agent)))
+        for name, p in agent.named_parameters():
             assert p.grad.stride() == p.stride(), name
 
 
 def test_swap_takes_only_a_drop_in_that_fits():
     with pytest.raises(ValueError, match="kernel_size 5 must be a multiple of stride 2"):
-        kernels.swap(nn.ConvTranspose2d(6, 3, 5, 2), SubPixelConvTranspose2d)
+        fast.swap(nn.ConvTranspose2d(6, 3, 5, 2), SubPixelConvTranspose2d)
     with pytest.raises(TypeError, match="WindowConv is no drop-in for ConvTranspose2d"):
-        kernels.swap(nn.ConvTranspose2d(6, 3, 4, 2), WindowConv)
+        fast.swap(nn.ConvTranspose2d(6, 3, 4, 2), WindowConv)
 
 
 def test_fused_observe_equals_the_plain_loop_with_the_same_noise(monkeypatch):
     """FusedRSSM.observe's restructuring (per-step weight views, one float32 matmul of h_t, noise
     drawn once per sequence) against RSSM.observe, obs_step T times, values and gradients in float32."""
-    from ftlkit.rssm import RSSM
+    from ftlkit.model.rssm import RSSM
     torch.manual_seed(0)
     plain, B, T, S = RSSM(3, 12, deter=8, stoch=4, hidden=6), 2, 5, 4
     rssm = copy.deepcopy(plain)
-    kernels.swap(rssm, kernels.FusedRSSM)
+    fast.swap(rssm, fast.FusedRSSM)
     embed, action, noise = torch.randn(B, T, 12), torch.randn(B, T, 3), torch.randn(T, B, S)
     params = list(rssm.parameters())
 
@@ -156,23 +158,30 @@ def test_fused_observe_equals_the_plain_loop_with_the_same_noise(monkeypatch):
         torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-6, msg=name)
 
 
-def test_actor_rsample_equals_the_distribution_sample():
-    from ftlkit.networks import Actor
+def test_the_imagined_policy_samples_the_actors_distribution():
+    """networks.ImaginedPolicy's action at its noise is dist(feat).rsample(), for the plain actor and for the fast
+    one (its network an UnrolledMLP: per-step weight views); it keeps the start's mean, std and action."""
+    from ftlkit.model.networks import Actor, ImaginedPolicy
     torch.manual_seed(0)
     actor, feat = Actor(10, 3, layers=2, units=8), torch.randn(4, 10)
-    noise = torch.randn(4, 3)
     torch.manual_seed(1)
     want = actor.dist(feat).rsample()
     torch.manual_seed(1)
     eps = torch.distributions.normal._standard_normal((4, 3), torch.float32, torch.device("cpu"))
-    torch.testing.assert_close(actor.rsample(feat, eps), want, rtol=0, atol=0)
-    unrolled = kernels.UnrolledMLP(actor, 4, 1)  # imagination's actor: per-step weight views
-    torch.testing.assert_close(actor.squash(*actor.gaussian(unrolled(feat, 0)), eps), want, rtol=1e-6, atol=1e-6)
-    assert actor.rsample(feat, noise).shape == (4, 3)
+    for tolerance, kind in ((0, Actor), (1e-6, fast.FastActor)):
+        sampler = copy.deepcopy(actor)
+        fast.swap(sampler, kind)
+        policy = ImaginedPolicy(sampler, 4, 2, torch.device("cpu"))
+        assert policy.noise.shape == (2, 4, 3)
+        policy.noise = eps.expand(2, 4, 3)
+        got = policy(feat, 0)
+        torch.testing.assert_close(got, want, rtol=tolerance, atol=tolerance)
+        torch.testing.assert_close(policy.start[2], got, rtol=0, atol=0)
+        torch.testing.assert_close(policy(feat, 1), want, rtol=tolerance, atol=tolerance)  # step 1's weight views
 
 
 def test_actor_mode_is_tanh_of_the_policy_normals_mean():
-    from ftlkit.networks import Actor
+    from ftlkit.model.networks import Actor
     torch.manual_seed(0)
     actor, feat = Actor(10, 3, layers=2, units=8, mean_scale=0.5), torch.randn(4, 10) * 10
     normal = actor.dist(feat).base_dist.base_dist  # Independent(Transformed(Normal))
@@ -189,14 +198,14 @@ def outputs_and_gradients(layer, x, precision=torch.float32):
 
 
 # bf16 keeps 8 significant bits: a layer's output and gradients in bf16 are within a few of its
-# roundings (2^-8) of the float32 result, relative to the tensor's scale, whatever the kernels.
+# roundings (2^-8) of the float32 result, relative to the tensor's scale, whatever the fast.
 BF16_TOLERANCE = 2 ** -5
 
 
 def assert_layer_equals_torch_s(mine, ref, x, precision=torch.float32):
     """mine and ref (ref given mine's parameters) agree in output and in every gradient. float32:
     to 1e-5. bf16: each of the two within bf16's tolerance of the float32 ground truth (ref in
-    float32), so that the test checks the layer, not one CPU's bf16 kernels."""
+    float32), so that the test checks the layer, not one CPU's bf16 fast."""
     ref.load_state_dict(mine.state_dict())
     got, want = outputs_and_gradients(mine, x, precision), outputs_and_gradients(ref, x, precision)
     for a, b in zip(got, want):
@@ -217,7 +226,7 @@ def assert_layer_equals_torch_s(mine, ref, x, precision=torch.float32):
 @pytest.mark.parametrize("layer, kernel, stride", [(SplitBiasConvTranspose2d, 6, 2), (SubPixelConvTranspose2d, 6, 2),
                                                    (SubPixelConvTranspose2d, 4, 2), (SubPixelConvTranspose2d, 6, 3)])
 def test_transposed_convs_equal_torch_s_with_their_gradients(layer, kernel, stride, precision):
-    """kernels.SplitBiasConvTranspose2d (the bias's gradient summed apart) and SubPixelConvTranspose2d
+    """fast.SplitBiasConvTranspose2d (the bias's gradient summed apart) and SubPixelConvTranspose2d
     (a conv per row phase) against nn.ConvTranspose2d."""
     torch.manual_seed(0)
     x = torch.randn(4, 6, 7, 7).contiguous(memory_format=torch.channels_last).requires_grad_()
@@ -226,7 +235,7 @@ def test_transposed_convs_equal_torch_s_with_their_gradients(layer, kernel, stri
 
 @pytest.mark.parametrize("size", [6, 7])
 def test_window_conv_equals_torch_s_conv_with_its_gradients(size):
-    """kernels.WindowConv (one matmul over the input windows) against nn.Conv2d, in float32."""
+    """fast.WindowConv (one matmul over the input windows) against nn.Conv2d, in float32."""
     torch.manual_seed(0)
     mine, ref = WindowConv(5, 8, 4, 2), nn.Conv2d(5, 8, 4, 2)
     x = torch.randn(3, 5, size, size).contiguous(memory_format=torch.channels_last).requires_grad_()
@@ -237,8 +246,8 @@ def test_window_conv_equals_torch_s_conv_with_its_gradients(size):
 
 @pytest.mark.parametrize("precision", [torch.float32, torch.bfloat16])
 def test_point_deconv_equals_torch_s_on_a_1x1_input(precision):
-    """kernels.PointDeconv (one matmul) against nn.ConvTranspose2d."""
+    """fast.PointDeconv (one matmul) against nn.ConvTranspose2d."""
     torch.manual_seed(0)
     x = torch.randn(4, 6, 1, 1).contiguous(memory_format=torch.channels_last).requires_grad_()
-    mine = kernels.PointDeconv(6, 3, 5, 2)
+    mine = fast.PointDeconv(6, 3, 5, 2)
     assert_layer_equals_torch_s(mine, nn.ConvTranspose2d(6, 3, 5, 2), x, precision)

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from ftlkit.config import make_config
-from ftlkit.runfolder import EVAL_COLUMNS
+from ftlkit.training.run_files import EVAL_COLUMNS
 
 REPO = Path(__file__).resolve().parent.parent
 PEER_PYTHON = REPO / ".venv-peer" / "bin" / "python"

@@ -1,13 +1,13 @@
-"""The pendulum plateau factorial (ftlkit.plateau): its runs, their read-out and the command."""
+"""The pendulum plateau factorial (ftlkit.investigations.plateau): its runs, their read-out and the command."""
 import csv
 
 import pytest
 from conftest import write_final_eval
 
-from ftlkit import plateau
+from ftlkit.investigations import plateau
 from ftlkit.__main__ import main
 from ftlkit.errors import ConfigError
-from ftlkit.plateau import Stage
+from ftlkit.investigations.plateau import Stage
 
 
 def test_the_collapse_stage_is_the_full_factorial_seed_by_seed():

@@ -14,13 +14,16 @@ import pytest
 import torch
 import yaml
 
-from ftlkit import publish, study, video
-from ftlkit.__main__ import EXIT_CODES, main
+from ftlkit import study
+from ftlkit.study import publish
+from ftlkit.training import video
+from ftlkit.__main__ import main
+from ftlkit.errors import EXIT_CODES
 from ftlkit.analysis import load_evals, load_runs
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError
-from ftlkit.experiment import transfer_run
-from ftlkit.provenance import SESSION_COLUMNS
-from ftlkit.runfolder import read_params
+from ftlkit.training.experiment import transfer_run
+from ftlkit.training.provenance import SESSION_COLUMNS
+from ftlkit.training.run_files import read_params
 from ftlkit.study.runner import from_published
 
 from conftest import FAST, tiny_notebook, write_sweep_run

@@ -1,9 +1,9 @@
-"""Published studies name paths relative to the repository, never the machine that wrote them (ftlkit.relpaths)."""
+"""Published studies name paths relative to the repository, never the machine that wrote them (ftlkit.paths)."""
 import subprocess
 
 import pytest
 
-from ftlkit import relpaths
+from ftlkit import paths
 from ftlkit.paths import REPO
 
 PUBLISHED = sorted(p for p in (REPO / "results").iterdir() if p.is_dir())
@@ -20,7 +20,7 @@ def published_files(study):
 @pytest.mark.parametrize("study", PUBLISHED, ids=[p.name for p in PUBLISHED])
 def test_a_published_study_names_no_machine_path(study):
     files = published_files(study)
-    assert files and relpaths.machine_paths(files) == []
+    assert files and paths.machine_paths(files) == []
 
 
 def test_the_scan_finds_machine_paths_in_text_and_skips_binary_files(tmp_path):
@@ -30,4 +30,4 @@ def test_the_scan_finds_machine_paths_in_text_and_skips_binary_files(tmp_path):
                                           + "A/tmp/B" * 40 + '"></p>')
     (tmp_path / "weights.pt").write_bytes(b"\x80\xff /home/user/x")
     found = f"{tmp_path / 'run' / 'params.yaml'}: /work/study/outputs/cpu/source_s0"
-    assert relpaths.machine_paths(p for p in tmp_path.rglob("*") if p.is_file()) == [found]
+    assert paths.machine_paths(p for p in tmp_path.rglob("*") if p.is_file()) == [found]

@@ -4,7 +4,7 @@ summary code writes from their published runs (run `python -m ftlkit evidence su
 import pandas as pd
 import pytest
 
-from ftlkit import evidence, plateau
+from ftlkit.investigations import evidence, plateau
 from ftlkit.paths import REPO
 
 from conftest import assert_same_picture

@@ -17,14 +17,17 @@ import pandas as pd
 import pytest
 import torch
 
-from ftlkit import losses, memory, study
-from ftlkit.__main__ import EXIT_CODES, NON_FINITE_EXIT_CODE, main
+from ftlkit import study
+from ftlkit.model import losses
+from ftlkit.training import memory
+from ftlkit.__main__ import main
+from ftlkit.errors import EXIT_CODES, NON_FINITE_EXIT_CODE
 from ftlkit.errors import CorruptFileError, DiskFullError, RunLockedError, RunWarning
-from ftlkit.experiment import train_run, transfer_run
-from ftlkit.agent import NonFiniteError
-from ftlkit.replay import load_episode
-from ftlkit.runfolder import read_params, resolved_params
-from ftlkit.runs import RunDir, exclusive_lock, safe_load
+from ftlkit.training.experiment import train_run, transfer_run
+from ftlkit.errors import NonFiniteError
+from ftlkit.training.replay import load_episode
+from ftlkit.training.run_files import read_params, resolved_params
+from ftlkit.training.run_dir import RunDir, exclusive_lock, safe_load
 
 from conftest import FAST
 
@@ -147,7 +150,7 @@ def test_bad_cli_input_is_refused_before_compute(smoke_source, args, needle):
 
 
 def checkpoint_state(step: int) -> dict:
-    """A small state with every key of a run's checkpoint (ftlkit.runs.CHECKPOINT_KEYS), its weight `step`."""
+    """A small state with every key of a run's checkpoint (ftlkit.training.run_dir.CHECKPOINT_KEYS), its weight `step`."""
     return {"agent": {"w": torch.full((2,), float(step))}, "optimizers": {}, "counters": {"step": step},
             "rng": {}, "episodes": []}
 
@@ -308,7 +311,7 @@ def test_a_partial_csv_row_is_removed_when_the_disk_is_full(tmp_path, monkeypatc
 
 HOLD_LOCK = """
 import sys, time
-from ftlkit.runs import RunDir
+from ftlkit.training.run_dir import RunDir
 with RunDir(sys.argv[1]).writer():
     print("locked", flush=True)
     time.sleep(600)

@@ -7,8 +7,8 @@ import papermill
 import pytest
 
 from ftlkit import study
-from ftlkit.study import kernel
-from ftlkit.experiment import train_run, transfer_run
+from ftlkit.study import papermill_engine
+from ftlkit.training.experiment import train_run, transfer_run
 
 from conftest import FAST
 
@@ -29,7 +29,7 @@ def render(root, name):
     executed = root / f"{name}.ipynb"
     papermill.execute_notebook(str(study.REPO / "notebooks" / "04_report.ipynb"), str(executed),
                                parameters={"root": str(root), "final_window": 200, "n_boot": 200},
-                               kernel_name=study.KERNEL, engine_name=kernel.ENGINE, progress_bar=False,
+                               kernel_name=study.KERNEL, engine_name=papermill_engine.ENGINE, progress_bar=False,
                                cwd=str(root))  # as a study runs it: the videos link from its folder
     tables = {p.name: p.read_bytes() for p in sorted((root / "tables").iterdir())}
     return study.render_html(executed).read_text(), tables

@@ -22,7 +22,7 @@ from matplotlib.image import imread
 from playwright.sync_api import sync_playwright
 
 from ftlkit import study
-from ftlkit.study import kernel
+from ftlkit.study import papermill_engine
 
 from conftest import FAST
 
@@ -123,7 +123,7 @@ def lab_folder(smoke_report, tmp_path_factory):
     folder.mkdir()
     papermill.execute_notebook(str(study.REPO / "notebooks" / "04_report.ipynb"), str(folder / "report.ipynb"),
                                parameters={"root": str(smoke_report.parent), "n_boot": 200}, kernel_name=study.KERNEL,
-                               engine_name=kernel.ENGINE, cwd=str(folder), progress_bar=False)
+                               engine_name=papermill_engine.ENGINE, cwd=str(folder), progress_bar=False)
     bar = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(BAR_CELL)])
     bar.metadata["kernelspec"] = {"name": study.KERNEL, "display_name": "Python 3 (ipykernel)", "language": "python"}
     nbformat.write(bar, folder / "bar.ipynb")

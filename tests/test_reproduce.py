@@ -5,8 +5,8 @@ import pytest
 import yaml
 
 from ftlkit.__main__ import main
-from ftlkit.experiment import transfer_run
-from ftlkit.runfolder import EVAL_FILE
+from ftlkit.training.experiment import transfer_run
+from ftlkit.training.run_files import EVAL_FILE
 
 from conftest import FAST, published_transfer
 

@@ -15,12 +15,14 @@ import pytest
 import torch
 import yaml
 
-from ftlkit import paper, publish, study, video
+from ftlkit import paper, study
+from ftlkit.study import publish
+from ftlkit.training import video
 from ftlkit.__main__ import main
 from ftlkit.config import read_yaml
 from ftlkit.errors import RunLockedError
 from ftlkit.locks import exclusive_lock
-from ftlkit.runs import CHECKPOINT_KEYS
+from ftlkit.training.run_dir import CHECKPOINT_KEYS
 
 from conftest import tiny_notebook, write_sweep_run
 
@@ -468,7 +470,7 @@ def test_a_killed_study_takes_its_papermill_and_kernel_with_it(tmp_path):
         while not (pids.exists() and pids.read_text()) and time.time() < deadline and proc.poll() is None:
             time.sleep(0.2)
         papermill, kernel = map(int, pids.read_text().split())
-        assert psutil.Process(papermill).cmdline()[1:3] == ["-m", "ftlkit.study.kernel"]
+        assert psutil.Process(papermill).cmdline()[1:3] == ["-m", "ftlkit.study.papermill_engine"]
         proc.kill()
         proc.wait()
 

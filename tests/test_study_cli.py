@@ -3,7 +3,7 @@ import pytest
 
 from ftlkit import study
 from ftlkit.__main__ import main
-from ftlkit.runfolder import RunStatus
+from ftlkit.training.run_files import RunStatus
 from ftlkit.study.execute import Progress
 
 from conftest import tiny_notebook

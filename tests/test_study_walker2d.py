@@ -7,9 +7,9 @@ import pytest
 from ftlkit import study
 from ftlkit.__main__ import main
 from ftlkit.config import profile_path, read_yaml
-from ftlkit.episode import Episode
-from ftlkit.replay import Replay
-from ftlkit.runfolder import DONE_FILE, EVAL_FILE, RunStatus
+from ftlkit.training.episode import Episode
+from ftlkit.training.replay import Replay
+from ftlkit.training.run_files import DONE_FILE, EVAL_FILE, RunStatus
 from ftlkit.study.gate import check_gate, gate_failure, task_balance
 
 SECTION = "cpu-walker2d"
@@ -169,7 +169,7 @@ def test_a_checked_section_loads_again():
 
 
 def test_task_losses_give_each_tasks_terms_and_reward_scale_and_touch_nothing(smoke_source):
-    from ftlkit.replay import load_episode
+    from ftlkit.training.replay import load_episode
     from ftlkit.study.gate import task_losses
 
     before = sorted((p.name, p.stat().st_mtime_ns) for p in smoke_source.rglob("*"))

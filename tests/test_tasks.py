@@ -1,13 +1,13 @@
-"""Tests of ftlkit.tasks: observations, padding, action repeat, time limit, seeding, swing-up."""
+"""Tests of ftlkit.envs.tasks: observations, padding, action repeat, time limit, seeding, swing-up."""
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from ftlkit.paper import RESULTS as PAPER_RESULTS
-from ftlkit.registry import TASK_NAMES, action_dim, check_tasks, state_dim
+from ftlkit.envs.registry import TASK_NAMES, action_dim, check_tasks, state_dim
 from ftlkit.study import GRID, load_grid
-from ftlkit.tasks import ENV_STEP_SECONDS, Task, swingup_reward
+from ftlkit.envs.tasks import ENV_STEP_SECONDS, Task, swingup_reward
 
 
 def actions(size: int, n: int, seed: int = 0) -> np.ndarray:

@@ -5,10 +5,10 @@ import pandas as pd
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from ftlkit import board
-from ftlkit.agent import METRICS
-from ftlkit.experiment import train_run
-from ftlkit.runfolder import TENSORBOARD_DIR
+from ftlkit.training import board
+from ftlkit.model.dreamer import METRICS
+from ftlkit.training.experiment import train_run
+from ftlkit.training.run_files import TENSORBOARD_DIR
 
 from conftest import FAST
 

@@ -5,9 +5,9 @@ import pytest
 import torch
 import yaml
 
-import ftlkit.train as train_mod
-from ftlkit.experiment import train_run
-from ftlkit.runs import RunDir
+import ftlkit.training.train as train_mod
+from ftlkit.training.experiment import train_run
+from ftlkit.training.run_dir import RunDir
 
 from conftest import FAST
 
@@ -141,7 +141,7 @@ def test_cli_train_parallel(tmp_path):
 
 
 def test_evaluate_compares_with_random_policy(smoke_source):
-    from ftlkit.experiment import evaluate_run
+    from ftlkit.training.experiment import evaluate_run
     rows = evaluate_run(smoke_source, episodes=2)
     assert {(r["task"], r["policy"]) for r in rows} == {(t, p) for t in ("hopper", "invertedpendulum")
                                                         for p in ("dreamer", "random")}
@@ -167,7 +167,7 @@ def test_cli_evaluate_tables_and_plots_runs(smoke_source, tmp_path, capsys):
 def test_the_seed_streams_are_fixed_and_independent():
     """Every published run's resets and noise derive from these stream numbers: renumbering one
     changes every run. Different streams (and indices) give different seeds."""
-    from ftlkit.factory import Stream, seed_for
+    from ftlkit.training.factory import Stream, seed_for
     assert {s.name: int(s) for s in Stream} == {"COLLECT_RESET": 0, "EVAL_RESET": 1, "EXPLORE": 2, "REPLAY": 3,
                                                 "FINAL_EVAL": 4}
     seeds = {seed_for(0, stream, 7, i) for stream in Stream for i in range(3)}

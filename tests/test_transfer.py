@@ -3,11 +3,11 @@ import pytest
 import torch
 import yaml
 
-from ftlkit.agent import Dreamer
+from ftlkit.model.dreamer import Dreamer
 from ftlkit.config import make_config
-from ftlkit.experiment import transfer_run
-from ftlkit.initialisation import glorot_limit
-from ftlkit.transfer import PLANS, Rule, apply_plan, match_rules
+from ftlkit.training.experiment import transfer_run
+from ftlkit.model.initialisation import glorot_limit
+from ftlkit.transfer.fractional import PLANS, Rule, apply_plan, match_rules
 
 from conftest import FAST
 
@@ -194,7 +194,8 @@ def test_transfer_without_profile_takes_the_source_profile_and_sizes(smoke_sourc
 def test_omega_has_one_default_and_goes_only_to_plans_that_take_it(smoke_source, tmp_path, monkeypatch):
     """The command line without --omega, and the notebook, leave omega to transfer_run's default, the
     paper's; a plan without a fractional rule gets none."""
-    from ftlkit import experiment, paper
+    from ftlkit import paper
+    from ftlkit.training import experiment
     from ftlkit.__main__ import main
 
     trained = []

@@ -1,4 +1,4 @@
-"""Episode and open-loop videos of smoke runs (ftlkit.video, evaluate --video)."""
+"""Episode and open-loop videos of smoke runs (ftlkit.training.video, evaluate --video)."""
 import os
 import re
 import shutil
@@ -10,13 +10,13 @@ import torch
 import yaml
 from PIL import Image
 
-from ftlkit import video
+from ftlkit.training import video
 from ftlkit.__main__ import main
 from ftlkit.analysis import load_runs
-from ftlkit.episode import Episode
-from ftlkit.experiment import transfer_run
-from ftlkit.factory import build_agent, task_specs
-from ftlkit.runs import RunDir
+from ftlkit.training.episode import Episode
+from ftlkit.training.experiment import transfer_run
+from ftlkit.training.factory import build_agent, task_specs
+from ftlkit.training.run_dir import RunDir
 
 from conftest import FAST, published_transfer
 

@@ -1,7 +1,7 @@
 """Tables, learning curves and transfer metrics from a study's run folders (torch-free), along the
 pipeline of the report; every name below is importable from ftlkit.analysis itself.
 
-load           loading the run folders (ftlkit.runfolder) below a root
+load           loading the run folders (ftlkit.training.run_files) below a root
     load_runs(root, complete_only=True)        one row per run (RUN_COLUMNS)
     load_evals(root, complete_only=True)       one row per (run, task, step); return averaged over episodes
 metrics        per-run metrics: one row per (run, task), with the run columns
@@ -95,7 +95,7 @@ from ftlkit.analysis.tables import (SOURCE_COLUMNS, TABLE_COLUMNS, condition_sum
                                     pooled_std, source_table)
 from ftlkit.analysis.transfer_metrics import (GROUP_COLUMNS, aggregate_metrics, comparisons_table, normalised_final,
                                               per_run_metrics, performance_profile, transfer_metrics_table)
-from ftlkit.runfolder import EVAL_COLUMNS
+from ftlkit.training.run_files import EVAL_COLUMNS
 
 # The paper's facts under the names this module gave them before ftlkit.paper held them.
 PAPER_TARGETS, PAPER_SOURCE_SETS, PAPER_TABLES = paper.TARGETS, paper.SOURCE_SETS, paper.TABLES

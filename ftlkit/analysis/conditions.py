@@ -7,6 +7,7 @@ from typing import Iterable, Sequence
 
 import pandas as pd
 
+from ftlkit.transfer.plans import DEFAULT_PLAN
 from ftlkit import paper
 
 CONDITION_COLUMNS = [
@@ -23,12 +24,12 @@ def omega_label(omega: float) -> str:
 
 
 def condition_label(
-    kind: str, omega: float, n_sources: int, plan: str | None = "paper", omega_dynamics: float = math.nan
+    kind: str, omega: float, n_sources: int, plan: str | None = DEFAULT_PLAN, omega_dynamics: float = math.nan
 ) -> str:
     """'baseline', 'source' or e.g. 'transfer ω=0.2 (2 tasks)'; a plan other than 'paper' is named."""
     if kind != "transfer":
         return kind
-    parts = ["transfer"] + ([plan] if isinstance(plan, str) and plan != "paper" else [])
+    parts = ["transfer"] + ([plan] if isinstance(plan, str) and plan != DEFAULT_PLAN else [])
     parts += [f"{name}={omega_label(value)}" for name, value in (("ω", omega), ("ω_dyn", omega_dynamics))
               if not pd.isna(value)]
     return " ".join(parts) + f" ({n_sources} task{'' if n_sources == 1 else 's'})"

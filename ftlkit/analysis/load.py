@@ -1,6 +1,6 @@
-"""Loading a study: its run folders below a root (ftlkit.runfolder), one row per run and per evaluation.
+"""Loading a study: its run folders below a root (ftlkit.training.run_files), one row per run and per evaluation.
 
-A published run (one with a manifest, ftlkit.publish) is read only if its files match its manifest;
+A published run (one with a manifest, ftlkit.study.publish) is read only if its files match its manifest;
 in a published study every complete run must have one. An eval.csv that is not whole (cut short,
 a row of the wrong length, a value that is not a number), that repeats a (step, task, episode), whose
 steps go backwards for a task, or whose evaluations do not follow its params.yaml's schedule (check_schedule) is
@@ -18,7 +18,7 @@ from pathlib import Path
 import pandas as pd
 
 from ftlkit.errors import ConfigError, CorruptFileError
-from ftlkit.runfolder import (EVAL_COLUMNS, EVAL_FILE, MANIFEST_FILE, PARAMS_FILE, check_manifest, has_manifest,
+from ftlkit.training.run_files import (EVAL_COLUMNS, EVAL_FILE, MANIFEST_FILE, PARAMS_FILE, check_manifest, has_manifest,
                               is_complete, read_params)
 
 KINDS = ("source", "baseline", "transfer")
@@ -131,7 +131,7 @@ def _check_order(path: Path, header: list[str], rows: list[list[str]]) -> None:
 
 
 def check_schedule(episodes: pd.DataFrame, params: dict, path: Path, complete: bool) -> None:
-    """Refuse (CorruptFileError naming the file) evaluations that ftlkit.train's schedule of these params
+    """Refuse (CorruptFileError naming the file) evaluations that ftlkit.training.train's schedule of these params
     cannot have made: it evaluates at step 0, then at the end of the first round past each eval_every
     boundary (a later interval each time) and once the budget `steps` is reached, then stops; each time
     eval_episodes episodes of every task. A complete run's last evaluation reaches its budget. Params

@@ -139,7 +139,7 @@ def plot_policy_evaluation(curves: pd.DataFrame, final: pd.DataFrame) -> Figure:
     """Figure with one panel per task: each run's evaluation curve, its final policy and a random policy.
 
     curves: eval.csv rows with a `run` column (run, task, step, return); final: the rows of
-    ftlkit.experiment.evaluate_run with a `run` column (run, task, policy, episode, return).
+    ftlkit.training.experiment.evaluate_run with a `run` column (run, task, policy, episode, return).
     The final policy is drawn as mean ± 1 std right of the curve's end, the random policy as a
     mean ± 1 std band.
     """

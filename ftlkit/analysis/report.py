@@ -8,6 +8,7 @@ from typing import Sequence
 
 import pandas as pd
 
+from ftlkit.transfer.plans import DEFAULT_PLAN
 from ftlkit import paper
 from ftlkit.analysis.comparison import comparison_table, paper_reference, paper_sweep
 from ftlkit.analysis.conditions import RUN_CONDITION_COLUMNS, omega_label, ordered_targets
@@ -179,7 +180,7 @@ def _condition_name(row: pd.Series, several_sources: bool) -> str:
     if row["kind"] != "transfer":
         return str(row["kind"])
     label = f"ω {omega_label(row['omega'])}" + (f", {int(row['n_sources'])} tasks" if several_sources else "")
-    return label if row["plan"] == "paper" else f"{label} ({row['plan']})"
+    return label if row["plan"] == DEFAULT_PLAN else f"{label} ({row['plan']})"
 
 
 def _seed_span(seeds: str) -> str:

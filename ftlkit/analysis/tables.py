@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ftlkit.transfer.plans import DEFAULT_PLAN
 from ftlkit.analysis.conditions import (CONDITION_COLUMNS, column_label, row_label, omega_label, ordered_columns,
                                         ordered_targets, sort_conditions)
 from ftlkit.analysis.metrics import final_performance, mean_return, metric_rows, per_run_metric
@@ -62,7 +63,7 @@ def _table_cells(summary: pd.DataFrame, unique: list[str]) -> pd.DataFrame:
 
 
 def paper_table_numeric(
-    evals: pd.DataFrame, omega: float, metric: str = "overall", window: float = paper.FINAL_WINDOW, plan: str = "paper"
+    evals: pd.DataFrame, omega: float, metric: str = "overall", window: float = paper.FINAL_WINDOW, plan: str = DEFAULT_PLAN
 ) -> pd.DataFrame:
     """Long table behind the paper's omega tables: one row per (target, column) with mean, std, pooled_std, n_seeds.
 
@@ -84,7 +85,7 @@ def paper_table_numeric(
 
 
 def omega_table_numeric(
-    evals: pd.DataFrame, target: str, metric: str = "overall", window: float = paper.FINAL_WINDOW, plan: str = "paper"
+    evals: pd.DataFrame, target: str, metric: str = "overall", window: float = paper.FINAL_WINDOW, plan: str = DEFAULT_PLAN
 ) -> pd.DataFrame:
     """Long table behind an omega-sweep table: one row per (omega, column) of a target's plan, baseline omega NaN."""
     if target not in set(evals["target"]):
@@ -150,7 +151,7 @@ def paper_table(
     window: float = paper.FINAL_WINDOW,
     std: str = "std",
     decimals: int = 0,
-    plan: str = "paper",
+    plan: str = DEFAULT_PLAN,
 ) -> pd.DataFrame:
     """The paper's omega table from our runs: targets x sources, 'mean ± std' across seeds (std: see format_table)."""
     return format_table(paper_table_numeric(evals, omega, metric, window, plan), "target", std, decimals)
@@ -163,7 +164,7 @@ def omega_table(
     window: float = paper.FINAL_WINDOW,
     std: str = "std",
     decimals: int = 0,
-    plan: str = "paper",
+    plan: str = DEFAULT_PLAN,
 ) -> pd.DataFrame:
     """The paper's omega-sweep table of one target: omegas x sources plus a Baseline row, 'mean ± std'."""
     return format_table(omega_table_numeric(evals, target, metric, window, plan), "omega", std, decimals)

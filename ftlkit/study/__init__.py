@@ -17,12 +17,12 @@ as absolute paths below the folder where it is now (`notebook_arguments`):
 
     local     a pool of max_parallel papermill processes on this machine
     ray       one Ray task per run, asking for the run's resources (num_cpus, num_gpus: the grid's
-              `resources`; memory: its estimate, ftlkit.memory); a task receives the ObjectRefs of
+              `resources`; memory: its estimate, ftlkit.training.memory); a task receives the ObjectRefs of
               the runs it depends on, so Ray starts it once they are finished. Connects to a
               running cluster (address) or starts a local instance that listens on loopback only. On several machines the study folder must be on a
               filesystem that every node shares, and ftlkit installed at the same path on each.
 
-    ROOT/<name>/          the run folder (ftlkit.runfolder), plus notebook.ipynb (executed) and log.txt
+    ROOT/<name>/          the run folder (ftlkit.training.run_files), plus notebook.ipynb (executed) and log.txt
     ROOT/report.ipynb     the executed report, ROOT/report.html its rendering, ROOT/report.log
     ROOT/tables/, ROOT/figures/   the report's tables (CSV) and figures (PNG)
 
@@ -32,15 +32,18 @@ retried and reported with its folder and log; the runs that depend on it are blo
 others go on. Notebooks check their parameters with `notebook_parameters`.
 
 `describe` (--dry-run) adds the compute: environment steps, gradient updates and hours, from the
-hours per 1e6 environment steps that `python -m ftlkit.bench --json FILE` projects, or else
-from the constant table HOURS_PER_1E6_STEPS, and the memory (ftlkit.memory); it imports
+hours per 1e6 environment steps that `python -m ftlkit.investigations.bench --json FILE` projects, or else
+from the constant table HOURS_PER_1E6_STEPS, and the memory (ftlkit.training.memory); it imports
 neither torch nor pybullet.
 
-The package along the pipeline: grid (load_grid, expand), spec (RunSpec, one run's checks),
-parameters (a notebook's parameters), execute (one run through papermill), kernel (papermill, its kernel on
-Unix sockets rather than TCP ports that another process could take first), runner (run_study,
-the local pool), ray_backend, estimates (describe, estimate). Every name but kernel's (which imports
-papermill, seconds) is importable from ftlkit.study itself.
+The package along the pipeline: grid (load_grid, expand; gridtable: docs/studies.md's table),
+spec (RunSpec, one run's checks), parameters (a notebook's parameters), execute (one run through
+papermill), papermill_engine (papermill with the notebook's kernel on Unix sockets rather than TCP
+ports that another process could take first), runner (run_study, the local pool), ray_backend,
+estimates (describe, estimate), gate (a source's learning gate), publish (a study's light files into
+results/), reproduce (a run trained again from its params.yaml). The names of grid, spec,
+parameters, execute, runner, ray_backend and estimates are importable from ftlkit.study itself
+(papermill_engine imports papermill, seconds). The notebooks use ftlkit.notebook instead.
 """
 from ftlkit.paths import REPO
 from ftlkit.study.estimates import (HOURS_PER_1E6_STEPS, collect, describe, estimate, hours_per_1e6_steps,

@@ -8,14 +8,14 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from ftlkit import memory
+from ftlkit.training import memory
 from ftlkit.config import make_config
 from ftlkit.errors import ConfigError
 from ftlkit.study.execute import is_up_to_date
 from ftlkit.study.spec import RunSpec, is_number, dependency_order, run_config, run_memory
 
 # Hours per 1e6 environment steps when no benchmark JSON is given (--bench). cpu and smoke:
-# `python -m ftlkit.bench --profile cpu|smoke` on this project's 2-core CPU machine, under load
+# `python -m ftlkit.investigations.bench --profile cpu|smoke` on this project's 2-core CPU machine, under load
 # (17.8 and 12.3). paper: not measured here; Hafner et al. (Dreamer, 2020) report about 3 hours
 # per 1e6 environment steps on one V100 GPU.
 # cpu-halfcheetah and cpu-walker2d train cpu's model on cpu's schedule (the halfcheetah study's
@@ -44,7 +44,7 @@ def collect(runs: Iterable[RunSpec], root: str | Path):
 
 def hours_per_1e6_steps(profile: str, bench: str | Path | None = None) -> tuple[float | None, str]:
     """The projected hours per 1e6 environment steps of a run of `profile`, and where the figure is from:
-    the JSON of `python -m ftlkit.bench --json FILE` (its hours_per_1e6_steps), else HOURS_PER_1E6_STEPS."""
+    the JSON of `python -m ftlkit.investigations.bench --json FILE` (its hours_per_1e6_steps), else HOURS_PER_1E6_STEPS."""
     if bench is not None:
         path = Path(bench)
         try:
@@ -54,16 +54,16 @@ def hours_per_1e6_steps(profile: str, bench: str | Path | None = None) -> tuple[
         rate = data.get("hours_per_1e6_steps") if isinstance(data, dict) else None
         if not (is_number(rate) and rate > 0):
             raise ConfigError(f"bench: {path} has no positive hours_per_1e6_steps; write it with "
-                              f"python -m ftlkit.bench --profile {profile} --json FILE")
+                              f"python -m ftlkit.investigations.bench --profile {profile} --json FILE")
         note = f"measured: the benchmark {path}, profile {data.get('profile')} on {data.get('device', '?')}"
         if data.get("profile") != profile:
             note += f"; it measured profile {data.get('profile')}, not {profile}"
         return float(rate), note
     if profile in HOURS_PER_1E6_STEPS:
         return HOURS_PER_1E6_STEPS[profile], (f"assumed: no --bench FILE given, the constant table "
-                                              f"study.HOURS_PER_1E6_STEPS; measure with python -m ftlkit.bench "
+                                              f"study.HOURS_PER_1E6_STEPS; measure with python -m ftlkit.investigations.bench "
                                               f"--profile {profile} --json FILE")
-    return None, f"no figure for profile {profile}: give --bench FILE (python -m ftlkit.bench --json FILE)"
+    return None, f"no figure for profile {profile}: give --bench FILE (python -m ftlkit.investigations.bench --json FILE)"
 
 
 def _rates(runs: Iterable[RunSpec], bench: str | Path | None) -> dict[str, tuple[float | None, str]]:
@@ -150,7 +150,7 @@ def describe(runs: list[RunSpec], bench: str | Path | None = None, max_parallel:
 def memory_lines(runs: list[RunSpec], max_parallel: int | None = None) -> list[str]:
     """describe's memory section: the largest run of each kind, and the runs at a time against this machine."""
     needs = {run.name: run_memory(run) for run in runs if run.kind != "report"}
-    lines = ["memory (a run's replay at its end plus its model state, ftlkit.memory):"]
+    lines = ["memory (a run's replay at its end plus its model state, ftlkit.training.memory):"]
     for kind in dict.fromkeys(run.kind for run in runs if run.kind != "report"):
         largest = max((run for run in runs if run.kind == kind), key=lambda run: needs[run.name])
         replay = memory.replay_bytes(run_config(largest))

@@ -16,8 +16,9 @@ from typing import Any
 import yaml
 from tqdm import tqdm
 
-from ftlkit import publish, runfolder
-from ftlkit.runfolder import RunStatus, tally
+from ftlkit.study import publish
+from ftlkit.training import run_files
+from ftlkit.training.run_files import RunStatus, tally
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError
 from ftlkit.locks import exclusive_lock
 from ftlkit.paths import REPO
@@ -33,9 +34,9 @@ def is_up_to_date(run: RunSpec, root: Path, runs: Mapping[str, RunSpec]) -> bool
     """A study entry needs no work: a run's done marker exists; the report's report.html is newer than every
     dependency's marker."""
     if run.kind != "report":
-        return runfolder.is_complete(root / run.out)
+        return run_files.is_complete(root / run.out)
     html = root / "report.html"
-    markers = [root / runs[d].out / runfolder.DONE_FILE for d in run.depends_on]
+    markers = [root / runs[d].out / run_files.DONE_FILE for d in run.depends_on]
     return html.exists() and all(m.exists() and m.stat().st_mtime <= html.stat().st_mtime for m in markers)
 
 
@@ -46,9 +47,9 @@ def notebook_arguments(run: RunSpec, root: Path) -> dict[str, Any]:
 
 
 def papermill_command(run: RunSpec, root: Path) -> list[str]:
-    """papermill (its kernel on Unix sockets: ftlkit.study.kernel) executing the run's notebook into its folder,
+    """papermill (its kernel on Unix sockets: ftlkit.study.papermill_engine) executing the run's notebook into its folder,
     the study folder as cwd."""
-    return [sys.executable, "-m", "ftlkit.study.kernel", str(REPO / run.notebook), str(root / run.executed),
+    return [sys.executable, "-m", "ftlkit.study.papermill_engine", str(REPO / run.notebook), str(root / run.executed),
             "-y", yaml.safe_dump(notebook_arguments(run, root)), "--cwd", str(root), "-k", KERNEL,
             "--log-output", "--no-progress-bar"]
 
@@ -95,7 +96,7 @@ def execute_run(run: RunSpec, root: Path, retries: int = 1) -> bool:
 
 def _attempts(run: RunSpec, root: Path, retries: int) -> bool:
     """execute_run's attempts, with the notebook's lock held."""
-    if run.kind != "report" and runfolder.is_complete(root / run.out):
+    if run.kind != "report" and run_files.is_complete(root / run.out):
         return True
     (root / run.out).mkdir(parents=True, exist_ok=True)
     log = root / run.log
@@ -180,7 +181,7 @@ class Progress:
     def _check_gate(self, run: RunSpec) -> None:
         """Hold a complete source to its gate (ftlkit.study.gate): one that fails blocks its transfers."""
         folder = self.root / run.out
-        if not runfolder.is_complete(folder):
+        if not run_files.is_complete(folder):
             folder = self.report_root / run.out  # complete only in the published study
         failure = gate_failure(folder, run.gate, run.steps)
         if failure is not None:

@@ -16,7 +16,7 @@ from typing import Any
 import pandas as pd
 
 from ftlkit.errors import ConfigError
-from ftlkit.runfolder import EVAL_FILE, read_params
+from ftlkit.training.run_files import EVAL_FILE, read_params
 from ftlkit.study.spec import is_number
 
 GATE_KEYS = ("task", "above", "last")
@@ -65,7 +65,7 @@ def task_balance(folder: str | Path) -> pd.DataFrame:
     holds batch_length steps of its episode (fewer in an episode that is shorter), and the episode is
     drawn by replay_sampling: 'episode' uniformly, so a task's share of what the updates see is its
     episodes times their mean window, not its share of the environment steps; 'step' in proportion to
-    its windows (ftlkit.replay); 'task' a task uniformly first."""
+    its windows (ftlkit.training.replay); 'task' a task uniformly first."""
     folder = Path(folder)
     names = sorted((folder / "episodes").glob("*.npz"))
     if not names:
@@ -99,10 +99,10 @@ def task_losses(folder: str | Path, batches: int = 20, seed: int = 0) -> pd.Data
     import numpy as np
     import torch
 
-    from ftlkit.agent import METRICS
-    from ftlkit.factory import build_agent
-    from ftlkit.replay import Replay, load_episode
-    from ftlkit.runs import RunDir
+    from ftlkit.model.dreamer import METRICS
+    from ftlkit.training.factory import build_agent
+    from ftlkit.training.replay import Replay, load_episode
+    from ftlkit.training.run_dir import RunDir
 
     run = RunDir(folder)
     cfg = run.config()

@@ -6,6 +6,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from ftlkit.transfer.plans import DEFAULT_PLAN
 from ftlkit import paper
 from ftlkit.config import _number, make_config, read_yaml
 from ftlkit.errors import ConfigError
@@ -122,7 +123,7 @@ def _run(name: str, kind: str, parameters: dict[str, Any], depends_on: Iterable[
         parameters["progress"] = False
         if overrides:
             parameters["overrides"] = dict(overrides)
-    return RunSpec(name, kind, tuple(tasks), omega, "paper" if kind == "transfer" else None,
+    return RunSpec(name, kind, tuple(tasks), omega, DEFAULT_PLAN if kind == "transfer" else None,
                    parameters.get("seed"), parameters.get("steps"), tuple(depends_on), NOTEBOOKS[kind],
                    parameters, out, dict(REPORT_RESOURCES if kind == "report" else resources),
                    None if gate is None else dict(gate))
@@ -156,7 +157,7 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
             for tasks in sets:
                 source = sources[(frozenset(tasks), source_seed_of(s, source_seeds))]
                 runs += [_run(f"transfer_{target}_from_{'+'.join(source.tasks)}_w{omega:g}_s{s}", "transfer",
-                              {**common, "source": source.out, "target": target, "omega": omega, "plan": "paper",
+                              {**common, "source": source.out, "target": target, "omega": omega, "plan": DEFAULT_PLAN,
                                "steps": section["target_steps"], "seed": s},
                               depends_on=[source.name], tasks=[target], omega=omega, **every)
                          for omega, seeds in omega_seeds.items() if s in seeds]

@@ -7,11 +7,12 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+from ftlkit.transfer.plans import DEFAULT_PLAN
 from ftlkit.config import PROFILE_SUFFIXES, coerce
 from ftlkit.errors import ConfigError
 from ftlkit.paths import project_path
-from ftlkit.relpaths import repo_relative
-from ftlkit.runfolder import PARAMS_FILE
+from ftlkit.paths import repo_relative
+from ftlkit.training.run_files import PARAMS_FILE
 
 NOTEBOOK_RUNS = "outputs/notebooks"  # the notebooks' own run folders (relative to the project root)
 SMOKE_SOURCE = "outputs/smoke/source_halfcheetah+hopper_s0"  # run_smoke.sh's source, 02_transfer's default
@@ -65,11 +66,11 @@ def project_profile(profile: str) -> str:
 
 def one_line_faults() -> None:
     """In the running IPython kernel: a fault that the command line reports as one `error:` line
-    (ftlkit.__main__.EXIT_CODES: bad input, a locked folder, a full disk, a corrupt file) shows as
+    (ftlkit.errors.EXIT_CODES: bad input, a locked folder, a full disk, a corrupt file) shows as
     that line, without a traceback; any other exception keeps its traceback (a crash)."""
     from IPython import get_ipython
 
-    from ftlkit.__main__ import EXIT_CODES  # here: the command line imports ftlkit.study
+    from ftlkit.errors import EXIT_CODES
 
     shell = get_ipython()
     if shell is not None:
@@ -94,7 +95,7 @@ def transfer_run_folder(source: Path, target: str, omega: float, seed: int, plan
     """02_transfer's default run folder: one per source, target, plan, omega and seed, so that a second
     omega or seed never meets the first one's folder: outputs/notebooks/transfer_<target>_from_<source
     folder>_w<omega>_s<seed> (plan paper; another plan adds _<plan>)."""
-    plan_part = "" if plan == "paper" else f"_{plan}"
+    plan_part = "" if plan == DEFAULT_PLAN else f"_{plan}"
     return project_path(NOTEBOOK_RUNS) / f"transfer_{target}_from_{source.name}{plan_part}_w{omega:g}_s{seed}"
 
 

@@ -11,8 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from ftlkit.errors import ConfigError
-from ftlkit.memory import size_text
-from ftlkit.runfolder import RunStatus
+from ftlkit.training.memory import size_text
+from ftlkit.training.run_files import RunStatus
 from ftlkit.study.execute import Progress, execute_run
 from ftlkit.study.spec import RunSpec, run_memory
 
@@ -127,7 +127,7 @@ def _check_feasible(options: Mapping[str, dict[str, Any]]) -> None:
         if not any(all(node.get(k, 0) >= v for k, v in need.items()) for node in nodes):
             raise ConfigError(f"{name}: asks for {need['CPU']} CPUs, {need['GPU']} GPUs and {size_text(need['memory'])} "
                               f"of memory, which no node of the Ray cluster has (set the grid's resources; the "
-                              f"memory is the run's estimate, ftlkit.memory)")
+                              f"memory is the run's estimate, ftlkit.training.memory)")
 
 
 def run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retries: int, address: str | None,

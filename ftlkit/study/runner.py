@@ -12,8 +12,9 @@ from typing import Any
 
 from tqdm import tqdm
 
-from ftlkit import memory, publish, runfolder
-from ftlkit.runfolder import RunStatus
+from ftlkit.training import memory, run_files
+from ftlkit.study import publish
+from ftlkit.training.run_files import RunStatus
 from ftlkit.errors import ConfigError
 from ftlkit.locks import exclusive_lock
 from ftlkit.study.estimates import check_max_parallel, run_hours
@@ -42,12 +43,12 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
               results: str | Path | None = None, rerun_changed: bool = False) -> dict[str, RunStatus]:
     """Execute runs in dependency order into root; returns each run's status.
 
-    Statuses (ftlkit.runfolder.RunStatus): 'skipped' (complete before), 'done', 'failed' (after
+    Statuses (ftlkit.training.run_files.RunStatus): 'skipped' (complete before), 'done', 'failed' (after
     1 + retries attempts) and 'blocked' (a run it depends on failed). Up to max_parallel runs at a
     time (local: default 1; ray: default as many as the cluster's resources hold). address: a running Ray cluster
     (ray backend only); without it a local Ray instance is started and shut down at the end.
 
-    results: a published study (ftlkit.publish). A run published there complete is skipped, a
+    results: a published study (ftlkit.study.publish). A run published there complete is skipped, a
     transfer whose source is published there starts from it, every run that completes is
     published there at once (a complete run that it lacks first: an earlier publish failed), and
     the report is made from that folder. A published run that does not match its manifest is
@@ -75,7 +76,7 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
     if backend == "local":
         check_parallel_memory([run for run in order if not is_up_to_date(run, root, by_name)], max_parallel or 1)
     with contextlib.ExitStack() as locks:
-        locks.enter_context(exclusive_lock(root / runfolder.STUDY_LOCK_FILE, f"the study folder {root}", "out"))
+        locks.enter_context(exclusive_lock(root / run_files.STUDY_LOCK_FILE, f"the study folder {root}", "out"))
         if results is not None:
             locks.enter_context(publish.results_lock(results, "results"))
         for run in order:
@@ -83,7 +84,7 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
                 _check_existing(run, by_name, root, results, rerun_changed)
         status = _run_all(order, by_name, root, max_parallel, retries, backend, address, results)
         for folder in [root] + ([results] if results is not None else []):  # a clean exit leaves no lock file
-            (folder / runfolder.STUDY_LOCK_FILE).unlink(missing_ok=True)  # removed while still held
+            (folder / run_files.STUDY_LOCK_FILE).unlink(missing_ok=True)  # removed while still held
         return status
 
 
@@ -121,13 +122,13 @@ def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, m
 
 
 def asked_params(run: RunSpec, runs: Mapping[str, RunSpec]) -> dict[str, Any] | None:
-    """The params.yaml that the run's notebook writes (ftlkit.runfolder.resolved_params), as published
+    """The params.yaml that the run's notebook writes (ftlkit.training.run_files.resolved_params), as published
     (publish.portable_params); None for a run that trains nothing of ftlkit's (run_config None)."""
     cfg = run_config(run)
     if cfg is None:
         return None
     source = runs[run.depends_on[0]] if run.kind == "transfer" else None
-    params = runfolder.resolved_params(cfg, None if source is None else list(source.tasks),
+    params = run_files.resolved_params(cfg, None if source is None else list(source.tasks),
                                        None if source is None else source.kind)
     return publish.portable_params(params)
 
@@ -139,12 +140,12 @@ def _check_existing(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, resul
     asked = asked_params(run, runs)
     folders = [root / run.out] + ([results / run.out] if results is not None else [])
     for folder in folders:
-        if asked is None or not (folder / runfolder.PARAMS_FILE).exists():
+        if asked is None or not (folder / run_files.PARAMS_FILE).exists():
             continue
         if folder.parent == results and not publish.is_published(folder):
             continue  # an interrupted publish: published again below, or when the run completes
-        held = publish.portable_params(runfolder.read_params(folder))
-        differ = runfolder.config_differences(held, asked)
+        held = publish.portable_params(run_files.read_params(folder))
+        differ = run_files.config_differences(held, asked)
         if differ and not rerun_changed:
             rows = "; ".join(f"{k}: folder has {held.get(k)!r}, grid asks {asked.get(k)!r}" for k in differ)
             raise ConfigError(f"{run.name}: {folder} holds a run with another configuration ({rows}); remove "
@@ -152,7 +153,7 @@ def _check_existing(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, resul
         if differ:
             shutil.rmtree(folder)
             tqdm.write(f"removed {folder}: it held another configuration ({', '.join(differ)}); {run.name} runs again")
-    if results is not None and runfolder.is_complete(root / run.out) and not publish.is_published(results / run.out):
+    if results is not None and run_files.is_complete(root / run.out) and not publish.is_published(results / run.out):
         publish.publish_run(root / run.out, results / run.out)
         tqdm.write(f"published {run.name} (complete in {root}, not in {results})")
 
@@ -163,7 +164,7 @@ def from_published(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, result
     if run.kind != "transfer":
         return run
     source = runs[run.depends_on[0]]
-    if runfolder.is_complete(root / source.out) or not publish.is_published(results / source.out):
+    if run_files.is_complete(root / source.out) or not publish.is_published(results / source.out):
         return run
     return dataclasses.replace(run, parameters={**run.parameters, "source": str(results / source.out)})
 

@@ -7,11 +7,11 @@ from collections.abc import Iterable, Mapping
 from functools import cache
 from typing import Any
 
-from ftlkit import memory
+from ftlkit.training import memory
 from ftlkit.config import Config, make_config
 from ftlkit.errors import ConfigError
 from ftlkit.paths import REPO
-from ftlkit.runfolder import LOG_FILE, NOTEBOOK_FILE
+from ftlkit.training.run_files import LOG_FILE, NOTEBOOK_FILE
 
 NOTEBOOKS = {"source": "notebooks/01_source.ipynb", "baseline": "notebooks/01_source.ipynb",
              "transfer": "notebooks/02_transfer.ipynb", "report": "notebooks/04_report.ipynb"}
@@ -112,7 +112,7 @@ def run_config(run: RunSpec) -> Config | None:
 
 
 def run_memory(run: RunSpec) -> int:
-    """The bytes of memory a run needs (ftlkit.memory: its replay at the end and its model state); 0 where
+    """The bytes of memory a run needs (ftlkit.training.memory: its replay at the end and its model state); 0 where
     it trains nothing (run_config None)."""
     cfg = run_config(run)
     return 0 if cfg is None else memory.run_bytes(cfg)
