@@ -29,7 +29,7 @@ import yaml
 from ftlkit import paper
 from ftlkit.envs import registry
 from ftlkit.errors import ConfigError
-from ftlkit.transfer.plans import PLANS, omega_keys
+from ftlkit.transfer.plans import DEFAULT_PLAN, PLANS, omega_keys
 from ftlkit.envs.registry import OBS_KINDS as OBS_MODES
 from ftlkit.envs.registry import TASK_NAMES, action_dim, check_tasks, state_dim
 
@@ -297,6 +297,23 @@ def make_config(profile: str | Path = "paper", overrides: dict[str, Any] | None 
             values[key] = _coerce(key, value)
     values.setdefault("profile", Path(profile).stem)
     return validate(Config(**values))
+
+
+def run_config(profile: str | Path, tasks: list[str] | str | None = None, seed: int | None = None,
+               overrides: dict[str, Any] | None = None, source: str | Path | None = None,
+               plan: str = DEFAULT_PLAN, omega: float | None = None) -> Config:
+    """The config of one run, the one way a run's Config is made (the command line, the notebooks and a
+    study's checks alike): the profile's values <- overrides <- the run's own keys, its tasks and seed
+    (None: the profile's) and, for a transfer (source given), its source, plan and omega (kept only for a
+    plan that takes it, ftlkit.transfer.plans.omega_keys); validated (make_config)."""
+    values = dict(overrides or {})
+    if tasks is not None:
+        values["tasks"] = tasks
+    if seed is not None:
+        values["seed"] = seed
+    if source is not None:
+        values.update(source=str(source), plan=plan, omega=omega if "omega" in omega_keys(plan) else None)
+    return make_config(profile, values)
 
 
 

@@ -57,5 +57,5 @@ from ftlkit.study.parameters import (SMOKE_SOURCE, next_step, notebook_parameter
 from ftlkit.study.ray_backend import RAY_LOCAL_ONLY, ray_options, start_local_ray
 from ftlkit.study.runner import BACKENDS, check_parallel_memory, run_study
 from ftlkit.study.spec import (KINDS, NOTEBOOKS, OTHER_RESOURCES, PATH_PARAMETERS, REPORT_RESOURCES, RunSpec,
-                               check_resources, check_run, dependency_order, notebook_parameter_names, run_config,
+                               check_resources, check_run, dependency_order, notebook_parameter_names, planned_config,
                                run_memory)

@@ -12,7 +12,7 @@ from ftlkit.training import memory
 from ftlkit.config import make_config
 from ftlkit.errors import ConfigError
 from ftlkit.study.execute import is_up_to_date
-from ftlkit.study.spec import RunSpec, is_number, dependency_order, run_config, run_memory
+from ftlkit.study.spec import RunSpec, is_number, dependency_order, planned_config, run_memory
 
 # Hours per 1e6 environment steps when no benchmark JSON is given (--bench). cpu and smoke:
 # `python -m ftlkit.investigations.bench --profile cpu|smoke` on this project's 2-core CPU machine, under load
@@ -153,7 +153,7 @@ def memory_lines(runs: list[RunSpec], max_parallel: int | None = None) -> list[s
     lines = ["memory (a run's replay at its end plus its model state, ftlkit.training.memory):"]
     for kind in dict.fromkeys(run.kind for run in runs if run.kind != "report"):
         largest = max((run for run in runs if run.kind == kind), key=lambda run: needs[run.name])
-        replay = memory.replay_bytes(run_config(largest))
+        replay = memory.replay_bytes(planned_config(largest))
         lines.append(f"  {kind:8s} up to {memory.size_text(needs[largest.name])} a run (replay {memory.size_text(replay)}: "
                      f"{largest.name})")
     at_once = sum(sorted(needs.values(), reverse=True)[:max_parallel or 1])

@@ -20,7 +20,7 @@ from ftlkit.locks import exclusive_lock
 from ftlkit.study.estimates import check_max_parallel, run_hours
 from ftlkit.study.execute import Progress, execute_run, is_up_to_date
 from ftlkit.study.ray_backend import run_ray
-from ftlkit.study.spec import RunSpec, dependency_order, run_config, run_memory
+from ftlkit.study.spec import RunSpec, dependency_order, planned_config, run_memory
 
 BACKENDS = ("local", "ray")
 
@@ -123,8 +123,8 @@ def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, m
 
 def asked_params(run: RunSpec, runs: Mapping[str, RunSpec]) -> dict[str, Any] | None:
     """The params.yaml that the run's notebook writes (ftlkit.training.run_files.resolved_params), as published
-    (publish.portable_params); None for a run that trains nothing of ftlkit's (run_config None)."""
-    cfg = run_config(run)
+    (publish.portable_params); None for a run that trains nothing of ftlkit's (planned_config None)."""
+    cfg = planned_config(run)
     if cfg is None:
         return None
     source = runs[run.depends_on[0]] if run.kind == "transfer" else None

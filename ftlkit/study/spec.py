@@ -8,7 +8,7 @@ from functools import cache
 from typing import Any
 
 from ftlkit.training import memory
-from ftlkit.config import Config, make_config
+from ftlkit.config import Config, run_config
 from ftlkit.errors import ConfigError
 from ftlkit.paths import REPO
 from ftlkit.training.run_files import LOG_FILE, NOTEBOOK_FILE
@@ -90,31 +90,29 @@ def check_run(run: RunSpec) -> None:
                           f"allowed: {', '.join(allowed)}")
     try:
         check_resources(run.resources)
-        run_config(run)
+        planned_config(run)
     except ValueError as err:
         raise ConfigError(f"{run.name}: {err}") from None
 
 
-def run_config(run: RunSpec) -> Config | None:
-    """The config a run trains with, from its notebook parameters (None for the report, and for a
+def planned_config(run: RunSpec) -> Config | None:
+    """The config a planned run trains with (ftlkit.config.run_config), from its notebook parameters (None for the report, and for a
     notebook of one's own that is given no profile: it trains nothing of ftlkit's)."""
     p = run.parameters
     if "profile" not in p:
         return None
-    overrides = dict(p.get("overrides") or {})
+    overrides = {**(p.get("overrides") or {}), "steps": p["steps"]}
     if run.kind in ("source", "baseline"):
-        return make_config(p["profile"], {**overrides, "tasks": p["tasks"], "steps": p["steps"], "seed": p["seed"]})
+        return run_config(p["profile"], p["tasks"], p["seed"], overrides)
     if run.kind == "transfer":
-        return make_config(p["profile"], {**overrides, "tasks": [p["target"]], "source": p["source"],
-                                          "plan": p["plan"], "omega": p["omega"], "steps": p["steps"],
-                                          "seed": p["seed"]})
+        return run_config(p["profile"], [p["target"]], p["seed"], overrides, p["source"], p["plan"], p["omega"])
     return None
 
 
 def run_memory(run: RunSpec) -> int:
     """The bytes of memory a run needs (ftlkit.training.memory: its replay at the end and its model state); 0 where
-    it trains nothing (run_config None)."""
-    cfg = run_config(run)
+    it trains nothing (planned_config None)."""
+    cfg = planned_config(run)
     return 0 if cfg is None else memory.run_bytes(cfg)
 
 

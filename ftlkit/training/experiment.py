@@ -14,8 +14,8 @@ from typing import Any
 from torch import Tensor
 
 from ftlkit.errors import ConfigError
-from ftlkit.transfer.plans import DEFAULT_PLAN, omega_keys
-from ftlkit.config import MODEL_KEYS, Config, make_config
+from ftlkit.transfer.plans import DEFAULT_PLAN
+from ftlkit.config import MODEL_KEYS, Config, run_config
 from ftlkit.training.run_files import FINAL_EVAL_COLUMNS, check_manifest, has_manifest, read_params
 from ftlkit.training.run_dir import RunDir
 from ftlkit.training.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, task_specs
@@ -27,12 +27,7 @@ from ftlkit.training import memory
 def train_run(out: str | Path, profile: str | Path = "smoke", tasks: list[str] | str | None = None,
               seed: int | None = None, overrides: dict[str, Any] | None = None, progress: bool = True) -> RunDir:
     """A source (several tasks) or from-scratch baseline (one task) run into folder `out`."""
-    values = dict(overrides or {})
-    if tasks is not None:
-        values["tasks"] = tasks
-    if seed is not None:
-        values["seed"] = seed
-    cfg = make_config(profile, values)
+    cfg = run_config(profile, tasks, seed, overrides)
     if cfg.source is not None:
         raise ConfigError("source: use transfer_run (python -m ftlkit transfer) for a transfer run")
     memory.check_fits(cfg)
@@ -51,16 +46,12 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
     """
     source = Path(source)
     source_params = finished_source(source)
-    # omega goes to the plans that take it (the default serves every plan); make_config validates it
-    values = {"tasks": [target], "source": str(source.resolve()), "plan": plan,
-              "omega": omega if "omega" in omega_keys(plan) else None}
+    inherited: dict[str, Any] = {}
     if profile is None:
         profile = source_params.get("profile", "paper")
-        values.update({k: source_params[k] for k in MODEL_KEYS})
-    values.update(overrides or {})
-    if seed is not None:
-        values["seed"] = seed
-    cfg = make_config(profile, values)
+        inherited = {k: source_params[k] for k in MODEL_KEYS}
+    # omega goes to the plans that take it (the default serves every plan); run_config validates it
+    cfg = run_config(profile, [target], seed, {**inherited, **(overrides or {})}, source.resolve(), plan, omega)
     check_source(source, source_params, cfg, allow_single_source)
     memory.check_fits(cfg)
     return train(cfg, str(out), source_state(source), source_params["tasks"], progress,
