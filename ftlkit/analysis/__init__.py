@@ -17,10 +17,9 @@ tables         the paper's tables
     condition_summary(evals, metric, window)   per condition: across-seed mean, std, pooled std, n_seeds
     pooled_std(evals, metric, window)          the authors' std, pooled over seeds and time points
     paper_table_numeric(evals, omega, ...)     long table behind the omega = 0.2 / 0.0 tables
-    paper_table(evals, omega, ...)             the same as 'mean ± std' strings, targets x sources
     omega_table_numeric(evals, target, ...)    long table behind an omega-sweep table
-    omega_table(evals, target, ...)            the same as strings, omegas x sources plus a Baseline row
-    format_table(numeric, rows, std, decimals) wide 'mean ± std' strings from a long table
+    format_table(numeric, rows, std, decimals) wide 'mean ± std' strings from a long table: rows 'target'
+                                               (a paper table), 'omega' (an omega-sweep table)
     source_table(evals, window)                per source run and task: first, final and best return
 comparison     the paper's own numbers (ftlkit.paper, paper_results.csv)
     paper_reference(table=None)                the paper's tables
@@ -91,7 +90,7 @@ from ftlkit.analysis.plots import (FIGURE_DPI, TASK_TITLES, plot_learning_curves
 from ftlkit.analysis.report import (comparison_finding, finding_table, format_intervals, read_finding, report_figures,
                                     report_tables, scale_note, style_table, sweep_tables, table_title)
 from ftlkit.analysis.tables import (SOURCE_COLUMNS, TABLE_COLUMNS, condition_summary, format_cell, format_number,
-                                    format_table, omega_table, omega_table_numeric, paper_table, paper_table_numeric,
+                                    format_table, omega_table_numeric, paper_table_numeric,
                                     pooled_std, source_table)
 from ftlkit.analysis.transfer_metrics import (GROUP_COLUMNS, aggregate_metrics, comparisons_table, normalised_final,
                                               per_run_metrics, performance_profile, transfer_metrics_table)

@@ -144,32 +144,6 @@ def format_table(
     return wide.fillna("")
 
 
-def paper_table(
-    evals: pd.DataFrame,
-    omega: float,
-    metric: str = "overall",
-    window: float = paper.FINAL_WINDOW,
-    std: str = "std",
-    decimals: int = 0,
-    plan: str = DEFAULT_PLAN,
-) -> pd.DataFrame:
-    """The paper's omega table from our runs: targets x sources, 'mean ± std' across seeds (std: see format_table)."""
-    return format_table(paper_table_numeric(evals, omega, metric, window, plan), "target", std, decimals)
-
-
-def omega_table(
-    evals: pd.DataFrame,
-    target: str,
-    metric: str = "overall",
-    window: float = paper.FINAL_WINDOW,
-    std: str = "std",
-    decimals: int = 0,
-    plan: str = DEFAULT_PLAN,
-) -> pd.DataFrame:
-    """The paper's omega-sweep table of one target: omegas x sources plus a Baseline row, 'mean ± std'."""
-    return format_table(omega_table_numeric(evals, target, metric, window, plan), "omega", std, decimals)
-
-
 SOURCE_COLUMNS = ["run", "tasks", "seed", "steps", "task", "first", "final", "best"]
 
 
