@@ -10,16 +10,22 @@ import traceback
 import warnings
 from pathlib import Path
 
-from ftlkit.errors import (EXIT_CODES, NON_FINITE_EXIT_CODE, ConfigError, NonFiniteError, RunLockedError, RunWarning,
-                           notebook_error)
 from ftlkit import paper
-from ftlkit.investigations import evidence, jumpstart, plateau
-from ftlkit.study import reproduce
 from ftlkit.config import parse_set
+from ftlkit.errors import (
+    EXIT_CODES,
+    NON_FINITE_EXIT_CODE,
+    ConfigError,
+    NonFiniteError,
+    RunLockedError,
+    RunWarning,
+    notebook_error,
+)
+from ftlkit.investigations import evidence, jumpstart, plateau
 from ftlkit.paths import project_path
-from ftlkit.transfer.plans import PLANS
+from ftlkit.study import GRID, reproduce
 from ftlkit.training.run_files import EVAL_FILE, LOG_FILE, RunStatus
-from ftlkit.study import GRID
+from ftlkit.transfer.plans import PLANS
 
 _PYTHON_FORMAT_WARNING = warnings.formatwarning
 
@@ -354,8 +360,8 @@ def _stop_study(runs: list, root: Path, results: Path | None) -> None:
     last checkpoint."""
     from tqdm import tqdm
 
-    from ftlkit.training.run_files import has_manifest, is_complete
     from ftlkit.study.ray_backend import stop_started_ray
+    from ftlkit.training.run_files import has_manifest, is_complete
 
     trained = [r for r in runs if r.kind != "report"]
     complete = sum(is_complete(root / r.out) or (results is not None and has_manifest(results / r.out))
@@ -368,6 +374,11 @@ def _stop_study(runs: list, root: Path, results: Path | None) -> None:
     os.kill(os.getpid(), signal.SIGTERM)
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The `ftlkit` console script (pyproject.toml): `ftlkit study ...` as `python -m ftlkit study ...`."""
     warnings.formatwarning = _format_warning
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    cli()

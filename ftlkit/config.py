@@ -28,10 +28,10 @@ import yaml
 
 from ftlkit import paper
 from ftlkit.envs import registry
+from ftlkit.envs.registry import OBS_KINDS as OBS_MODES
+from ftlkit.envs.registry import action_dim, check_tasks, state_dim
 from ftlkit.errors import ConfigError
 from ftlkit.transfer.plans import DEFAULT_PLAN, PLANS, omega_keys
-from ftlkit.envs.registry import OBS_KINDS as OBS_MODES
-from ftlkit.envs.registry import TASK_NAMES, action_dim, check_tasks, state_dim
 
 PARAMS_DIR = Path(__file__).resolve().parent.parent / "params"
 

@@ -30,7 +30,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -204,7 +204,7 @@ def train(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
     command = ["python", "-m", "sheeprl", *overrides(cfg, seed, logs)]
     results.mkdir(parents=True, exist_ok=True)
     (results / "command.txt").write_text(" ".join(command) + "\n")
-    started, t0 = datetime.now(timezone.utc).isoformat(timespec="seconds"), time.perf_counter()
+    started, t0 = datetime.now(UTC).isoformat(timespec="seconds"), time.perf_counter()
     subprocess.run([sys.executable, *command[1:]], cwd=REPO, check=True,
                    env={**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"})
     write_session(results, started, cfg.steps, time.perf_counter() - t0)

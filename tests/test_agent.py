@@ -1,8 +1,8 @@
 import numpy as np
 import torch
 
-from ftlkit.model.dreamer import METRICS, Dreamer
 from ftlkit.config import make_config
+from ftlkit.model.dreamer import METRICS, Dreamer
 
 SMOKE = {"tasks": ["hopper"], "threads": 1}
 

@@ -9,11 +9,11 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from ftlkit.model import dreamer
-from ftlkit.investigations import bench, opsprofile
 from ftlkit.config import make_config
-from ftlkit.training.experiment import train_run
+from ftlkit.investigations import bench, opsprofile
+from ftlkit.model import dreamer
 from ftlkit.model.networks import ConvEncoder
+from ftlkit.training.experiment import train_run
 from ftlkit.training.replay import load_episode
 
 KEYS = ("decisions_per_s_serial", "decisions_per_s_parallel", "update_s", "precision", "flops_per_update",

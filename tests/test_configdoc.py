@@ -5,8 +5,8 @@ import dataclasses
 
 from ftlkit import configdoc
 from ftlkit.config import KEYS, PRECISIONS, Config
-from ftlkit.transfer.plans import PLANS
 from ftlkit.paths import REPO
+from ftlkit.transfer.plans import PLANS
 
 DOC = REPO / "docs" / "config.md"
 

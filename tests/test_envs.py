@@ -13,11 +13,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import ftlkit.envs
-from ftlkit.training.collect import EnvPool
 from ftlkit.config import Config, make_config
-from ftlkit.training.factory import FINAL_EVAL_SEED, Stream, seed_for, task_specs
 from ftlkit.envs.registry import TASK_NAMES
 from ftlkit.envs.tasks import ENV_STEP_SECONDS, Task
+from ftlkit.training.collect import EnvPool
+from ftlkit.training.factory import FINAL_EVAL_SEED, Stream, seed_for, task_specs
 
 IDS = ["ftlkit/HalfCheetah-v0", "ftlkit/Hopper-v0", "ftlkit/Walker2D-v0", "ftlkit/Ant-v0",
        "ftlkit/InvertedPendulum-v0", "ftlkit/InvertedDoublePendulum-v0"]  # the names

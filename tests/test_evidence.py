@@ -1,10 +1,11 @@
 """The learning check (ftlkit.investigations.evidence): its verdict against a random policy and the paper's baseline."""
 import pytest
-from conftest import write_final_eval
 
-from ftlkit.investigations import evidence
 from ftlkit.errors import ConfigError
+from ftlkit.investigations import evidence
 from ftlkit.investigations.jobs import run_jobs
+
+from conftest import write_final_eval
 
 
 def test_a_run_learned_when_it_closes_a_quarter_of_the_gap_from_random_to_the_paper(tmp_path):

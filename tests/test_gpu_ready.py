@@ -8,9 +8,9 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from ftlkit import cpu
+from ftlkit.config import make_config
 from ftlkit.investigations import bench
 from ftlkit.model.dreamer import METRICS, Dreamer
-from ftlkit.config import make_config
 from ftlkit.training.prefetch import Prefetcher
 from ftlkit.training.replay import Replay
 from ftlkit.training.train import steps_per_round, updates_per_round

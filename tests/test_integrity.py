@@ -19,21 +19,17 @@ import torch
 import yaml
 
 from ftlkit import study
-from ftlkit.study import publish
-from ftlkit.training import video
 from ftlkit.__main__ import main
-from ftlkit.errors import EXIT_CODES, NON_FINITE_EXIT_CODE
 from ftlkit.analysis import load_evals
 from ftlkit.analysis.load import check_schedule, read_eval_csv
-from ftlkit.errors import ConfigError, CorruptFileError, RunWarning
+from ftlkit.errors import EXIT_CODES, NON_FINITE_EXIT_CODE, ConfigError, CorruptFileError, NonFiniteError, RunWarning
+from ftlkit.study import publish
+from ftlkit.training import run_dir, video
 from ftlkit.training.experiment import train_run
-from ftlkit.errors import NonFiniteError
-from ftlkit.training.run_files import check_manifest, has_manifest, is_complete, read_params
-from ftlkit.training import run_dir
 from ftlkit.training.run_dir import CHECKPOINT_KEYS, RunDir, safe_load
+from ftlkit.training.run_files import check_manifest, has_manifest, is_complete, read_params
 
 from test_reliability import SMALL, SMALL_CLI, Crash, crashed_run, folder_state, reference  # noqa: F401
-
 
 BAD_INPUT, NON_FINITE, CORRUPT = EXIT_CODES[ConfigError], NON_FINITE_EXIT_CODE, EXIT_CODES[CorruptFileError]
 

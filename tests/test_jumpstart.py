@@ -2,8 +2,8 @@
 import pytest
 import torch
 
-from ftlkit.investigations import jumpstart
 from ftlkit.__main__ import main
+from ftlkit.investigations import jumpstart
 from ftlkit.training.experiment import transfer_run
 from ftlkit.training.run_dir import RunDir
 

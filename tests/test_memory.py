@@ -1,8 +1,8 @@
 """The memory estimate's parameter count, from the config sizes alone, against the real model."""
 import pytest
 
-from ftlkit.training import memory
 from ftlkit.config import make_config
+from ftlkit.training import memory
 from ftlkit.training.factory import build_agent
 
 

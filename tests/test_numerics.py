@@ -7,9 +7,9 @@ import pytest
 import torch
 from torch import nn
 
+from ftlkit.config import make_config
 from ftlkit.model import fast, reference
 from ftlkit.model.dreamer import METRICS, Dreamer
-from ftlkit.config import make_config
 from ftlkit.model.fast import SplitBiasConvTranspose2d, SubPixelConvTranspose2d, WindowConv
 
 

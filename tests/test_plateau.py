@@ -2,12 +2,13 @@
 import csv
 
 import pytest
-from conftest import write_final_eval
 
-from ftlkit.investigations import plateau
 from ftlkit.__main__ import main
 from ftlkit.errors import ConfigError
+from ftlkit.investigations import plateau
 from ftlkit.investigations.plateau import Stage
+
+from conftest import write_final_eval
 
 
 def test_the_collapse_stage_is_the_full_factorial_seed_by_seed():

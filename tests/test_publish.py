@@ -15,16 +15,15 @@ import torch
 import yaml
 
 from ftlkit import study
-from ftlkit.study import publish
-from ftlkit.training import video
 from ftlkit.__main__ import main
-from ftlkit.errors import EXIT_CODES
 from ftlkit.analysis import load_evals, load_runs
-from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError
+from ftlkit.errors import EXIT_CODES, ConfigError, CorruptFileError, DiskFullError
+from ftlkit.study import publish
+from ftlkit.study.runner import from_published
+from ftlkit.training import video
 from ftlkit.training.experiment import transfer_run
 from ftlkit.training.provenance import SESSION_COLUMNS
 from ftlkit.training.run_files import read_params
-from ftlkit.study.runner import from_published
 
 from conftest import FAST, tiny_notebook, write_sweep_run
 

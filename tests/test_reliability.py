@@ -18,16 +18,22 @@ import pytest
 import torch
 
 from ftlkit import study
+from ftlkit.__main__ import main
+from ftlkit.errors import (
+    EXIT_CODES,
+    NON_FINITE_EXIT_CODE,
+    CorruptFileError,
+    DiskFullError,
+    NonFiniteError,
+    RunLockedError,
+    RunWarning,
+)
 from ftlkit.model import losses
 from ftlkit.training import memory
-from ftlkit.__main__ import main
-from ftlkit.errors import EXIT_CODES, NON_FINITE_EXIT_CODE
-from ftlkit.errors import CorruptFileError, DiskFullError, RunLockedError, RunWarning
 from ftlkit.training.experiment import train_run, transfer_run
-from ftlkit.errors import NonFiniteError
 from ftlkit.training.replay import load_episode
-from ftlkit.training.run_files import read_params, resolved_params
 from ftlkit.training.run_dir import RunDir, exclusive_lock, safe_load
+from ftlkit.training.run_files import read_params, resolved_params
 
 from conftest import FAST
 

@@ -1,8 +1,8 @@
 """The run folder's contract (ftlkit.training.run_files): each name in one place, docs/runs.md's table made from it."""
 from __future__ import annotations
 
-from ftlkit.training import run_files
 from ftlkit.config import KEYS, make_config
+from ftlkit.training import run_files
 
 
 def test_runs_md_shows_the_run_folder_as_run_files_describes_it():

@@ -16,12 +16,12 @@ import torch
 import yaml
 
 from ftlkit import paper, study
-from ftlkit.study import publish
-from ftlkit.training import video
 from ftlkit.__main__ import main
 from ftlkit.config import read_yaml
 from ftlkit.errors import RunLockedError
 from ftlkit.locks import exclusive_lock
+from ftlkit.study import publish
+from ftlkit.training import video
 from ftlkit.training.run_dir import CHECKPOINT_KEYS
 
 from conftest import tiny_notebook, write_sweep_run

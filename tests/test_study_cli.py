@@ -3,8 +3,8 @@ import pytest
 
 from ftlkit import study
 from ftlkit.__main__ import main
-from ftlkit.training.run_files import RunStatus
 from ftlkit.study.execute import Progress
+from ftlkit.training.run_files import RunStatus
 
 from conftest import tiny_notebook
 

@@ -7,10 +7,10 @@ import pytest
 from ftlkit import study
 from ftlkit.__main__ import main
 from ftlkit.config import profile_path, read_yaml
+from ftlkit.study.gate import check_gate, gate_failure, task_balance
 from ftlkit.training.episode import Episode
 from ftlkit.training.replay import Replay
 from ftlkit.training.run_files import DONE_FILE, EVAL_FILE, RunStatus
-from ftlkit.study.gate import check_gate, gate_failure, task_balance
 
 SECTION = "cpu-walker2d"
 GATE = {"task": "halfcheetah", "above": -267, "last": 0.1}
@@ -169,8 +169,8 @@ def test_a_checked_section_loads_again():
 
 
 def test_task_losses_give_each_tasks_terms_and_reward_scale_and_touch_nothing(smoke_source):
-    from ftlkit.training.replay import load_episode
     from ftlkit.study.gate import task_losses
+    from ftlkit.training.replay import load_episode
 
     before = sorted((p.name, p.stat().st_mtime_ns) for p in smoke_source.rglob("*"))
     table = task_losses(smoke_source, batches=2).set_index("task")

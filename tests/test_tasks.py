@@ -4,10 +4,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ftlkit.paper import RESULTS as PAPER_RESULTS
 from ftlkit.envs.registry import TASK_NAMES, action_dim, check_tasks, state_dim
-from ftlkit.study import GRID, load_grid
 from ftlkit.envs.tasks import ENV_STEP_SECONDS, Task, swingup_reward
+from ftlkit.paper import RESULTS as PAPER_RESULTS
+from ftlkit.study import GRID, load_grid
 
 
 def actions(size: int, n: int, seed: int = 0) -> np.ndarray:

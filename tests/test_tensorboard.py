@@ -5,8 +5,8 @@ import pandas as pd
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from ftlkit.training import board
 from ftlkit.model.dreamer import METRICS
+from ftlkit.training import board
 from ftlkit.training.experiment import train_run
 from ftlkit.training.run_files import TENSORBOARD_DIR
 

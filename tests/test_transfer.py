@@ -3,10 +3,10 @@ import pytest
 import torch
 import yaml
 
-from ftlkit.model.dreamer import Dreamer
 from ftlkit.config import make_config
-from ftlkit.training.experiment import transfer_run
+from ftlkit.model.dreamer import Dreamer
 from ftlkit.model.initialisation import glorot_limit
+from ftlkit.training.experiment import transfer_run
 from ftlkit.transfer.fractional import PLANS, Rule, apply_plan, match_rules
 
 from conftest import FAST
@@ -195,8 +195,8 @@ def test_omega_has_one_default_and_goes_only_to_plans_that_take_it(smoke_source,
     """The command line without --omega, and the notebook, leave omega to transfer_run's default, the
     paper's; a plan without a fractional rule gets none."""
     from ftlkit import paper
-    from ftlkit.training import experiment
     from ftlkit.__main__ import main
+    from ftlkit.training import experiment
 
     trained = []
     monkeypatch.setattr(experiment, "train", lambda cfg, *args: trained.append(cfg))

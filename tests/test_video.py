@@ -10,9 +10,9 @@ import torch
 import yaml
 from PIL import Image
 
-from ftlkit.training import video
 from ftlkit.__main__ import main
 from ftlkit.analysis import load_runs
+from ftlkit.training import video
 from ftlkit.training.episode import Episode
 from ftlkit.training.experiment import transfer_run
 from ftlkit.training.factory import build_agent, task_specs

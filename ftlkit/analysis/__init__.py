@@ -74,28 +74,75 @@ Two standard deviations are reported, and every table says which one it shows:
               (plotting-multi-fractransf.py); the paper's tables show this one.
 """
 from ftlkit import paper
+from ftlkit.analysis import power
 from ftlkit.analysis.comparison import IDP_NOTE, comparison_table, paper_reference, paper_sweep
 from ftlkit.analysis.conditions import CONDITION_COLUMNS, condition_label
 from ftlkit.analysis.curves import learning_curves, seed_curves
-from ftlkit.analysis import power
-from ftlkit.analysis.intervals import (CI, STATISTICS, interval, iqm, probability_of_improvement, t_interval,
-                                       welch_interval)
-from ftlkit.analysis.paired import (ALPHA, compare, holm, permutation_floor, permutation_p, sign_flip_floor,
-                                    sign_flip_p)
+from ftlkit.analysis.intervals import (
+                                       CI,
+                                       STATISTICS,
+                                       interval,
+                                       iqm,
+                                       probability_of_improvement,
+                                       t_interval,
+                                       welch_interval,
+)
 from ftlkit.analysis.load import KINDS, RUN_COLUMNS, load_evals, load_runs
-from ftlkit.analysis.metrics import (METRICS, area_under_curve, final_performance, jumpstart, overall_performance,
-                                     time_to_threshold)
-from ftlkit.analysis.plots import (FIGURE_DPI, TASK_TITLES, plot_learning_curves, plot_omega_sweep,
-                                   plot_performance_profile, plot_policy_evaluation, plot_source_curves)
-from ftlkit.analysis.report import (comparison_finding, finding_table, format_intervals, read_finding, report_figures,
-                                    report_tables, scale_note, style_table, sweep_tables, table_title)
-from ftlkit.analysis.tables import (SOURCE_COLUMNS, TABLE_COLUMNS, condition_summary, format_cell, format_number,
-                                    format_table, omega_table_numeric, paper_table_numeric,
-                                    pooled_std, source_table)
-from ftlkit.analysis.transfer_metrics import (GROUP_COLUMNS, aggregate_metrics, comparisons_table, normalised_final,
-                                              per_run_metrics, performance_profile, transfer_metrics_table)
+from ftlkit.analysis.metrics import (
+                                       METRICS,
+                                       area_under_curve,
+                                       final_performance,
+                                       jumpstart,
+                                       overall_performance,
+                                       time_to_threshold,
+)
+from ftlkit.analysis.paired import ALPHA, compare, holm, permutation_floor, permutation_p, sign_flip_floor, sign_flip_p
+from ftlkit.analysis.plots import (
+                                       FIGURE_DPI,
+                                       TASK_TITLES,
+                                       plot_learning_curves,
+                                       plot_omega_sweep,
+                                       plot_performance_profile,
+                                       plot_policy_evaluation,
+                                       plot_source_curves,
+)
+from ftlkit.analysis.report import (
+                                       comparison_finding,
+                                       finding_table,
+                                       format_intervals,
+                                       read_finding,
+                                       report_figures,
+                                       report_tables,
+                                       scale_note,
+                                       style_table,
+                                       sweep_tables,
+                                       table_title,
+)
+from ftlkit.analysis.tables import (
+                                       SOURCE_COLUMNS,
+                                       TABLE_COLUMNS,
+                                       condition_summary,
+                                       format_cell,
+                                       format_number,
+                                       format_table,
+                                       omega_table_numeric,
+                                       paper_table_numeric,
+                                       pooled_std,
+                                       source_table,
+)
+from ftlkit.analysis.transfer_metrics import (
+                                       GROUP_COLUMNS,
+                                       aggregate_metrics,
+                                       comparisons_table,
+                                       normalised_final,
+                                       per_run_metrics,
+                                       performance_profile,
+                                       transfer_metrics_table,
+)
 from ftlkit.training.run_files import EVAL_COLUMNS
 
 # The paper's facts under the names this module gave them before ftlkit.paper held them.
 PAPER_TARGETS, PAPER_SOURCE_SETS, PAPER_TABLES = paper.TARGETS, paper.SOURCE_SETS, paper.TABLES
 PAPER_RESULTS, PAPER_STEPS, PAPER_SEEDS = paper.RESULTS, paper.TARGET_STEPS, paper.SEEDS
+
+__all__ = ["paper", "IDP_NOTE", "comparison_table", "paper_reference", "paper_sweep", "CONDITION_COLUMNS", "condition_label", "learning_curves", "seed_curves", "power", "CI", "STATISTICS", "interval", "iqm", "probability_of_improvement", "t_interval", "welch_interval", "ALPHA", "compare", "holm", "permutation_floor", "permutation_p", "sign_flip_floor", "sign_flip_p", "KINDS", "RUN_COLUMNS", "load_evals", "load_runs", "METRICS", "area_under_curve", "final_performance", "jumpstart", "overall_performance", "time_to_threshold", "FIGURE_DPI", "TASK_TITLES", "plot_learning_curves", "plot_omega_sweep", "plot_performance_profile", "plot_policy_evaluation", "plot_source_curves", "comparison_finding", "finding_table", "format_intervals", "read_finding", "report_figures", "report_tables", "scale_note", "style_table", "sweep_tables", "table_title", "SOURCE_COLUMNS", "TABLE_COLUMNS", "condition_summary", "format_cell", "format_number", "format_table", "omega_table_numeric", "paper_table_numeric", "pooled_std", "source_table", "GROUP_COLUMNS", "aggregate_metrics", "comparisons_table", "normalised_final", "per_run_metrics", "performance_profile", "transfer_metrics_table", "EVAL_COLUMNS"]  # the names above, this package's public interface

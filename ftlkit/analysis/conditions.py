@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import pandas as pd
 
-from ftlkit.transfer.plans import DEFAULT_PLAN
 from ftlkit import paper
+from ftlkit.transfer.plans import DEFAULT_PLAN
 
 CONDITION_COLUMNS = [
     "target", "task", "kind", "plan", "omega", "omega_dynamics", "n_sources", "source_tasks", "steps", "profile",

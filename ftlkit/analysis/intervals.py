@@ -15,7 +15,7 @@ stratified bootstrap (runs resampled within each task, or within each condition)
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy import stats

@@ -18,8 +18,16 @@ from pathlib import Path
 import pandas as pd
 
 from ftlkit.errors import ConfigError, CorruptFileError
-from ftlkit.training.run_files import (EVAL_COLUMNS, EVAL_FILE, MANIFEST_FILE, PARAMS_FILE, check_manifest, has_manifest,
-                              is_complete, read_params)
+from ftlkit.training.run_files import (
+    EVAL_COLUMNS,
+    EVAL_FILE,
+    MANIFEST_FILE,
+    PARAMS_FILE,
+    check_manifest,
+    has_manifest,
+    is_complete,
+    read_params,
+)
 
 KINDS = ("source", "baseline", "transfer")
 RUN_COLUMNS = [

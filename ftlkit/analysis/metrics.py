@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import pandas as pd
 
-from ftlkit.analysis.load import RUN_COLUMNS, check_evals
 from ftlkit import paper
+from ftlkit.analysis.load import RUN_COLUMNS, check_evals
 from ftlkit.errors import ConfigError
 
 METRICS = ("overall", "final")

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence, TYPE_CHECKING
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from ftlkit.analysis.conditions import CONDITION_COLUMNS, omega_label, ordered_targets
-from ftlkit.analysis.curves import matches, learning_curves, seed_curves
+from ftlkit.analysis.curves import learning_curves, matches, seed_curves
 from ftlkit.errors import ConfigError
 
 if TYPE_CHECKING:

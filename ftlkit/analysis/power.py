@@ -20,8 +20,15 @@ import pandas as pd
 
 from ftlkit import paper
 from ftlkit.analysis.conditions import condition_label
-from ftlkit.analysis.paired import ALPHA, EXACT_PATTERNS, PAIRED, permutation_floor, permutation_p, sign_flip_floor, \
-    sign_flip_p
+from ftlkit.analysis.paired import (
+    ALPHA,
+    EXACT_PATTERNS,
+    PAIRED,
+    permutation_floor,
+    permutation_p,
+    sign_flip_floor,
+    sign_flip_p,
+)
 from ftlkit.analysis.transfer_metrics import OMEGA0
 from ftlkit.errors import ConfigError
 

@@ -3,24 +3,34 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import pandas as pd
 
-from ftlkit.transfer.plans import DEFAULT_PLAN
 from ftlkit import paper
 from ftlkit.analysis.comparison import comparison_table, paper_reference, paper_sweep
 from ftlkit.analysis.conditions import RUN_CONDITION_COLUMNS, omega_label, ordered_targets
 from ftlkit.analysis.intervals import STATISTICS
 from ftlkit.analysis.load import load_runs
-from ftlkit.analysis.paired import PAIRED
 from ftlkit.analysis.metrics import METRICS
-from ftlkit.analysis.plots import TASK_TITLES, plot_learning_curves, plot_omega_sweep, plot_performance_profile, plot_source_curves
+from ftlkit.analysis.paired import PAIRED
+from ftlkit.analysis.plots import (
+    TASK_TITLES,
+    plot_learning_curves,
+    plot_omega_sweep,
+    plot_performance_profile,
+    plot_source_curves,
+)
 from ftlkit.analysis.tables import format_number, omega_table_numeric, paper_table_numeric, source_table
-from ftlkit.analysis.transfer_metrics import (aggregate_metrics, comparisons_table, performance_profile,
-                                              transfer_metrics_table)
+from ftlkit.analysis.transfer_metrics import (
+    aggregate_metrics,
+    comparisons_table,
+    performance_profile,
+    transfer_metrics_table,
+)
 from ftlkit.errors import ConfigError
+from ftlkit.transfer.plans import DEFAULT_PLAN
 
 
 def _has_transfer(numeric: pd.DataFrame) -> bool:

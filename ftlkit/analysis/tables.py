@@ -7,12 +7,19 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ftlkit.transfer.plans import DEFAULT_PLAN
-from ftlkit.analysis.conditions import (CONDITION_COLUMNS, column_label, row_label, omega_label, ordered_columns,
-                                        ordered_targets, sort_conditions)
-from ftlkit.analysis.metrics import final_performance, mean_return, metric_rows, per_run_metric
 from ftlkit import paper
+from ftlkit.analysis.conditions import (
+    CONDITION_COLUMNS,
+    column_label,
+    omega_label,
+    ordered_columns,
+    ordered_targets,
+    row_label,
+    sort_conditions,
+)
+from ftlkit.analysis.metrics import final_performance, mean_return, metric_rows, per_run_metric
 from ftlkit.errors import ConfigError
+from ftlkit.transfer.plans import DEFAULT_PLAN
 
 TABLE_COLUMNS = [
     "target", "kind", "plan", "omega", "omega_dynamics", "n_sources", "column", "metric",

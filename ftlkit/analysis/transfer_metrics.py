@@ -3,19 +3,27 @@
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
 from scipy import stats
 
-from ftlkit.analysis.conditions import CONDITION_COLUMNS, KIND_ORDER, row_label, ordered_targets, sort_conditions
-from ftlkit.analysis.curves import matches
-from ftlkit.analysis.intervals import (BOOTSTRAP_METHOD, STATISTICS, T_METHOD, fraction_above, interval, mean_poi,
-                                       pooled_iqm, t_interval)
-from ftlkit.analysis.paired import ALPHA, PAIRED, UNPAIRED, compare, holm
-from ftlkit.analysis.metrics import area_under_curve, final_performance, jumpstart, time_to_threshold
 from ftlkit import paper
+from ftlkit.analysis.conditions import CONDITION_COLUMNS, KIND_ORDER, ordered_targets, row_label, sort_conditions
+from ftlkit.analysis.curves import matches
+from ftlkit.analysis.intervals import (
+    BOOTSTRAP_METHOD,
+    STATISTICS,
+    T_METHOD,
+    fraction_above,
+    interval,
+    mean_poi,
+    pooled_iqm,
+    t_interval,
+)
+from ftlkit.analysis.metrics import area_under_curve, final_performance, jumpstart, time_to_threshold
+from ftlkit.analysis.paired import ALPHA, PAIRED, UNPAIRED, compare, holm
 from ftlkit.errors import ConfigError
 
 STRATIFIED_METHOD = f"{BOOTSTRAP_METHOD} (stratified)"  # the aggregates' intervals

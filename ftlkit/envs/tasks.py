@@ -81,9 +81,8 @@ from pybullet_envs_gymnasium.gym_pendulum_envs import InvertedDoublePendulumBull
 from pybullet_envs_gymnasium.robot_locomotors import WalkerBase
 from pybullet_envs_gymnasium.robot_pendula import InvertedDoublePendulum
 
-from ftlkit.errors import ConfigError
 from ftlkit.envs.registry import ACTION_REPEAT, IMAGE_SIZE, OBS, OBS_KINDS, TASK_NAMES, TASKS, TIME_LIMIT, check_name
-
+from ftlkit.errors import ConfigError
 
 # ---------------------------------------------------------------- double-pendulum swing-up
 

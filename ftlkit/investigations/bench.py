@@ -31,17 +31,17 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode
 
-from ftlkit.errors import ConfigError
 from ftlkit import cpu
+from ftlkit.config import Config, agent_shapes, make_config
+from ftlkit.errors import ConfigError
 from ftlkit.model.dreamer import resolve_device
 from ftlkit.training.collect import throughput
 from ftlkit.training.episode import Episode
-from ftlkit.config import Config, agent_shapes, make_config
+from ftlkit.training.factory import build_agent, task_specs
 from ftlkit.training.prefetch import Prefetcher
 from ftlkit.training.provenance import cpu_model
 from ftlkit.training.replay import Replay
 from ftlkit.training.run_files import TRAIN_FILE
-from ftlkit.training.factory import build_agent, task_specs
 from ftlkit.training.train import prefill_steps, steps_per_round, train, updates_per_round
 
 BENCH_TASKS = ["hopper", "walker2d"]  # a two-task set: two worker processes on two cores

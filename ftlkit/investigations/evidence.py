@@ -17,9 +17,9 @@ import sys
 from pathlib import Path
 
 from ftlkit.errors import ConfigError
+from ftlkit.investigations.jobs import Job, run_jobs, status_line
 from ftlkit.paths import project_path
 from ftlkit.training.run_files import EVAL_FILE, FINAL_EVAL_FILE, SESSIONS_FILE, TRAIN_FILE, RunStatus
-from ftlkit.investigations.jobs import Job, run_jobs, status_line
 
 TASKS = ("invertedpendulum", "halfcheetah")
 PROFILE = "cpu"

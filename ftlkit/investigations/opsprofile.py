@@ -10,14 +10,13 @@ runs them. With `onednn`, it also lists the oneDNN implementation of every convo
 from __future__ import annotations
 
 import bisect
-import contextlib
 import os
 import re
 import sys
 import tempfile
 import time
 from collections import Counter, defaultdict
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from torch.overrides import TorchFunctionMode
@@ -26,9 +25,7 @@ from torch.utils._pytree import tree_leaves
 from torch.utils.flop_counter import flop_registry
 
 from ftlkit import cpu
-from ftlkit.model import losses
-from ftlkit.model import dreamer
-from ftlkit.model import fast
+from ftlkit.model import dreamer, fast, losses
 
 # The update's parts along the pipeline; the GRU cell's share of both RSSM loops is its own
 # part; "other" is what no part's code dispatched.

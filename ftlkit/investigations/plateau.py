@@ -20,11 +20,11 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from ftlkit.investigations import evidence
 from ftlkit.errors import ConfigError
+from ftlkit.investigations import evidence
+from ftlkit.investigations.jobs import Job, run_jobs, status_line
 from ftlkit.paths import project_path
 from ftlkit.training.run_files import EVAL_FILE, TRAIN_FILE, RunStatus, is_complete
-from ftlkit.investigations.jobs import Job, run_jobs, status_line
 
 TASK, PROFILE = "invertedpendulum", "cpu"
 # The factors and their levels; the first level of each is the cpu profile's (Dreamer v1's) value.

@@ -13,12 +13,12 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ftlkit.errors import ConfigError
-from ftlkit.model.initialisation import initialise_
 from ftlkit import cpu
+from ftlkit.config import ACTOR_LAYERS, REWARD_LAYERS, STATE_EMBED_SIZE, VALUE_LAYERS, Config
+from ftlkit.errors import ConfigError
 from ftlkit.model import losses
 from ftlkit.model.fast import accelerate, laid_out_like
-from ftlkit.config import ACTOR_LAYERS, REWARD_LAYERS, STATE_EMBED_SIZE, VALUE_LAYERS, Config
+from ftlkit.model.initialisation import initialise_
 from ftlkit.model.networks import MLP, Actor, ConvDecoder, ConvEncoder, ImaginedPolicy, StateDecoder, StateEncoder
 from ftlkit.model.rssm import RSSM, State, kl
 
@@ -122,11 +122,11 @@ class Dreamer(nn.Module):
         return Batch(**{k: move(v) for k, v in arrays.items()})
 
     # -- acting ---------------------------------------------------------------------------
-    def policy(self, explore: bool, seed: int) -> "AgentPolicy":
+    def policy(self, explore: bool, seed: int) -> AgentPolicy:
         """The collector's policy, acting with the current weights."""
         return AgentPolicy(self, explore, seed)
 
-    def policy_modules(self) -> "Dreamer | PolicyModules":
+    def policy_modules(self) -> Dreamer | PolicyModules:
         """encoder, rssm and actor for acting: these modules in float32; else a copy in the
         collection dtype, refreshed from the trained weights (a policy is made each round)."""
         if self.dtype == torch.float32:

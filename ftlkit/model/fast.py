@@ -192,7 +192,7 @@ class StepWeights(NamedTuple):
     gru_hh: Tensor     # [D, 3D]
     gru_hh_bias: Tensor  # [3D], or [B, 3D] per step
 
-    def per_step(self, batch: int, steps: int) -> list["StepWeights"]:
+    def per_step(self, batch: int, steps: int) -> list[StepWeights]:
         """One set of views of these weights per step of a loop (per_step)."""
         return [StepWeights(*step) for step in per_step(self, batch, steps)]
 

@@ -45,14 +45,14 @@ class State:
         return torch.cat([self.stoch, self.deter.to(self.stoch.dtype)], -1)
 
     # The fields are spelled out (no dataclasses.fields): torch.compile traces these as plain code.
-    def map(self, fn) -> "State":
+    def map(self, fn) -> State:
         return State(fn(self.deter), fn(self.stoch), fn(self.mean), fn(self.std))
 
-    def detach(self) -> "State":
+    def detach(self) -> State:
         return self.map(Tensor.detach)
 
     @staticmethod
-    def stack(states: list["State"], dim: int) -> "State":
+    def stack(states: list[State], dim: int) -> State:
         return State(torch.stack([s.deter for s in states], dim), torch.stack([s.stoch for s in states], dim),
                      torch.stack([s.mean for s in states], dim), torch.stack([s.std for s in states], dim))
 

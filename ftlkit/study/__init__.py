@@ -46,16 +46,55 @@ parameters, execute, runner, ray_backend and estimates are importable from ftlki
 (papermill_engine imports papermill, seconds). The notebooks use ftlkit.notebook instead.
 """
 from ftlkit.paths import REPO
-from ftlkit.study.estimates import (HOURS_PER_1E6_STEPS, collect, describe, estimate, hours_per_1e6_steps,
-                                    longest_chain, memory_lines, missing, run_hours, runs_json)
-from ftlkit.study.execute import (KERNEL, execute_run, is_up_to_date, notebook_arguments, papermill_command,
-                                  render_html)
-from ftlkit.study.grid import (DEFAULT_RESOURCES, GRID, GRID_KEYS, OPTIONAL_GRID_KEYS, expand, load_grid,
-                               grid_with, omega_ablation, report_run)
-from ftlkit.study.parameters import (SMOKE_SOURCE, next_step, notebook_parameters, notebook_source, one_line_faults,
-                                     project_profile, source_run_folder, transfer_run_folder)
+from ftlkit.study.estimates import (
+                                    HOURS_PER_1E6_STEPS,
+                                    collect,
+                                    describe,
+                                    estimate,
+                                    hours_per_1e6_steps,
+                                    longest_chain,
+                                    memory_lines,
+                                    missing,
+                                    run_hours,
+                                    runs_json,
+)
+from ftlkit.study.execute import KERNEL, execute_run, is_up_to_date, notebook_arguments, papermill_command, render_html
+from ftlkit.study.grid import (
+                                    DEFAULT_RESOURCES,
+                                    GRID,
+                                    GRID_KEYS,
+                                    OPTIONAL_GRID_KEYS,
+                                    expand,
+                                    grid_with,
+                                    load_grid,
+                                    omega_ablation,
+                                    report_run,
+)
+from ftlkit.study.parameters import (
+                                    SMOKE_SOURCE,
+                                    next_step,
+                                    notebook_parameters,
+                                    notebook_source,
+                                    one_line_faults,
+                                    project_profile,
+                                    source_run_folder,
+                                    transfer_run_folder,
+)
 from ftlkit.study.ray_backend import RAY_LOCAL_ONLY, ray_options, start_local_ray
 from ftlkit.study.runner import BACKENDS, check_parallel_memory, run_study
-from ftlkit.study.spec import (KINDS, NOTEBOOKS, OTHER_RESOURCES, PATH_PARAMETERS, REPORT_RESOURCES, RunSpec,
-                               check_resources, check_run, dependency_order, notebook_parameter_names, planned_config,
-                               run_memory)
+from ftlkit.study.spec import (
+                                    KINDS,
+                                    NOTEBOOKS,
+                                    OTHER_RESOURCES,
+                                    PATH_PARAMETERS,
+                                    REPORT_RESOURCES,
+                                    RunSpec,
+                                    check_resources,
+                                    check_run,
+                                    dependency_order,
+                                    notebook_parameter_names,
+                                    planned_config,
+                                    run_memory,
+)
+
+__all__ = ["HOURS_PER_1E6_STEPS", "collect", "describe", "estimate", "hours_per_1e6_steps", "longest_chain", "memory_lines", "missing", "run_hours", "runs_json", "KERNEL", "execute_run", "is_up_to_date", "notebook_arguments", "papermill_command", "render_html", "DEFAULT_RESOURCES", "GRID", "GRID_KEYS", "OPTIONAL_GRID_KEYS", "expand", "load_grid", "grid_with", "omega_ablation", "report_run", "SMOKE_SOURCE", "next_step", "notebook_parameters", "notebook_source", "one_line_faults", "project_profile", "source_run_folder", "transfer_run_folder", "RAY_LOCAL_ONLY", "ray_options", "start_local_ray", "BACKENDS", "check_parallel_memory", "run_study", "KINDS", "NOTEBOOKS", "OTHER_RESOURCES", "PATH_PARAMETERS", "REPORT_RESOURCES", "RunSpec", "check_resources", "check_run", "dependency_order", "notebook_parameter_names", "planned_config", "run_memory", "REPO"]  # the names above, this package's public interface

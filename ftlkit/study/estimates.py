@@ -8,11 +8,11 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from ftlkit.training import memory
 from ftlkit.config import make_config
 from ftlkit.errors import ConfigError
 from ftlkit.study.execute import is_up_to_date
-from ftlkit.study.spec import RunSpec, is_number, dependency_order, planned_config, run_memory
+from ftlkit.study.spec import RunSpec, dependency_order, is_number, planned_config, run_memory
+from ftlkit.training import memory
 
 # Hours per 1e6 environment steps when no benchmark JSON is given (--bench). cpu and smoke:
 # `python -m ftlkit.investigations.bench --profile cpu|smoke` on this project's 2-core CPU machine, under load

@@ -16,14 +16,14 @@ from typing import Any
 import yaml
 from tqdm import tqdm
 
-from ftlkit.study import publish
-from ftlkit.training import run_files
-from ftlkit.training.run_files import RunStatus, tally
 from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, RunLockedError
 from ftlkit.locks import exclusive_lock
 from ftlkit.paths import REPO
+from ftlkit.study import publish
 from ftlkit.study.gate import gate_failure
 from ftlkit.study.spec import PATH_PARAMETERS, RunSpec
+from ftlkit.training import run_files
+from ftlkit.training.run_files import RunStatus, tally
 
 KERNEL = "python3"  # the kernelspec of the interpreter that runs papermill (the venv's)
 PR_SET_PDEATHSIG = 1  # prctl(2): the signal a process gets when its parent dies (Linux)

@@ -16,8 +16,8 @@ from typing import Any
 import pandas as pd
 
 from ftlkit.errors import ConfigError
-from ftlkit.training.run_files import EVAL_FILE, read_params
 from ftlkit.study.spec import is_number
+from ftlkit.training.run_files import EVAL_FILE, read_params
 
 GATE_KEYS = ("task", "above", "last")
 DEFAULT_LAST = 0.1  # the last tenth of the source's budget

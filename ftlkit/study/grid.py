@@ -6,14 +6,21 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ftlkit.transfer.plans import DEFAULT_PLAN
 from ftlkit import paper
 from ftlkit.config import _number, make_config, read_yaml
 from ftlkit.errors import ConfigError
 from ftlkit.paths import REPO
 from ftlkit.study.gate import check_gate
-from ftlkit.study.spec import (NOTEBOOKS, OTHER_RESOURCES, REPORT_RESOURCES, RunSpec, is_number, check_resources,
-                               check_run)
+from ftlkit.study.spec import (
+    NOTEBOOKS,
+    OTHER_RESOURCES,
+    REPORT_RESOURCES,
+    RunSpec,
+    check_resources,
+    check_run,
+    is_number,
+)
+from ftlkit.transfer.plans import DEFAULT_PLAN
 
 GRID = REPO / "params" / "grid.yaml"
 GRID_KEYS = ("targets", "omegas", "seeds", "omega_seeds", "source_seed", "source_seeds", "source_gate",

@@ -7,12 +7,11 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
-from ftlkit.transfer.plans import DEFAULT_PLAN
 from ftlkit.config import PROFILE_SUFFIXES, coerce
 from ftlkit.errors import ConfigError
-from ftlkit.paths import project_path
-from ftlkit.paths import repo_relative
+from ftlkit.paths import project_path, repo_relative
 from ftlkit.training.run_files import PARAMS_FILE
+from ftlkit.transfer.plans import DEFAULT_PLAN
 
 NOTEBOOK_RUNS = "outputs/notebooks"  # the notebooks' own run folders (relative to the project root)
 SMOKE_SOURCE = "outputs/smoke/source_halfcheetah+hopper_s0"  # run_smoke.sh's source, 02_transfer's default

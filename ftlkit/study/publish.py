@@ -33,10 +33,27 @@ from typing import Any
 from ftlkit.errors import ConfigError, CorruptFileError
 from ftlkit.files import atomic_write_bytes, write_fault
 from ftlkit.paths import REPO
-from ftlkit.training.run_files import (CHECKPOINT_FILE, DONE_FILE, EPISODES_DIR, EVAL_FILE, FINAL_EVAL_FILE, MANIFEST_FILE,
-                              NOTEBOOK_FILE, PARAMS_FILE, SESSIONS_FILE, STUDY_LOCK_FILE, TRAIN_FILE, VIDEOS_DIR,
-                              TRANSFER_FILE, WEIGHTS_FILE, check_manifest, file_entries, has_manifest, is_complete,
-                              read_params)
+from ftlkit.training.run_files import (
+    CHECKPOINT_FILE,
+    DONE_FILE,
+    EPISODES_DIR,
+    EVAL_FILE,
+    FINAL_EVAL_FILE,
+    MANIFEST_FILE,
+    NOTEBOOK_FILE,
+    PARAMS_FILE,
+    SESSIONS_FILE,
+    STUDY_LOCK_FILE,
+    TRAIN_FILE,
+    TRANSFER_FILE,
+    VIDEOS_DIR,
+    WEIGHTS_FILE,
+    check_manifest,
+    file_entries,
+    has_manifest,
+    is_complete,
+    read_params,
+)
 
 LIGHT_FILES = (PARAMS_FILE, EVAL_FILE, TRAIN_FILE, TRANSFER_FILE, SESSIONS_FILE, FINAL_EVAL_FILE)
 TEXT_FILES = (PARAMS_FILE, NOTEBOOK_FILE)  # the published files that may name paths

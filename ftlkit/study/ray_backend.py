@@ -11,10 +11,10 @@ from pathlib import Path
 from typing import Any
 
 from ftlkit.errors import ConfigError
-from ftlkit.training.memory import size_text
-from ftlkit.training.run_files import RunStatus
 from ftlkit.study.execute import Progress, execute_run
 from ftlkit.study.spec import RunSpec, run_memory
+from ftlkit.training.memory import size_text
+from ftlkit.training.run_files import RunStatus
 
 # Ray's own switch for a node that only this machine reaches (its default on macOS and Windows):
 # "0" gives the node the address 127.0.0.1, so that its GCS, raylet and agents listen on loopback only.

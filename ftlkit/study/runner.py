@@ -12,15 +12,15 @@ from typing import Any
 
 from tqdm import tqdm
 
-from ftlkit.training import memory, run_files
-from ftlkit.study import publish
-from ftlkit.training.run_files import RunStatus
 from ftlkit.errors import ConfigError
 from ftlkit.locks import exclusive_lock
+from ftlkit.study import publish
 from ftlkit.study.estimates import check_max_parallel, run_hours
 from ftlkit.study.execute import Progress, execute_run, is_up_to_date
 from ftlkit.study.ray_backend import run_ray
 from ftlkit.study.spec import RunSpec, dependency_order, planned_config, run_memory
+from ftlkit.training import memory, run_files
+from ftlkit.training.run_files import RunStatus
 
 BACKENDS = ("local", "ray")
 

@@ -7,10 +7,10 @@ from collections.abc import Iterable, Mapping
 from functools import cache
 from typing import Any
 
-from ftlkit.training import memory
 from ftlkit.config import Config, run_config
 from ftlkit.errors import ConfigError
 from ftlkit.paths import REPO
+from ftlkit.training import memory
 from ftlkit.training.run_files import LOG_FILE, NOTEBOOK_FILE
 
 NOTEBOOKS = {"source": "notebooks/01_source.ipynb", "baseline": "notebooks/01_source.ipynb",

@@ -54,7 +54,7 @@ class Board:
             self.writer.add_scalar(f"eval/{task}", value, step)
         self.writer.flush()
 
-    def __enter__(self) -> "Board":
+    def __enter__(self) -> Board:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -26,9 +26,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ftlkit.training.episode import Episode
 from ftlkit.config import Config
 from ftlkit.envs.tasks import Task
+from ftlkit.training.episode import Episode
 
 
 @dataclass(frozen=True)

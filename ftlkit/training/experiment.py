@@ -13,15 +13,15 @@ from typing import Any
 
 from torch import Tensor
 
-from ftlkit.errors import ConfigError
-from ftlkit.transfer.plans import DEFAULT_PLAN
-from ftlkit.config import MODEL_KEYS, Config, run_config
-from ftlkit.training.run_files import FINAL_EVAL_COLUMNS, check_manifest, has_manifest, read_params
-from ftlkit.training.run_dir import RunDir
-from ftlkit.training.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, task_specs
-from ftlkit.training.train import train
 from ftlkit import paper
+from ftlkit.config import MODEL_KEYS, Config, run_config
+from ftlkit.errors import ConfigError
 from ftlkit.training import memory
+from ftlkit.training.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, task_specs
+from ftlkit.training.run_dir import RunDir
+from ftlkit.training.run_files import FINAL_EVAL_COLUMNS, check_manifest, has_manifest, read_params
+from ftlkit.training.train import train
+from ftlkit.transfer.plans import DEFAULT_PLAN
 
 
 def train_run(out: str | Path, profile: str | Path = "smoke", tasks: list[str] | str | None = None,

@@ -8,9 +8,9 @@ from enum import IntEnum
 import numpy as np
 import torch
 
+from ftlkit.config import Config, agent_shapes
 from ftlkit.model.dreamer import Dreamer
 from ftlkit.training.collect import TaskSpec
-from ftlkit.config import Config, agent_shapes
 
 
 def task_specs(cfg: Config) -> list[TaskSpec]:

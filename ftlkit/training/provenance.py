@@ -13,15 +13,15 @@ import os
 import platform
 import subprocess
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import torch
 
 from ftlkit.files import atomic_write_bytes
 from ftlkit.paths import REPO
-from ftlkit.training.run_files import SESSIONS_FILE
 from ftlkit.training.run_dir import RunDir
+from ftlkit.training.run_files import SESSIONS_FILE
 
 SESSION_COLUMNS = ["started", "host", "cpu", "cores", "threads", "device", "precision", "torch", "code",
                    "start_step", "end_step", "wall_s"]
@@ -58,7 +58,7 @@ class Session:
         self.previous = [r for r in self._read() if int(r["end_step"]) <= start_step]
         self.t0 = time.perf_counter()
         self.row = {
-            "started": datetime.now(timezone.utc).isoformat(timespec="seconds"), "host": platform.node(),
+            "started": datetime.now(UTC).isoformat(timespec="seconds"), "host": platform.node(),
             "cpu": cpu_model(), "cores": os.cpu_count(), "threads": torch.get_num_threads(),
             "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
             "precision": str(dtype).removeprefix("torch."), "torch": torch.__version__, "code": code_version(),

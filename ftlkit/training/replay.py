@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ftlkit.training.episode import Episode
 from ftlkit.errors import RunWarning
 from ftlkit.files import atomic_write_bytes
+from ftlkit.training.episode import Episode
 
 # What np.load raises for a truncated or damaged .npz (and a missing one).
 EPISODE_READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error)
@@ -57,7 +57,7 @@ class Replay:
         self.next_index = 0  # of the next episode's file: after every one listed, kept or lost
 
     @classmethod
-    def of(cls, episodes: list[Episode]) -> "Replay":
+    def of(cls, episodes: list[Episode]) -> Replay:
         """A replay of these episodes in memory only, no folder: to sample from a subset (a diagnosis)."""
         replay = cls.__new__(cls)
         replay.directory, replay.names, replay.episodes, replay.next_index = None, [], list(episodes), len(episodes)

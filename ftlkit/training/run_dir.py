@@ -20,13 +20,13 @@ import torch
 import yaml
 from torch import Tensor
 
-from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, NonFiniteError, RunWarning
 from ftlkit.config import Config
+from ftlkit.errors import ConfigError, CorruptFileError, DiskFullError, NonFiniteError, RunWarning
 from ftlkit.files import atomic_write_bytes, disk_full
 from ftlkit.locks import exclusive_lock
 from ftlkit.training import run_files
-from ftlkit.transfer.fractional import Audit
 from ftlkit.training.run_files import check_manifest, has_manifest, params_config, read_params
+from ftlkit.transfer.fractional import Audit
 
 # What a run's checkpoint holds (ftlkit.training.train.checkpoint writes it); a file without one of them is no checkpoint.
 CHECKPOINT_KEYS = ("agent", "optimizers", "counters", "rng", "episodes")

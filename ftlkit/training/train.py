@@ -18,20 +18,20 @@ from torch import Tensor
 from tqdm.auto import tqdm  # widget bars in JupyterLab, text bars in a terminal
 
 from ftlkit import cpu
-from ftlkit.transfer import fractional
-from ftlkit.training.board import Board
+from ftlkit.config import Config
+from ftlkit.envs.registry import action_dim
 from ftlkit.errors import NonFiniteError
 from ftlkit.model.dreamer import METRICS, Dreamer, resolve_device
+from ftlkit.training.board import Board
 from ftlkit.training.collect import EnvPool, RandomPolicy, run_episodes
 from ftlkit.training.episode import Episode
-from ftlkit.config import Config
 from ftlkit.training.factory import Stream, seed_for, seeded_agent, task_specs
 from ftlkit.training.prefetch import Prefetcher
 from ftlkit.training.provenance import Session
-from ftlkit.envs.registry import action_dim
 from ftlkit.training.replay import Replay
-from ftlkit.training.run_files import EVAL_COLUMNS, TENSORBOARD_DIR, resolved_params
 from ftlkit.training.run_dir import RunDir
+from ftlkit.training.run_files import EVAL_COLUMNS, TENSORBOARD_DIR, resolved_params
+from ftlkit.transfer import fractional
 
 
 @dataclass

@@ -34,18 +34,18 @@ import numpy as np
 import torch
 from PIL import Image, ImageDraw
 
-from ftlkit.transfer.plans import DEFAULT_PLAN
-from ftlkit.model.dreamer import Dreamer, preprocess
-from ftlkit.training.episode import Episode
-from ftlkit.errors import ConfigError
-from ftlkit.training.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, seeded_agent, task_specs
-from ftlkit.paths import repo_relative
-from ftlkit.model.rssm import State
-from ftlkit.training.run_files import TRANSFER_FILE, TRANSFERRED_FILE, VIDEOS_DIR
-from ftlkit.training.run_dir import RunDir, safe_load
 from ftlkit.envs.tasks import Task
+from ftlkit.errors import ConfigError
+from ftlkit.model.dreamer import Dreamer, preprocess
+from ftlkit.model.rssm import State
+from ftlkit.paths import repo_relative
+from ftlkit.training.episode import Episode
 from ftlkit.training.experiment import source_state
+from ftlkit.training.factory import FINAL_EVAL_SEED, Stream, build_agent, seed_for, seeded_agent, task_specs
+from ftlkit.training.run_dir import RunDir, safe_load
+from ftlkit.training.run_files import TRANSFER_FILE, TRANSFERRED_FILE, VIDEOS_DIR
 from ftlkit.transfer.fractional import apply_plan
+from ftlkit.transfer.plans import DEFAULT_PLAN
 
 SCALE = 3  # episode videos: 64x64 frames shown at 192x192
 OPENLOOP_SCALE = 2  # open loop: three panels of 128x128

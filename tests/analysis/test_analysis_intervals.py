@@ -6,12 +6,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import pytest
-
 from scipy import stats
 
-from analysis_runs import SHAPE, STEPS, WINDOW, evals, root, write_run  # noqa: F401 (fixtures)
 from ftlkit import analysis as A
 from ftlkit.analysis.intervals import pooled_iqm
+
+from analysis_runs import SHAPE, STEPS, WINDOW, evals, root, write_run  # noqa: F401 (fixtures)
 
 
 def test_learning_curves(evals):

@@ -5,8 +5,9 @@ import sys
 
 import pytest
 
-from analysis_runs import SHAPE, evals, root, write_run  # noqa: F401 (fixtures)
 from ftlkit import analysis as A
+
+from analysis_runs import SHAPE, evals, root, write_run  # noqa: F401 (fixtures)
 
 
 def test_load_runs_columns_and_completeness(root):

@@ -3,8 +3,9 @@ import math
 
 import pytest
 
-from analysis_runs import WINDOW, evals, root  # noqa: F401 (fixtures)
 from ftlkit import analysis as A
+
+from analysis_runs import WINDOW, evals, root  # noqa: F401 (fixtures)
 
 
 def test_overall_and_final_per_run(evals):

@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from analysis_runs import cell, evals, root  # noqa: F401 (fixtures)
 from ftlkit import analysis as A
+
+from analysis_runs import cell, evals, root  # noqa: F401 (fixtures)
 
 
 def test_paper_reference_spot_checks():

@@ -4,9 +4,10 @@ import math
 import pandas as pd
 import pytest
 
-from analysis_runs import WINDOW, write_run
 from ftlkit import analysis as A
 from ftlkit.analysis import power as P
+
+from analysis_runs import WINDOW, write_run
 
 
 @pytest.mark.parametrize("baseline, learning", [

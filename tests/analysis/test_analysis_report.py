@@ -7,8 +7,9 @@ import pandas as pd
 import pytest
 import yaml
 
-from analysis_runs import STEPS, WINDOW, cell, evals, root, write_run  # noqa: F401 (fixtures)
 from ftlkit import analysis as A
+
+from analysis_runs import STEPS, WINDOW, cell, evals, root, write_run  # noqa: F401 (fixtures)
 
 
 def test_learning_curves_align_evaluations_to_their_boundary(tmp_path):

@@ -3,9 +3,10 @@ import math
 
 import pytest
 
-from analysis_runs import BUDGET, SHAPE, WINDOW, cell, evals, root, write_run  # noqa: F401 (fixtures)
 from ftlkit import analysis as A
 from ftlkit import paper
+
+from analysis_runs import BUDGET, SHAPE, WINDOW, cell, evals, root, write_run  # noqa: F401 (fixtures)
 
 
 def paper_table(evals, omega, metric="overall", window=paper.FINAL_WINDOW, std="std", plan="paper"):
