@@ -1,4 +1,5 @@
 """Command line: `python -m ftlkit train|transfer|study|sweep ...` (see README.md)."""
+
 from __future__ import annotations
 
 import argparse
@@ -47,20 +48,38 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("transfer", help="a target run initialised from a finished source run")
     p.add_argument("--source", required=True, help="the source run folder")
     p.add_argument("--target", required=True, help="target task short name")
-    p.add_argument("--omega", type=float, default=None,
-                   help=f"fraction omega in [0, 1] (default: the paper's {paper.HEADLINE_OMEGA})")
-    p.add_argument("--plan", default=None, choices=tuple(PLANS), help="transfer plan (ftlkit/transfer/plans.py; default: paper)")
-    p.add_argument("--allow-single-source", action="store_true",
-                   help="accept a finished single-task run (a baseline or a transfer) as the source")
-    p.add_argument("--params", default=None, help="profile or YAML (default: the source run's profile, with its model sizes)")
+    p.add_argument(
+        "--omega",
+        type=float,
+        default=None,
+        help=f"fraction omega in [0, 1] (default: the paper's {paper.HEADLINE_OMEGA})",
+    )
+    p.add_argument(
+        "--plan", default=None, choices=tuple(PLANS), help="transfer plan (ftlkit/transfer/plans.py; default: paper)"
+    )
+    p.add_argument(
+        "--allow-single-source",
+        action="store_true",
+        help="accept a finished single-task run (a baseline or a transfer) as the source",
+    )
+    p.add_argument(
+        "--params", default=None, help="profile or YAML (default: the source run's profile, with its model sizes)"
+    )
     _common(p)
     p = sub.add_parser("evaluate", help="runs' checkpointed policies against a random policy")
     p.add_argument("--run", required=True, action="append", help="a run folder (repeat for several runs)")
     p.add_argument("--episodes", type=int, default=10, help="episodes of each task and policy")
-    p.add_argument("--plot", default=None, metavar="FILE",
-                   help="also draw each run's evaluation curve beside its final and a random policy (PNG, SVG, PDF)")
-    p.add_argument("--video", action="store_true",
-                   help="also write each run's episode and open-loop prediction videos to RUN/videos/ (GIF)")
+    p.add_argument(
+        "--plot",
+        default=None,
+        metavar="FILE",
+        help="also draw each run's evaluation curve beside its final and a random policy (PNG, SVG, PDF)",
+    )
+    p.add_argument(
+        "--video",
+        action="store_true",
+        help="also write each run's episode and open-loop prediction videos to RUN/videos/ (GIF)",
+    )
     p = sub.add_parser("study", help="a whole study of a grid section through papermill, the report last")
     p.add_argument("--grid", default=str(GRID), help="the grid YAML (default params/grid.yaml)")
     _study_options(p)
@@ -73,8 +92,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--profile", required=True, help="the grid section whose report parameters apply")
     p.add_argument("--root", required=True, help="the study or results folder, e.g. results/cpu")
     p.add_argument("--grid", default=str(GRID), help="the grid YAML (default params/grid.yaml)")
-    p = sub.add_parser("finding", help="print a rendered report's transfer metrics and paired comparisons as "
-                                       "Markdown tables (a README's)")
+    p = sub.add_parser(
+        "finding",
+        help="print a rendered report's transfer metrics and paired comparisons as Markdown tables (a README's)",
+    )
     p.add_argument("--root", required=True, help="the study or results folder of the report, e.g. results/cpu")
     p = sub.add_parser("power", help="the seeds each comparison needs: the power of the finding's test, simulated")
     source = p.add_mutually_exclusive_group(required=True)
@@ -83,20 +104,37 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--simulations", type=int, default=None, help="simulated studies per seed count (default 1000)")
     p = sub.add_parser("plateau", help="the pendulum plateau factorial (ftlkit.investigations.plateau)")
     plateau.add_arguments(p)
-    p = sub.add_parser("evidence", help="the learning check of this code: cpu baselines against random (ftlkit.investigations.evidence)")
+    p = sub.add_parser(
+        "evidence",
+        help="the learning check of this code: cpu baselines against random (ftlkit.investigations.evidence)",
+    )
     evidence.add_arguments(p)
-    p = sub.add_parser("jumpstart", help="a transfer's step-0 agent beside its fresh one: returns, actions and reward "
-                                         "terms (ftlkit.investigations.jumpstart)")
+    p = sub.add_parser(
+        "jumpstart",
+        help="a transfer's step-0 agent beside its fresh one: returns, actions and reward "
+        "terms (ftlkit.investigations.jumpstart)",
+    )
     jumpstart.add_arguments(p)
-    p = sub.add_parser("balance", help="what each task of multi-task runs got of the data: episodes, environment "
-                                       "steps, share of the updates' sampled steps (ftlkit.study.gate.task_balance)")
+    p = sub.add_parser(
+        "balance",
+        help="what each task of multi-task runs got of the data: episodes, environment "
+        "steps, share of the updates' sampled steps (ftlkit.study.gate.task_balance)",
+    )
     p.add_argument("--run", required=True, action="append", help="a run folder with its replay (repeat for several)")
     p.add_argument("--csv", default=None, metavar="FILE", help="also write the table to FILE")
-    p.add_argument("--losses", type=int, default=0, metavar="BATCHES",
-                   help="also each task's world-model terms, imagined return and policy statistics on BATCHES "
-                        "replay batches of its own episodes, with the run's final weights (task_losses)")
-    p = sub.add_parser("reproduce", help="rerun a published or local run from its params.yaml and compare its "
-                                         "eval.csv row by row (ftlkit.study.reproduce)")
+    p.add_argument(
+        "--losses",
+        type=int,
+        default=0,
+        metavar="BATCHES",
+        help="also each task's world-model terms, imagined return and policy statistics on BATCHES "
+        "replay batches of its own episodes, with the run's final weights (task_losses)",
+    )
+    p = sub.add_parser(
+        "reproduce",
+        help="rerun a published or local run from its params.yaml and compare its "
+        "eval.csv row by row (ftlkit.study.reproduce)",
+    )
     reproduce.add_arguments(p)
     p = sub.add_parser("sweep", help="the same as study, with the grid first")
     p.add_argument("grid", help="the grid YAML, e.g. params/grid.yaml")
@@ -124,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
             return _fault(err, _exit_code(err), None)
 
     from ftlkit.training import experiment  # after parsing: --help stays fast
+
     try:
         if args.command == "evaluate":
             return _evaluate(args.run, args.episodes, args.plot, args.video)
@@ -132,9 +171,17 @@ def main(argv: list[str] | None = None) -> int:
             experiment.train_run(args.out, args.params, args.tasks, args.seed, overrides, not args.no_progress)
         else:
             given = {k: v for k, v in (("omega", args.omega), ("plan", args.plan)) if v is not None}
-            experiment.transfer_run(args.out, args.source, args.target, profile=args.params, seed=args.seed,
-                                    overrides=overrides, progress=not args.no_progress,
-                                    allow_single_source=args.allow_single_source, **given)  # else its defaults
+            experiment.transfer_run(
+                args.out,
+                args.source,
+                args.target,
+                profile=args.params,
+                seed=args.seed,
+                overrides=overrides,
+                progress=not args.no_progress,
+                allow_single_source=args.allow_single_source,
+                **given,
+            )  # else its defaults
     except NonFiniteError as err:
         return _fault(err, NON_FINITE_EXIT_CODE, getattr(args, "out", None))
     except tuple(EXIT_CODES) as err:
@@ -265,6 +312,8 @@ def _power(root: str | None, paper_tables: bool, simulations: int | None) -> int
     if paper_tables:
         print(power.power_report(power.paper_power(**given), f"{paper.SEEDS} seeds"))
         return 0
+    if root is None:
+        raise ConfigError("root: give --root (the study or results folder of a rendered report) or --paper")
     _, comparisons = _read_finding(root)
     print(power.power_report(power.study_power(comparisons, **given), "the study's seeds"))
     return 0
@@ -291,31 +340,64 @@ def _balance(runs: list[str], csv: str | None, batches: int = 0) -> int:
 
 def _study_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", required=True, help="grid section and run config (params/<profile>.yaml)")
-    p.add_argument("--out", default=None, help="the study folder (default outputs/<profile>); on a Ray cluster "
-                                               "of several machines, a path on a filesystem that every node shares")
-    p.add_argument("--backend", default="local", choices=["local", "ray"],
-                   help="local: a process pool on this machine; ray: one Ray task per run, on the cluster at "
-                        "--address or on a local Ray instance")
-    p.add_argument("--address", default=None, metavar="ADDR",
-                   help="a running Ray cluster, e.g. auto or HOST:6379 (--backend ray); default: start a local one")
-    p.add_argument("--max-parallel", type=int, default=None, metavar="N",
-                   help="runs executed at the same time (local: default the grid section's max_parallel, "
-                        "else 1; ray: default as many as the cluster's resources hold)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="the study folder (default outputs/<profile>); on a Ray cluster "
+        "of several machines, a path on a filesystem that every node shares",
+    )
+    p.add_argument(
+        "--backend",
+        default="local",
+        choices=["local", "ray"],
+        help="local: a process pool on this machine; ray: one Ray task per run, on the cluster at "
+        "--address or on a local Ray instance",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        metavar="ADDR",
+        help="a running Ray cluster, e.g. auto or HOST:6379 (--backend ray); default: start a local one",
+    )
+    p.add_argument(
+        "--max-parallel",
+        type=int,
+        default=None,
+        metavar="N",
+        help="runs executed at the same time (local: default the grid section's max_parallel, "
+        "else 1; ray: default as many as the cluster's resources hold)",
+    )
     p.add_argument("--retries", type=int, default=1, help="attempts after a failed one, per run")
-    p.add_argument("--results", default=None, metavar="DIR",
-                   help="the published study (default: the grid section's `results`, if any): runs complete "
-                        "there are skipped, runs that complete are published there, the report is made there")
-    p.add_argument("--rerun-changed", action="store_true",
-                   help="remove a run folder (local or published) that holds another configuration than the grid "
-                        "asks, and run it again; without it such a folder stops the study (exit 2)")
+    p.add_argument(
+        "--results",
+        default=None,
+        metavar="DIR",
+        help="the published study (default: the grid section's `results`, if any): runs complete "
+        "there are skipped, runs that complete are published there, the report is made there",
+    )
+    p.add_argument(
+        "--rerun-changed",
+        action="store_true",
+        help="remove a run folder (local or published) that holds another configuration than the grid "
+        "asks, and run it again; without it such a folder stops the study (exit 2)",
+    )
     p.add_argument("--dry-run", action="store_true", help="print the runs, dependencies and compute; run nothing")
     p.add_argument("--json", default=None, metavar="FILE", help="write the list of runs to FILE as JSON")
-    p.add_argument("--bench", default=None, metavar="FILE",
-                   help="the JSON of python -m ftlkit.investigations.bench --json FILE: its hours per 1e6 environment steps "
-                        "price the --dry-run (default: a constant table per profile)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a key of the grid section for this invocation, e.g. seeds=[0,1] or "
-                        "target_steps=2e4 (YAML values; the dry run and the study print it)")
+    p.add_argument(
+        "--bench",
+        default=None,
+        metavar="FILE",
+        help="the JSON of python -m ftlkit.investigations.bench --json FILE: its hours per 1e6 environment steps "
+        "price the --dry-run (default: a constant table per profile)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a key of the grid section for this invocation, e.g. seeds=[0,1] or "
+        "target_steps=2e4 (YAML values; the dry run and the study print it)",
+    )
 
 
 def _study(args: argparse.Namespace) -> int:
@@ -326,13 +408,19 @@ def _study(args: argparse.Namespace) -> int:
         grid = study.grid_with(args.grid, args.profile, overrides)
         runs = study.expand(grid, args.profile)
         if overrides:
-            print(f"grid {args.profile} with --set " + ", ".join(f"{k}={v!r}" for k, v in overrides.items())
-                  + " (this invocation only)")
+            print(
+                f"grid {args.profile} with --set "
+                + ", ".join(f"{k}={v!r}" for k, v in overrides.items())
+                + " (this invocation only)"
+            )
         if args.json:
             Path(args.json).write_text(json.dumps(study.runs_json(runs), indent=1))
         section = study.load_grid(grid, args.profile)
-        max_parallel = args.max_parallel if args.max_parallel is not None else (
-            section.get("max_parallel") if args.backend == "local" else None)
+        max_parallel = (
+            args.max_parallel
+            if args.max_parallel is not None
+            else (section.get("max_parallel") if args.backend == "local" else None)
+        )
         if args.dry_run:
             print(study.describe(runs, args.bench, max_parallel))
             return 0
@@ -341,8 +429,9 @@ def _study(args: argparse.Namespace) -> int:
         root = Path(args.out or f"outputs/{args.profile}")
         stop = signal.signal(signal.SIGTERM, lambda *_: _stop_study(runs, root, results))
         try:
-            status = study.run_study(runs, root, max_parallel, args.retries, args.backend, args.address, results,
-                                     args.rerun_changed)
+            status = study.run_study(
+                runs, root, max_parallel, args.retries, args.backend, args.address, results, args.rerun_changed
+            )
         finally:
             signal.signal(signal.SIGTERM, stop)
     except tuple(EXIT_CODES) as err:
@@ -364,11 +453,15 @@ def _stop_study(runs: list, root: Path, results: Path | None) -> None:
     from ftlkit.training.run_files import has_manifest, is_complete
 
     trained = [r for r in runs if r.kind != "report"]
-    complete = sum(is_complete(root / r.out) or (results is not None and has_manifest(results / r.out))
-                   for r in trained)
-    tqdm.write(f"study: stopped by SIGTERM; {complete} of {len(trained)} runs complete in {root.resolve()}"
-               f"{'' if results is None else f' or {results}'}; the runs that were running resume from their last "
-               f"checkpoint: rerun the same command to resume", file=sys.stderr)
+    complete = sum(
+        is_complete(root / r.out) or (results is not None and has_manifest(results / r.out)) for r in trained
+    )
+    tqdm.write(
+        f"study: stopped by SIGTERM; {complete} of {len(trained)} runs complete in {root.resolve()}"
+        f"{'' if results is None else f' or {results}'}; the runs that were running resume from their last "
+        f"checkpoint: rerun the same command to resume",
+        file=sys.stderr,
+    )
     stop_started_ray()
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     os.kill(os.getpid(), signal.SIGTERM)

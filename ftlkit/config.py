@@ -17,6 +17,7 @@ Where a round's episodes overshoot `train_every`, `round_updates: fixed` (Dreame
 does fewer updates per step; `ratio` holds the run at `train_steps` per `train_every` steps, as
 the authors' code does (docs/study.md section 2).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -136,8 +137,14 @@ def _coerce(key: str, value: Any) -> Any:
     return coerce(key, value, "list" if kind.startswith("list") else kind, optional="None" in _TYPES[key])
 
 
-_KIND_NAMES = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string",
-               "list": "a list", "dict": "a mapping"}
+_KIND_NAMES = {
+    "int": "an integer",
+    "float": "a number",
+    "bool": "true or false",
+    "str": "a string",
+    "list": "a list",
+    "dict": "a mapping",
+}
 
 
 def coerce(name: str, value: Any, kind: str, optional: bool = False) -> Any:
@@ -164,10 +171,18 @@ def coerce(name: str, value: Any, kind: str, optional: bool = False) -> Any:
         value = int(value)
     if kind == "float" and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
-    expected = {"int": int, "float": float, "str": str, "bool": bool, "list": (list, tuple), "dict": dict}[kind]
+    types: dict[str, type | tuple[type, ...]] = {
+        "int": int,
+        "float": float,
+        "str": str,
+        "bool": bool,
+        "list": (list, tuple),
+        "dict": dict,
+    }
+    expected = types[kind]
     if not isinstance(value, expected) or (kind in ("int", "float") and isinstance(value, bool)):
         raise ConfigError(f"{name}: expected {'None or ' if optional else ''}{_KIND_NAMES[kind]}; got {value!r}")
-    return list(value) if kind == "list" else value
+    return list(value) if kind == "list" and isinstance(value, (list, tuple)) else value
 
 
 def _number(text: str) -> Any:
@@ -197,9 +212,25 @@ def validate(cfg: Config) -> Config:
     _choice("round_updates", cfg.round_updates, ROUND_UPDATES)
     if cfg.obs == "pixels":
         _choice("image_size", cfg.image_size, IMAGE_SIZES)
-    positive = ("steps", "action_repeat", "time_limit", "envs_per_task", "train_every", "train_steps",
-                "eval_every", "eval_episodes", "batch_size", "batch_length", "deter_size", "stoch_size",
-                "hidden_size", "units", "cnn_depth", "horizon", "image_size")
+    positive = (
+        "steps",
+        "action_repeat",
+        "time_limit",
+        "envs_per_task",
+        "train_every",
+        "train_steps",
+        "eval_every",
+        "eval_episodes",
+        "batch_size",
+        "batch_length",
+        "deter_size",
+        "stoch_size",
+        "hidden_size",
+        "units",
+        "cnn_depth",
+        "horizon",
+        "image_size",
+    )
     for key in positive:
         if getattr(cfg, key) <= 0:
             raise ConfigError(f"{key}: must be a positive integer; got {getattr(cfg, key)}")
@@ -231,6 +262,7 @@ def _validate_transfer(cfg: Config) -> None:
     if len(cfg.tasks) != 1:
         raise ConfigError(f"tasks: a transfer run has exactly one target task; got {cfg.tasks}")
     _choice("plan", cfg.plan, PLAN_NAMES)
+    assert cfg.plan is not None  # _choice refused None: it is no plan name
     takes = omega_keys(cfg.plan)
     for key in ("omega", "omega_dynamics"):
         value = getattr(cfg, key)
@@ -284,12 +316,15 @@ def parse_set(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def make_config(profile: str | Path = "paper", overrides: dict[str, Any] | None = None,
-                base: dict[str, Any] | None = None) -> Config:
+def make_config(
+    profile: str | Path = "paper", overrides: dict[str, Any] | None = None, base: dict[str, Any] | None = None
+) -> Config:
     """Defaults <- `base` mapping (if given) else the profile's YAML <- overrides, validated."""
     values: dict[str, Any] = {}
-    layers = [("profile " + str(profile), base if base is not None else read_yaml(profile_path(profile))),
-              ("overrides", overrides or {})]
+    layers = [
+        ("profile " + str(profile), base if base is not None else read_yaml(profile_path(profile))),
+        ("overrides", overrides or {}),
+    ]
     for where, layer in layers:
         for key, value in layer.items():
             if key not in KEYS:
@@ -299,22 +334,30 @@ def make_config(profile: str | Path = "paper", overrides: dict[str, Any] | None 
     return validate(Config(**values))
 
 
-def run_config(profile: str | Path, tasks: list[str] | str | None = None, seed: int | None = None,
-               overrides: dict[str, Any] | None = None, source: str | Path | None = None,
-               plan: str = DEFAULT_PLAN, omega: float | None = None) -> Config:
+def run_config(
+    profile: str | Path,
+    tasks: list[str] | str | None = None,
+    seed: int | None = None,
+    overrides: dict[str, Any] | None = None,
+    source: str | Path | None = None,
+    plan: str = DEFAULT_PLAN,
+    omega: float | None = None,
+) -> Config:
     """The config of one run, the one way a run's Config is made (the command line, the notebooks and a
-    study's checks alike): the profile's values <- overrides <- the run's own keys, its tasks and seed
-    (None: the profile's) and, for a transfer (source given), its source, plan and omega (kept only for a
-    plan that takes it, ftlkit.transfer.plans.omega_keys); validated (make_config)."""
-    values = dict(overrides or {})
+    study's checks alike), validated (make_config): the profile's values <- a transfer's (source given)
+    plan and omega (omega kept only for a plan that takes it, ftlkit.transfer.plans.omega_keys) <- the
+    overrides (`--set`, a notebook's or a grid's) <- the run's tasks, source and seed (None: not given)."""
+    values: dict[str, Any] = {}
+    if source is not None:
+        values.update(plan=plan, omega=omega if "omega" in omega_keys(plan) else None)
+    values.update(overrides or {})
     if tasks is not None:
         values["tasks"] = tasks
+    if source is not None:
+        values["source"] = str(source)
     if seed is not None:
         values["seed"] = seed
-    if source is not None:
-        values.update(source=str(source), plan=plan, omega=omega if "omega" in omega_keys(plan) else None)
     return make_config(profile, values)
-
 
 
 def agent_shapes(cfg: Config) -> tuple[tuple[int, ...], int]:

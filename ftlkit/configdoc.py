@@ -7,6 +7,7 @@ each profile's column shows the values that `params/<profile>.yaml` sets (blank:
 its description is the file's leading comment and its line comments are listed as notes.
 `tests/test_configdoc.py` fails when docs/config.md differs from what this prints.
 """
+
 from __future__ import annotations
 
 import ast
@@ -58,25 +59,38 @@ def config_keys(cls: type = Config) -> list[Key]:
     """The fields of a config dataclass in their order, with the comments of the class's source."""
     source = inspect.getsource(cls)
     comments = _comments(source)
-    lines = {node.target.id: node.lineno for node in ast.parse(source).body[0].body
-             if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)}
+    (definition,) = ast.parse(source).body
+    assert isinstance(definition, ast.ClassDef)
+    lines = {
+        node.target.id: node.lineno
+        for node in definition.body
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+    }
     keys, group = [], ""
     for field in dataclasses.fields(cls):
         line = lines[field.name]
         headers = [text for n, (text, whole) in comments.items() if whole and n < line]
         group = headers[-1] if headers else group
         text, whole = comments.get(line, ("", True))
-        default = field.default_factory() if field.default is dataclasses.MISSING else field.default
+        default = field.default
+        if default is dataclasses.MISSING and field.default_factory is not dataclasses.MISSING:
+            default = field.default_factory()
         keys.append(Key(field.name, str(field.type), default, "" if whole else text, group))
     return keys
 
 
 def allowed_values() -> dict[str, tuple]:
     """Key -> the values config.py allows it: each `_choice("key", value, CONSTANT)` call's constant."""
-    calls = [node for node in ast.walk(ast.parse(inspect.getsource(config)))
-             if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "_choice"]
-    found = {call.args[0].value: getattr(config, call.args[2].id) for call in calls
-             if isinstance(call.args[0], ast.Constant) and isinstance(call.args[2], ast.Name)}
+    calls = [
+        node
+        for node in ast.walk(ast.parse(inspect.getsource(config)))
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "_choice"
+    ]
+    found = {
+        str(call.args[0].value): getattr(config, call.args[2].id)
+        for call in calls
+        if isinstance(call.args[0], ast.Constant) and isinstance(call.args[2], ast.Name)
+    }
     return {"tasks": TASK_NAMES, **found}
 
 
@@ -152,8 +166,11 @@ def render() -> str:
             out += ["", f"## {title}", ""] + ([note, ""] if note else []) + [head, rule]
         cells = [_value(resolved[p][key.name]) if key.name in set_by[p] else "" for p in profiles]
         choices = ", ".join(f"`{v}`" for v in allowed.get(key.name, ()))
-        out.append(f"| `{key.name}` | {_cell(f'`{key.type}`')} | {_value(key.default)} | " + " | ".join(cells)
-                   + f" | {choices} | {_cell(_without_notes(key.comment))} |")
+        out.append(
+            f"| `{key.name}` | {_cell(f'`{key.type}`')} | {_value(key.default)} | "
+            + " | ".join(cells)
+            + f" | {choices} | {_cell(_without_notes(key.comment))} |"
+        )
     notes = [f"- `{p}`, `{key}`: {text}" for p in profiles for key, text in _profile_notes(lines[p])]
     if notes:
         out += ["", "## Notes in the profiles", ""] + notes

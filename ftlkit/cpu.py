@@ -1,6 +1,7 @@
 """Process-wide settings of a training or benchmark process: torch's CPU threads, glibc's malloc
 and, on a GPU, cuDNN's autotuner and TF32 matmuls; what the CPU's instruction set makes fast;
 the CPU as the benchmark's reports name it."""
+
 from __future__ import annotations
 
 import ctypes
@@ -14,16 +15,21 @@ M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4  # mallopt parameters (<malloc.h>)
 # an older one does (`bench --isa`): each library reads its variable when it loads.
 ISA_LIMITS = {
     "avx2": {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"},
-    "avx512": {"ATEN_CPU_CAPABILITY": "avx512", "ONEDNN_MAX_CPU_ISA": "AVX512_CORE", "MKL_ENABLE_INSTRUCTIONS": "AVX512"},
+    "avx512": {
+        "ATEN_CPU_CAPABILITY": "avx512",
+        "ONEDNN_MAX_CPU_ISA": "AVX512_CORE",
+        "MKL_ENABLE_INSTRUCTIONS": "AVX512",
+    },
 }
 # oneDNN's instruction sets below AVX512_CORE_BF16: capped at one of these, it has no bf16 matmul.
 ONEDNN_WITHOUT_BF16 = {"SSE41", "AVX", "AVX2", "AVX2_VNNI", "AVX2_VNNI_2", "AVX512_CORE", "AVX512_CORE_VNNI"}
 # A GPU run's own CPU work (sampling and copying batches, one environment) needs few threads:
 # all cores per run would oversubscribe the CPU beside environment workers and parallel runs.
 GPU_RUN_THREADS = 2
+CPU = torch.device("cpu")
 
 
-def configure(threads: int, keep_memory: bool, device: torch.device = torch.device("cpu")) -> dict[str, object]:
+def configure(threads: int, keep_memory: bool, device: torch.device = CPU) -> dict[str, object]:
     """Set torch's CPU threads (0: one per core, or GPU_RUN_THREADS for a CUDA device), with
     keep_memory glibc's reuse of freed memory, and for a CUDA device cuDNN's autotuner (fixed
     shapes: each convolution's fastest algorithm is found once) and TF32 float32 matmuls."""
@@ -64,7 +70,7 @@ def keep_freed_memory() -> bool:
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         return False
     libc = ctypes.CDLL("libc.so.6")
-    return bool(libc.mallopt(M_MMAP_MAX, 0)) and bool(libc.mallopt(M_TRIM_THRESHOLD, 2 ** 31 - 1))
+    return bool(libc.mallopt(M_MMAP_MAX, 0)) and bool(libc.mallopt(M_TRIM_THRESHOLD, 2**31 - 1))
 
 
 def cpu_label(result: dict) -> str:

@@ -2,6 +2,7 @@
 of a run that the command line reports as one `error: ...` line, each with its own exit code
 (EXIT_CODES, NON_FINITE_EXIT_CODE; docs/reliability.md). Every other exception is a crash and keeps
 its traceback (exit 1)."""
+
 from __future__ import annotations
 
 import json

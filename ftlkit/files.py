@@ -1,5 +1,6 @@
 """Atomic file writes (light: the standard library only), for the run folder, the replay and publishing,
 and the one-line faults of a folder that cannot be written."""
+
 from __future__ import annotations
 
 import errno

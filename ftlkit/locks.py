@@ -1,4 +1,5 @@
 """Exclusive OS-level locks (flock): one writer per run folder, one study process per run."""
+
 from __future__ import annotations
 
 import contextlib
@@ -33,8 +34,9 @@ def exclusive_lock(path: Path, what: str, option: str | None = None) -> Iterator
         except BlockingIOError:
             f.seek(0)
             holder = f.read().strip() or "a process that is just starting"
-            raise RunLockedError(f"{what} is in use by another process ({holder}; lock {path}); wait for it to "
-                                 f"finish, or stop it") from None
+            raise RunLockedError(
+                f"{what} is in use by another process ({holder}; lock {path}); wait for it to finish, or stop it"
+            ) from None
         f.seek(0)
         f.truncate()
         f.write(f"PID {os.getpid()} on host {socket.gethostname()}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")

@@ -15,6 +15,7 @@ though the filter strips it back to the committed text. `refresh` (JupyterLab: `
 saved file's size and time in git's index where its cleaned text is the indexed one, and leaves a
 notebook whose code changed as modified.
 """
+
 from __future__ import annotations
 
 import json
@@ -39,8 +40,10 @@ def clean(notebook: dict) -> dict:
         if cell["cell_type"] == "code":
             cell["outputs"], cell["execution_count"] = [], None
     meta = notebook.get("metadata", {})
-    notebook["metadata"] = {**({"kernelspec": meta["kernelspec"]} if "kernelspec" in meta else {}),
-                            "language_info": {"name": meta.get("language_info", {}).get("name", "python")}}
+    notebook["metadata"] = {
+        **({"kernelspec": meta["kernelspec"]} if "kernelspec" in meta else {}),
+        "language_info": {"name": meta.get("language_info", {}).get("name", "python")},
+    }
     return notebook
 
 

@@ -6,6 +6,7 @@ params/grid.yaml's `paper` section holds them (tests/test_study.py checks it aga
 grid_section()). The notebooks' parameters cells must hold literals: tests/test_notebooks.py
 checks their defaults against these.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -24,12 +25,12 @@ SOURCE_SETS = {
 }
 SOURCE_COUNTS = (2, 3, 4)  # the source set sizes of every target
 OMEGAS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
-HEADLINE_OMEGA = 0.2       # the omega of the main tables and curves; 0.0 is the random-initialisation condition
-SEEDS = 3                  # per transfer and baseline condition; one source run per source set
-SOURCE_STEPS = 2_000_000   # a source run's budget, all its tasks together
-TARGET_STEPS = 1_000_000   # a transfer's and a baseline's budget
-EVAL_EPISODES = 1          # episodes per evaluation and task (Dreamer v1's protocol)
-FINAL_WINDOW = 100_000     # final performance: the evaluations of the last 100,000 environment steps
+HEADLINE_OMEGA = 0.2  # the omega of the main tables and curves; 0.0 is the random-initialisation condition
+SEEDS = 3  # per transfer and baseline condition; one source run per source set
+SOURCE_STEPS = 2_000_000  # a source run's budget, all its tasks together
+TARGET_STEPS = 1_000_000  # a transfer's and a baseline's budget
+EVAL_EPISODES = 1  # episodes per evaluation and task (Dreamer v1's protocol)
+FINAL_WINDOW = 100_000  # final performance: the evaluations of the last 100,000 environment steps
 # The tables of paper_results.csv: mean and std of the overall and final return at omega 0.2
 # and 0.0, and the omega sweeps of three targets.
 TABLES = (
@@ -52,7 +53,13 @@ def source_sets(target: str) -> list[list[str]]:
 def grid_section() -> dict[str, Any]:
     """The paper's study as a grid section's keys (ftlkit.study.load_grid): every target with its
     source sets, the omegas, seeds, budgets and the report's omega and final window."""
-    return {"targets": {target: source_sets(target) for target in TARGETS}, "omegas": list(OMEGAS),
-            "seeds": list(range(SEEDS)), "source_seed": 0, "source_steps": SOURCE_STEPS,
-            "target_steps": TARGET_STEPS, "baseline": True,
-            "report": {"omega": HEADLINE_OMEGA, "final_window": FINAL_WINDOW}}
+    return {
+        "targets": {target: source_sets(target) for target in TARGETS},
+        "omegas": list(OMEGAS),
+        "seeds": list(range(SEEDS)),
+        "source_seed": 0,
+        "source_steps": SOURCE_STEPS,
+        "target_steps": TARGET_STEPS,
+        "baseline": True,
+        "report": {"omega": HEADLINE_OMEGA, "final_window": FINAL_WINDOW},
+    }

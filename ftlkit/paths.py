@@ -9,6 +9,7 @@ publishing makes a run's files portable (ftlkit.study.publish.portable_text); th
 folders relative to the repository (`repo_relative`); `machine_paths` finds any absolute path left:
 tests/test_published_paths.py scans every published study under results/ with it.
 """
+
 from __future__ import annotations
 
 import os
@@ -25,7 +26,7 @@ _NAME_CHARS = r"[\w.+\-]"  # characters that continue a file name: '/work/study2
 _BASE64 = re.compile(r"[A-Za-z0-9+/=]{200,}")  # embedded images and videos: '/tmp/' may occur in them by chance
 
 
-def project_path(path: str | Path) -> Path:
+def project_path(path: str | os.PathLike[str]) -> Path:
     """An absolute path as given; a relative one against the project root (the repository)."""
     path = Path(path).expanduser()
     return path if path.is_absolute() else REPO / path

@@ -20,6 +20,7 @@ command.txt (train's command line), config.yaml (sheeprl's resolved configuratio
 steps. The task is halfcheetah: its episodes never end early, so the environment steps are exactly
 action_repeat x sheeprl's policy steps.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -68,122 +69,244 @@ def settings(cfg: Config) -> list[Setting]:
     decisions = lambda env_steps: env_steps // cfg.action_repeat  # noqa: E731  sheeprl's policy steps
     ratio = cfg.train_steps / decisions(cfg.train_every)
     env_id = TASKS[TASK].env_id
-    pre_gru = ("equal here" if cfg.hidden_size == cfg.deter_size else
-               f"so {cfg.deter_size} units where ftlkit has {cfg.hidden_size}")
+    pre_gru = (
+        "equal here"
+        if cfg.hidden_size == cfg.deter_size
+        else f"so {cfg.deter_size} units where ftlkit has {cfg.hidden_size}"
+    )
     return [
-        Setting("environment", f"tasks [{TASK}], obs {cfg.obs}, image_size {cfg.image_size}",
-                ("env=gym", f"env.id='{env_id}'", f"env.wrapper.id='ftlkit.envs:{env_id}'",
-                 f"+env.wrapper.image_size={cfg.image_size}", f"env.screen_size={cfg.image_size}",
-                 "env.grayscale=False", f"algo.cnn_keys.encoder=[{CNN_KEY}]", "algo.mlp_keys.encoder=[]"),
-                "the same gymnasium environment, ftlkit.envs.tasks.Task (64x64x3 uint8; sheeprl only moves the channels first)"),
-        Setting("action repeat", f"action_repeat {cfg.action_repeat}",
-                (f"+env.wrapper.action_repeat={cfg.action_repeat}", "env.action_repeat=1"),
-                "the environment repeats, as in ftlkit (rewards summed, stopping at a termination); sheeprl's own "
-                "repeat is off so that it is not applied twice: its policy steps are decisions"),
-        Setting("time limit", f"time_limit {cfg.time_limit} environment steps",
-                (f"+env.wrapper.time_limit={cfg.time_limit}", "env.max_episode_steps=null"),
-                "the environment's own limit, a truncation; no TimeLimit wrapper"),
-        Setting("environments", f"envs_per_task {cfg.envs_per_task}",
-                (f"env.num_envs={cfg.envs_per_task}", "env.sync_env=True", "env.capture_video=False"),
-                "one environment, stepped in the training process"),
-        Setting("budget", f"steps {cfg.steps} environment steps", (f"algo.total_steps={decisions(cfg.steps)}",),
-                "in decisions: environment steps / action repeat"),
-        Setting("prefill", f"prefill {cfg.prefill} environment steps of uniform random actions",
-                (f"algo.learning_starts={decisions(cfg.prefill)}",),
-                "uniform random actions (envs.action_space.sample()) for as many decisions"),
-        Setting("updates", f"train_steps {cfg.train_steps} every train_every {cfg.train_every} environment steps",
-                (f"algo.replay_ratio={ratio:g}", "algo.per_rank_pretrain_steps=0"),
-                f"{cfg.train_steps} updates per {cfg.train_every} environment steps in both, and the same count at "
-                "every evaluation; ftlkit does them in a block after each round of whole episodes, sheeprl one "
-                f"every {1 / ratio:g} decisions; no pretraining in either (ftlkit's first block follows the prefill)"),
-        Setting("batch", f"batch_size {cfg.batch_size} x batch_length {cfg.batch_length}",
-                (f"algo.per_rank_batch_size={cfg.batch_size}", f"algo.per_rank_sequence_length={cfg.batch_length}"),
-                "ftlkit samples an episode, then a window in it (replay_sampling episode); sheeprl a window of the "
-                "one environment's stream, which may cross an episode start (the state is reset there, is_first)"),
-        Setting("replay", "every episode kept", (f"buffer.size={decisions(cfg.steps)}", "buffer.memmap=False",
-                                                 "buffer.checkpoint=False"), "every step kept in both"),
-        Setting("deterministic state", f"deter_size {cfg.deter_size}",
-                (f"algo.world_model.recurrent_model.recurrent_state_size={cfg.deter_size}",)),
-        Setting("stochastic state", f"stoch_size {cfg.stoch_size}",
-                (f"algo.world_model.stochastic_size={cfg.stoch_size}",)),
-        Setting("RSSM hidden layers", f"hidden_size {cfg.hidden_size}",
-                (f"algo.world_model.transition_model.hidden_size={cfg.hidden_size}",
-                 f"algo.world_model.representation_model.hidden_size={cfg.hidden_size}"),
-                f"sheeprl's layer before the GRU has recurrent_state_size units (no knob), {pre_gru}"),
+        Setting(
+            "environment",
+            f"tasks [{TASK}], obs {cfg.obs}, image_size {cfg.image_size}",
+            (
+                "env=gym",
+                f"env.id='{env_id}'",
+                f"env.wrapper.id='ftlkit.envs:{env_id}'",
+                f"+env.wrapper.image_size={cfg.image_size}",
+                f"env.screen_size={cfg.image_size}",
+                "env.grayscale=False",
+                f"algo.cnn_keys.encoder=[{CNN_KEY}]",
+                "algo.mlp_keys.encoder=[]",
+            ),
+            "the same gymnasium environment, ftlkit.envs.tasks.Task (64x64x3 uint8; sheeprl only moves the channels "
+            "first)",
+        ),
+        Setting(
+            "action repeat",
+            f"action_repeat {cfg.action_repeat}",
+            (f"+env.wrapper.action_repeat={cfg.action_repeat}", "env.action_repeat=1"),
+            "the environment repeats, as in ftlkit (rewards summed, stopping at a termination); sheeprl's own "
+            "repeat is off so that it is not applied twice: its policy steps are decisions",
+        ),
+        Setting(
+            "time limit",
+            f"time_limit {cfg.time_limit} environment steps",
+            (f"+env.wrapper.time_limit={cfg.time_limit}", "env.max_episode_steps=null"),
+            "the environment's own limit, a truncation; no TimeLimit wrapper",
+        ),
+        Setting(
+            "environments",
+            f"envs_per_task {cfg.envs_per_task}",
+            (f"env.num_envs={cfg.envs_per_task}", "env.sync_env=True", "env.capture_video=False"),
+            "one environment, stepped in the training process",
+        ),
+        Setting(
+            "budget",
+            f"steps {cfg.steps} environment steps",
+            (f"algo.total_steps={decisions(cfg.steps)}",),
+            "in decisions: environment steps / action repeat",
+        ),
+        Setting(
+            "prefill",
+            f"prefill {cfg.prefill} environment steps of uniform random actions",
+            (f"algo.learning_starts={decisions(cfg.prefill)}",),
+            "uniform random actions (envs.action_space.sample()) for as many decisions",
+        ),
+        Setting(
+            "updates",
+            f"train_steps {cfg.train_steps} every train_every {cfg.train_every} environment steps",
+            (f"algo.replay_ratio={ratio:g}", "algo.per_rank_pretrain_steps=0"),
+            f"{cfg.train_steps} updates per {cfg.train_every} environment steps in both, and the same count at "
+            "every evaluation; ftlkit does them in a block after each round of whole episodes, sheeprl one "
+            f"every {1 / ratio:g} decisions; no pretraining in either (ftlkit's first block follows the prefill)",
+        ),
+        Setting(
+            "batch",
+            f"batch_size {cfg.batch_size} x batch_length {cfg.batch_length}",
+            (f"algo.per_rank_batch_size={cfg.batch_size}", f"algo.per_rank_sequence_length={cfg.batch_length}"),
+            "ftlkit samples an episode, then a window in it (replay_sampling episode); sheeprl a window of the "
+            "one environment's stream, which may cross an episode start (the state is reset there, is_first)",
+        ),
+        Setting(
+            "replay",
+            "every episode kept",
+            (f"buffer.size={decisions(cfg.steps)}", "buffer.memmap=False", "buffer.checkpoint=False"),
+            "every step kept in both",
+        ),
+        Setting(
+            "deterministic state",
+            f"deter_size {cfg.deter_size}",
+            (f"algo.world_model.recurrent_model.recurrent_state_size={cfg.deter_size}",),
+        ),
+        Setting(
+            "stochastic state", f"stoch_size {cfg.stoch_size}", (f"algo.world_model.stochastic_size={cfg.stoch_size}",)
+        ),
+        Setting(
+            "RSSM hidden layers",
+            f"hidden_size {cfg.hidden_size}",
+            (
+                f"algo.world_model.transition_model.hidden_size={cfg.hidden_size}",
+                f"algo.world_model.representation_model.hidden_size={cfg.hidden_size}",
+            ),
+            f"sheeprl's layer before the GRU has recurrent_state_size units (no knob), {pre_gru}",
+        ),
         Setting("units", f"units {cfg.units} (reward, value, actor)", (f"algo.dense_units={cfg.units}",)),
-        Setting("layers", f"reward {REWARD_LAYERS}, value {VALUE_LAYERS}, actor {ACTOR_LAYERS} hidden layers",
-                (f"algo.world_model.reward_model.mlp_layers={REWARD_LAYERS}",
-                 f"algo.critic.mlp_layers={VALUE_LAYERS}", f"algo.mlp_layers={ACTOR_LAYERS}"),
-                "Dreamer v1's; algo.mlp_layers is the actor's (and the unused vector encoder's and decoder's)"),
-        Setting("cnn depth", f"cnn_depth {cfg.cnn_depth}",
-                (f"algo.world_model.encoder.cnn_channels_multiplier={cfg.cnn_depth}",),
-                "encoder and decoder (the decoder takes the encoder's)"),
-        Setting("imagination", f"horizon {cfg.horizon}, discount {cfg.discount}, return_lambda {cfg.return_lambda}",
-                (f"algo.horizon={cfg.horizon}", f"algo.gamma={cfg.discount}", f"algo.lmbda={cfg.return_lambda}",
-                 "algo.world_model.use_continues=False"),
-                "no learned discount in either"),
-        Setting("exploration", f"expl_noise {cfg.expl_noise}",
-                (f"algo.actor.expl_amount={cfg.expl_noise}", "algo.actor.expl_decay=0", "algo.actor.expl_min=0"),
-                "Gaussian action noise, clipped to [-1, 1]"),
-        Setting("actor", f"init_std {cfg.init_std}, min_std {cfg.min_std}, mean_scale {cfg.mean_scale}",
-                (f"algo.actor.init_std={cfg.init_std}", f"algo.actor.min_std={cfg.min_std}"),
-                "sheeprl's tanh-Normal has mean_scale 5 fixed (no knob)" + ("" if cfg.mean_scale == 5 else ": differs")),
-        Setting("world-model loss", f"free_nats {cfg.free_nats}, kl_scale {cfg.kl_scale}, RSSM min std 0.1",
-                (f"algo.world_model.kl_free_nats={cfg.free_nats}", f"algo.world_model.kl_regularizer={cfg.kl_scale}",
-                 "algo.world_model.min_std=0.1")),
-        Setting("optimisers", f"model_lr {cfg.model_lr}, value_lr {cfg.value_lr}, actor_lr {cfg.actor_lr}, "
-                f"adam_eps {cfg.adam_eps}, grad_clip {cfg.grad_clip}",
-                (f"algo.world_model.optimizer.lr={cfg.model_lr}", f"algo.critic.optimizer.lr={cfg.value_lr}",
-                 f"algo.actor.optimizer.lr={cfg.actor_lr}", f"algo.world_model.optimizer.eps={cfg.adam_eps}",
-                 f"algo.critic.optimizer.eps={cfg.adam_eps}", f"algo.actor.optimizer.eps={cfg.adam_eps}",
-                 f"algo.world_model.clip_gradients={cfg.grad_clip}", f"algo.critic.clip_gradients={cfg.grad_clip}",
-                 f"algo.actor.clip_gradients={cfg.grad_clip}")),
-        Setting("initialisation", f"init {cfg.init}", (),
-                "sheeprl's is the same scheme (Keras': glorot uniform, zero biases; the GRU's recurrent kernel "
-                "orthogonal), its own draws"),
-        Setting("precision and threads", "precision float32 (this CPU), 1 thread a run",
-                ("fabric.accelerator=cpu", "fabric.devices=1", "fabric.precision=32-true",
-                 "float32_matmul_precision=highest", "num_threads=1", "algo.compile.enabled=False")),
-        Setting("seed", "seed (torch, numpy, every reset)", ("seed=SEED",),
-                "each library seeds its own draws, so a peer seed is not ftlkit's same seed: only the evaluation's "
-                "resets are ftlkit's (below); sheeprl's training resets go on from the first one's seed"),
-        Setting("evaluation", f"eval_every {cfg.eval_every} environment steps, eval_episodes {cfg.eval_episodes}, "
-                "the policy's mode, from step 0",
-                (f"checkpoint.every={decisions(cfg.eval_every)}", "checkpoint.keep_last=null",
-                 "checkpoint.save_last=True", "algo.run_test=False"),
-                "scripts/peer.py evaluate runs ftlkit.training.train.evaluate on each checkpoint: ftlkit's resets, "
-                "episodes and eval.csv. sheeprl's greedy player acts: the most likely of 100 samples of the "
-                "tanh-Normal (Dreamer v1's SampleDist mode), where ftlkit's mode is tanh of the Normal's mean; "
-                "both sample the posterior"),
-        Setting("logs", "train.csv, eval.csv", (f"metric.log_every={decisions(cfg.eval_every)}", "metric.log_level=1"),
-                "sheeprl's TensorBoard events stay in outputs/parity/"),
+        Setting(
+            "layers",
+            f"reward {REWARD_LAYERS}, value {VALUE_LAYERS}, actor {ACTOR_LAYERS} hidden layers",
+            (
+                f"algo.world_model.reward_model.mlp_layers={REWARD_LAYERS}",
+                f"algo.critic.mlp_layers={VALUE_LAYERS}",
+                f"algo.mlp_layers={ACTOR_LAYERS}",
+            ),
+            "Dreamer v1's; algo.mlp_layers is the actor's (and the unused vector encoder's and decoder's)",
+        ),
+        Setting(
+            "cnn depth",
+            f"cnn_depth {cfg.cnn_depth}",
+            (f"algo.world_model.encoder.cnn_channels_multiplier={cfg.cnn_depth}",),
+            "encoder and decoder (the decoder takes the encoder's)",
+        ),
+        Setting(
+            "imagination",
+            f"horizon {cfg.horizon}, discount {cfg.discount}, return_lambda {cfg.return_lambda}",
+            (
+                f"algo.horizon={cfg.horizon}",
+                f"algo.gamma={cfg.discount}",
+                f"algo.lmbda={cfg.return_lambda}",
+                "algo.world_model.use_continues=False",
+            ),
+            "no learned discount in either",
+        ),
+        Setting(
+            "exploration",
+            f"expl_noise {cfg.expl_noise}",
+            (f"algo.actor.expl_amount={cfg.expl_noise}", "algo.actor.expl_decay=0", "algo.actor.expl_min=0"),
+            "Gaussian action noise, clipped to [-1, 1]",
+        ),
+        Setting(
+            "actor",
+            f"init_std {cfg.init_std}, min_std {cfg.min_std}, mean_scale {cfg.mean_scale}",
+            (f"algo.actor.init_std={cfg.init_std}", f"algo.actor.min_std={cfg.min_std}"),
+            "sheeprl's tanh-Normal has mean_scale 5 fixed (no knob)" + ("" if cfg.mean_scale == 5 else ": differs"),
+        ),
+        Setting(
+            "world-model loss",
+            f"free_nats {cfg.free_nats}, kl_scale {cfg.kl_scale}, RSSM min std 0.1",
+            (
+                f"algo.world_model.kl_free_nats={cfg.free_nats}",
+                f"algo.world_model.kl_regularizer={cfg.kl_scale}",
+                "algo.world_model.min_std=0.1",
+            ),
+        ),
+        Setting(
+            "optimisers",
+            f"model_lr {cfg.model_lr}, value_lr {cfg.value_lr}, actor_lr {cfg.actor_lr}, "
+            f"adam_eps {cfg.adam_eps}, grad_clip {cfg.grad_clip}",
+            (
+                f"algo.world_model.optimizer.lr={cfg.model_lr}",
+                f"algo.critic.optimizer.lr={cfg.value_lr}",
+                f"algo.actor.optimizer.lr={cfg.actor_lr}",
+                f"algo.world_model.optimizer.eps={cfg.adam_eps}",
+                f"algo.critic.optimizer.eps={cfg.adam_eps}",
+                f"algo.actor.optimizer.eps={cfg.adam_eps}",
+                f"algo.world_model.clip_gradients={cfg.grad_clip}",
+                f"algo.critic.clip_gradients={cfg.grad_clip}",
+                f"algo.actor.clip_gradients={cfg.grad_clip}",
+            ),
+        ),
+        Setting(
+            "initialisation",
+            f"init {cfg.init}",
+            (),
+            "sheeprl's is the same scheme (Keras': glorot uniform, zero biases; the GRU's recurrent kernel "
+            "orthogonal), its own draws",
+        ),
+        Setting(
+            "precision and threads",
+            "precision float32 (this CPU), 1 thread a run",
+            (
+                "fabric.accelerator=cpu",
+                "fabric.devices=1",
+                "fabric.precision=32-true",
+                "float32_matmul_precision=highest",
+                "num_threads=1",
+                "algo.compile.enabled=False",
+            ),
+        ),
+        Setting(
+            "seed",
+            "seed (torch, numpy, every reset)",
+            ("seed=SEED",),
+            "each library seeds its own draws, so a peer seed is not ftlkit's same seed: only the evaluation's "
+            "resets are ftlkit's (below); sheeprl's training resets go on from the first one's seed",
+        ),
+        Setting(
+            "evaluation",
+            f"eval_every {cfg.eval_every} environment steps, eval_episodes {cfg.eval_episodes}, "
+            "the policy's mode, from step 0",
+            (
+                f"checkpoint.every={decisions(cfg.eval_every)}",
+                "checkpoint.keep_last=null",
+                "checkpoint.save_last=True",
+                "algo.run_test=False",
+            ),
+            "scripts/peer.py evaluate runs ftlkit.training.train.evaluate on each checkpoint: ftlkit's resets, "
+            "episodes and eval.csv. sheeprl's greedy player acts: the most likely of 100 samples of the "
+            "tanh-Normal (Dreamer v1's SampleDist mode), where ftlkit's mode is tanh of the Normal's mean; "
+            "both sample the posterior",
+        ),
+        Setting(
+            "logs",
+            "train.csv, eval.csv",
+            (f"metric.log_every={decisions(cfg.eval_every)}", "metric.log_level=1"),
+            "sheeprl's TensorBoard events stay in outputs/parity/",
+        ),
     ]
 
 
 def overrides(cfg: Config, seed: int, logs: Path) -> list[str]:
     """sheeprl's command-line overrides of the run: settings(cfg)'s, then where it writes."""
-    where = [f"log_root={logs.parent.parent}", f"root_dir={logs.parent.name}", f"run_name={logs.name}",
-             f"hydra.run.dir={logs}"]
+    where = [
+        f"log_root={logs.parent.parent}",
+        f"root_dir={logs.parent.name}",
+        f"run_name={logs.name}",
+        f"hydra.run.dir={logs}",
+    ]
     return ["exp=dreamer_v1", *[o.replace("SEED", str(seed)) for s in settings(cfg) for o in s.overrides], *where]
 
 
 def render_settings(cfg: Config) -> str:
     """results/parity/settings.md: each setting of the profile beside sheeprl's."""
-    rows = [f"| {s.name} | {s.ftlkit} | {'<br>'.join(f'`{o}`' for o in s.overrides) or '(no knob)'} | {s.note} |"
-            for s in settings(cfg)]
-    return "\n".join([
-        f"# The peer's settings beside ftlkit's `{cfg.profile}` profile",
-        "",
-        f"sheeprl {SHEEPRL_VERSION}'s `dreamer_v1` (`exp=dreamer_v1`) on `{TASKS[TASK].env_id}` from pixels, "
-        f"against `params/{cfg.profile}.yaml`. Each row gives the profile's value and the command-line overrides "
-        "that match it (`scripts/peer.py`; `SEED`: the run's seed), and, where they still differ, why. Written by "
-        "`python scripts/peer.py settings` from the profile; tests/test_parity.py checks that it is current.",
-        "",
-        "| setting | ftlkit | sheeprl | note |",
-        "|---|---|---|---|",
-        *rows,
-        "",
-    ])
+    rows = [
+        f"| {s.name} | {s.ftlkit} | {'<br>'.join(f'`{o}`' for o in s.overrides) or '(no knob)'} | {s.note} |"
+        for s in settings(cfg)
+    ]
+    return "\n".join(
+        [
+            f"# The peer's settings beside ftlkit's `{cfg.profile}` profile",
+            "",
+            f"sheeprl {SHEEPRL_VERSION}'s `dreamer_v1` (`exp=dreamer_v1`) on `{TASKS[TASK].env_id}` from pixels, "
+            f"against `params/{cfg.profile}.yaml`. Each row gives the profile's value and the command-line overrides "
+            "that match it (`scripts/peer.py`; `SEED`: the run's seed), and, where they still differ, why. Written by "
+            "`python scripts/peer.py settings` from the profile; tests/test_parity.py checks that it is current.",
+            "",
+            "| setting | ftlkit | sheeprl | note |",
+            "|---|---|---|---|",
+            *rows,
+            "",
+        ]
+    )
 
 
 def profile_config(params: str, sets: list[str], seed: int, steps: int | None) -> Config:
@@ -205,8 +328,12 @@ def train(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
     results.mkdir(parents=True, exist_ok=True)
     (results / "command.txt").write_text(" ".join(command) + "\n")
     started, t0 = datetime.now(UTC).isoformat(timespec="seconds"), time.perf_counter()
-    subprocess.run([sys.executable, *command[1:]], cwd=REPO, check=True,
-                   env={**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"})
+    subprocess.run(
+        [sys.executable, *command[1:]],
+        cwd=REPO,
+        check=True,
+        env={**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"},
+    )
     write_session(results, started, cfg.steps, time.perf_counter() - t0)
     evaluate(cfg, seed, logs, results)
     return results
@@ -218,10 +345,20 @@ def write_session(results: Path, started: str, steps: int, wall_s: float) -> Non
 
     from ftlkit.training.provenance import SESSION_COLUMNS, code_version, cpu_model
 
-    row = {"started": started, "host": platform.node(), "cpu": cpu_model(), "cores": os.cpu_count(), "threads": 1,
-           "device": "cpu", "precision": "float32", "torch": torch.__version__,
-           "code": f"{code_version()} sheeprl {SHEEPRL_VERSION}", "start_step": 0, "end_step": steps,
-           "wall_s": round(wall_s, 1)}
+    row = {
+        "started": started,
+        "host": platform.node(),
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "threads": 1,
+        "device": "cpu",
+        "precision": "float32",
+        "torch": torch.__version__,
+        "code": f"{code_version()} sheeprl {SHEEPRL_VERSION}",
+        "start_step": 0,
+        "end_step": steps,
+        "wall_s": round(wall_s, 1),
+    }
     with open(results / "sessions.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=SESSION_COLUMNS)
         writer.writeheader()
@@ -318,8 +455,9 @@ def evaluate(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
         if state is None:  # the run's initialisation: sheeprl seeds everything, then builds the agent
             fabric.seed_everything(sheeprl_cfg.seed)
             return build_agent(fabric, action_space.shape, True, sheeprl_cfg, obs_space)[3]
-        return build_agent(fabric, action_space.shape, True, sheeprl_cfg, obs_space, state["world_model"],
-                           state["actor"])[3]
+        return build_agent(
+            fabric, action_space.shape, True, sheeprl_cfg, obs_space, state["world_model"], state["actor"]
+        )[3]
 
     results.mkdir(parents=True, exist_ok=True)
     (results / "config.yaml").write_text(config.read_text())
@@ -345,7 +483,9 @@ def main(argv: list[str] | None = None) -> None:
         p.add_argument("--params", default=PROFILE, help=f"ftlkit profile the peer matches (default {PROFILE})")
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a profile key")
         p.add_argument("--results", type=Path, default=None, help="published folder (default results/parity/<run>)")
-        p.add_argument("--logs", type=Path, default=None, help="sheeprl's folder (default outputs/parity/<run>/sheeprl)")
+        p.add_argument(
+            "--logs", type=Path, default=None, help="sheeprl's folder (default outputs/parity/<run>/sheeprl)"
+        )
     sub.add_parser("settings", help=f"rewrite {SETTINGS_FILE}")
     args = parser.parse_args(argv)
     if args.command == "settings":

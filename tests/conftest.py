@@ -45,8 +45,7 @@ def pytest_collection_modifyitems(items):
 def smoke_source(tmp_path_factory):
     """A finished two-task smoke source run (in-process environments)."""
     out = tmp_path_factory.mktemp("runs") / "source"
-    train_run(out, "smoke", ["hopper", "invertedpendulum"], seed=0, overrides={**FAST, "steps": 400},
-              progress=False)
+    train_run(out, "smoke", ["hopper", "invertedpendulum"], seed=0, overrides={**FAST, "steps": 400}, progress=False)
     return out
 
 
@@ -59,8 +58,11 @@ def published_transfer(transfer, source, root):
 
     shutil.copytree(source, root / source.name, ignore=shutil.ignore_patterns("episodes", "videos"))
     published = root / transfer.name
-    shutil.copytree(transfer, published, ignore=shutil.ignore_patterns("checkpoint*", "init.pt", "transferred.pt",
-                                                                       "videos", "episodes"))
+    shutil.copytree(
+        transfer,
+        published,
+        ignore=shutil.ignore_patterns("checkpoint*", "init.pt", "transferred.pt", "videos", "episodes"),
+    )
     (published / "params.yaml").write_text(yaml.safe_dump(portable_params(read_params(transfer)), sort_keys=False))
     return published
 
@@ -68,8 +70,11 @@ def published_transfer(transfer, source, root):
 def write_final_eval(folder, task, dreamer, random):
     """A published learning-check run: its final.csv (the policy's and a random policy's returns) and sessions.csv."""
     folder.mkdir(parents=True)
-    rows = [{"task": task, "policy": policy, "episode": k, "return": r}
-            for policy, returns in (("dreamer", dreamer), ("random", random)) for k, r in enumerate(returns)]
+    rows = [
+        {"task": task, "policy": policy, "episode": k, "return": r}
+        for policy, returns in (("dreamer", dreamer), ("random", random))
+        for k, r in enumerate(returns)
+    ]
     pd.DataFrame(rows).to_csv(folder / "final.csv", index=False)
     (folder / "sessions.csv").write_text("code,cpu,precision\nabc1234,AMD EPYC,float32\n")
 
@@ -78,8 +83,10 @@ def tiny_notebook(path, parameters: str, body: str):
     """A two-cell notebook for the study runner's tests: a parameters cell, then `body`."""
     nb = nbformat.v4.new_notebook()
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-    nb.cells = [nbformat.v4.new_code_cell(parameters, metadata={"tags": ["parameters"]}),
-                nbformat.v4.new_code_cell(body)]
+    nb.cells = [
+        nbformat.v4.new_code_cell(parameters, metadata={"tags": ["parameters"]}),
+        nbformat.v4.new_code_cell(body),
+    ]
     nbformat.write(nb, path)
     return path
 
@@ -90,13 +97,25 @@ def write_sweep_run(root, run, by_name, offsets):
     folder = root / run.out
     folder.mkdir(parents=True)
     source = by_name[run.depends_on[0]] if run.kind == "transfer" else None
-    params = {"kind": run.kind, "tasks": list(run.tasks), "seed": run.seed, "steps": run.steps, "omega": run.omega,
-              "plan": run.plan, "source": run.parameters.get("source"), "profile": "paper", "eval_every": 200,
-              "source_tasks": list(source.tasks) if source else None}
+    params = {
+        "kind": run.kind,
+        "tasks": list(run.tasks),
+        "seed": run.seed,
+        "steps": run.steps,
+        "omega": run.omega,
+        "plan": run.plan,
+        "source": run.parameters.get("source"),
+        "profile": "paper",
+        "eval_every": 200,
+        "source_tasks": list(source.tasks) if source else None,
+    }
     (folder / "params.yaml").write_text(yaml.safe_dump(params))
     level = offsets.get(run.tasks[0], 0) + (100 * len(source.tasks) + 1000 * run.omega if source else 0)
-    rows = [{"step": step, "task": task, "episode": 0, "return": level + 10 * run.seed + step / 10, "length": 9}
-            for task in run.tasks for step in (200, 400, 600)]
+    rows = [
+        {"step": step, "task": task, "episode": 0, "return": level + 10 * run.seed + step / 10, "length": 9}
+        for task in run.tasks
+        for step in (200, 400, 600)
+    ]
     pd.DataFrame(rows).to_csv(folder / "eval.csv", index=False)
     for name in ("done", "notebook.ipynb", "log.txt"):
         (folder / name).touch()

@@ -15,8 +15,12 @@ def fixed_batch(agent, B=4, T=8, seed=0):
     rng = np.random.default_rng(seed)
     obs = rng.integers(90, 110, (B, T, 64, 64, 3), dtype=np.uint8)
     obs[:, :, 20:40] = 230  # structure the decoder can learn
-    arrays = {"obs": obs, "action": rng.uniform(-1, 1, (B, T, agent.action_size)).astype(np.float32),
-              "reward": rng.standard_normal((B, T)).astype(np.float32), "mask": np.ones((B, T), np.float32)}
+    arrays = {
+        "obs": obs,
+        "action": rng.uniform(-1, 1, (B, T, agent.action_size)).astype(np.float32),
+        "reward": rng.standard_normal((B, T)).astype(np.float32),
+        "mask": np.ones((B, T), np.float32),
+    }
     arrays["mask"][0, 5:] = 0.0
     return agent.to_batch(arrays)
 
@@ -47,6 +51,7 @@ def test_update_is_deterministic_for_a_seed():
         agent = Dreamer(make_config("smoke", SMOKE), (64, 64, 3), 3)
         batch = fixed_batch(agent)
         return [update(agent, batch) for _ in range(3)]
+
     assert run() == run()
 
 
@@ -61,7 +66,7 @@ def test_policy_explore_and_mode():
         policy.reset(2)
         acts.append(policy.act(obs, np.ones(2, bool)))
     assert acts[0].shape == (2, 3) and acts[0].dtype == np.float32
-    np.testing.assert_array_equal(acts[0], acts[1])          # the mode is deterministic
+    np.testing.assert_array_equal(acts[0], acts[1])  # the mode is deterministic
     assert np.abs(acts[2]).max() <= 1.0 and not np.allclose(acts[2], acts[0])
 
 
@@ -70,8 +75,13 @@ def test_state_observations_use_mlp_encoder():
     cfg = make_config("smoke", {**SMOKE, "obs": "state"})
     agent = Dreamer(cfg, (15,), 3)
     rng = np.random.default_rng(0)
-    batch = agent.to_batch({"obs": rng.standard_normal((3, 6, 15)).astype(np.float32),
-                            "action": np.zeros((3, 6, 3), np.float32), "reward": np.zeros((3, 6), np.float32),
-                            "mask": np.ones((3, 6), np.float32)})
+    batch = agent.to_batch(
+        {
+            "obs": rng.standard_normal((3, 6, 15)).astype(np.float32),
+            "action": np.zeros((3, 6, 3), np.float32),
+            "reward": np.zeros((3, 6), np.float32),
+            "mask": np.ones((3, 6), np.float32),
+        }
+    )
     losses = [update(agent, batch)["model_loss"] for _ in range(40)]
     assert np.mean(losses[-5:]) < np.mean(losses[:5])  # the means: single losses are noisy samples

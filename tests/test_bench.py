@@ -16,10 +16,24 @@ from ftlkit.model.networks import ConvEncoder
 from ftlkit.training.experiment import train_run
 from ftlkit.training.replay import load_episode
 
-KEYS = ("decisions_per_s_serial", "decisions_per_s_parallel", "update_s", "precision", "flops_per_update",
-        "achieved_flops", "peak_flops_fp32", "peak_flops_bf16", "utilization", "peak_memory_mb",
-        "hours_per_1e6_steps", "hours_per_1e6_steps_single_task", "device", "kernels_per_update",
-        "kernels_per_decision", "host_syncs_per_update")
+KEYS = (
+    "decisions_per_s_serial",
+    "decisions_per_s_parallel",
+    "update_s",
+    "precision",
+    "flops_per_update",
+    "achieved_flops",
+    "peak_flops_fp32",
+    "peak_flops_bf16",
+    "utilization",
+    "peak_memory_mb",
+    "hours_per_1e6_steps",
+    "hours_per_1e6_steps_single_task",
+    "device",
+    "kernels_per_update",
+    "kernels_per_decision",
+    "host_syncs_per_update",
+)
 
 
 def test_bench_writes_its_figures(tmp_path, capsys):
@@ -48,7 +62,9 @@ def test_update_timing_of_a_compiled_update_counts_the_eager_ones_flops(monkeypa
     """A compiled update takes no dispatch mode: the FLOPs and operators come from an eager copy."""
     compile_losses = dreamer.Dreamer.compile_losses
     monkeypatch.setattr(dreamer.Dreamer, "compile_losses", lambda self: compile_losses(self, backend="eager"))
-    eager, compiled = (bench.update_timing(make_config("smoke", {"compile": c}), repeats=1, warmup=1) for c in (False, True))
+    eager, compiled = (
+        bench.update_timing(make_config("smoke", {"compile": c}), repeats=1, warmup=1) for c in (False, True)
+    )
     assert compiled["flops_per_update"] == eager["flops_per_update"] > 0
     assert compiled["kernels_per_update"] == eager["kernels_per_update"]
 
@@ -65,25 +81,33 @@ def test_flop_count_of_the_encoder_equals_the_hand_count():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("tasks, envs_per_task", [(["halfcheetah"], 1), (["halfcheetah"], 2),
-                                                  (["hopper", "invertedpendulum"], 1)])
+@pytest.mark.parametrize(
+    "tasks, envs_per_task", [(["halfcheetah"], 1), (["halfcheetah"], 2), (["hopper", "invertedpendulum"], 1)]
+)
 def test_projected_schedule_is_the_real_runs(tmp_path, tasks, envs_per_task):
     """The projection's updates, from the episode lengths the run had, are the run's updates."""
     steps = 600
-    run = train_run(tmp_path / "run", "smoke", tasks, seed=0, progress=False,
-                    overrides={"parallel": False, "threads": 1, "steps": steps, "envs_per_task": envs_per_task})
+    run = train_run(
+        tmp_path / "run",
+        "smoke",
+        tasks,
+        seed=0,
+        progress=False,
+        overrides={"parallel": False, "threads": 1, "steps": steps, "envs_per_task": envs_per_task},
+    )
     episodes = [load_episode(path) for path in run.episodes_dir.iterdir()]
     lengths = {t: np.mean([e.env_steps for e in episodes if e.task == t]) for t in tasks}
     total = sum(e.env_steps for e in episodes)
     cfg = make_config("smoke", {"tasks": tasks, "envs_per_task": envs_per_task})
     real = pd.read_csv(run.train_file)["updates"].iloc[-1]
-    assert bench.Schedule(cfg, lengths, total).updates == pytest.approx(real, rel=1e-6 if tasks == ["halfcheetah"] else 0.15)
+    assert bench.Schedule(cfg, lengths, total).updates == pytest.approx(
+        real, rel=1e-6 if tasks == ["halfcheetah"] else 0.15
+    )
 
 
 def test_real_run_times_whole_training_rounds(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    bench.main(["--profile", "smoke", "--decisions", "20", "--repeats", "2", "--real-run", "300",
-                "--json", str(out)])
+    bench.main(["--profile", "smoke", "--decisions", "20", "--repeats", "2", "--real-run", "300", "--json", str(out)])
     result = json.loads(out.read_text())
     assert result["real_run_task"] == bench.REAL_RUN_TASK
     assert result["real_run_steps"] == 200  # rows at 100, 200 and 300 steps: two whole rounds between them
@@ -97,7 +121,6 @@ def test_real_run_shorter_than_two_rounds_is_refused_before_any_compute(capsys):
     assert exit_info.value.code == 2
     captured = capsys.readouterr()
     assert "real-run: at least 2 x train_every = 200" in captured.err and "decisions/s" not in captured.out
-
 
 
 def test_operator_profile_charges_every_operator_to_its_part(tmp_path, capsys):

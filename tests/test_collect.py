@@ -9,8 +9,10 @@ from ftlkit.training.collect import EnvPool, RandomPolicy, TaskSpec, WorkerError
 from ftlkit.training.episode import Episode
 
 # Two tasks padded to a common action size; short time limits keep the test fast.
-SPECS = [TaskSpec("hopper", time_limit=40, pad_action_to=3),
-         TaskSpec("invertedpendulum", time_limit=30, pad_action_to=3)]
+SPECS = [
+    TaskSpec("hopper", time_limit=40, pad_action_to=3),
+    TaskSpec("invertedpendulum", time_limit=30, pad_action_to=3),
+]
 
 
 class NanPolicy:

@@ -9,11 +9,36 @@ from ftlkit.training.run_files import params_config, resolved_params
 
 def test_profiles_load_and_paper_matches_study():
     cfg = make_config("paper", {"tasks": ["hopper"]})
-    expected = dict(batch_size=50, batch_length=50, deter_size=200, stoch_size=30, hidden_size=200, units=400,
-                    cnn_depth=32, horizon=15, discount=0.99, return_lambda=0.95, free_nats=3.0, kl_scale=1.0,
-                    model_lr=6e-4, value_lr=8e-5, actor_lr=8e-5, grad_clip=100.0, expl_noise=0.3,
-                    train_every=1000, train_steps=100, prefill=5000, action_repeat=2, time_limit=1000,
-                    eval_every=10_000, image_size=64, steps=1_000_000, init_std=5.0, min_std=1e-4, mean_scale=5.0)
+    expected = dict(
+        batch_size=50,
+        batch_length=50,
+        deter_size=200,
+        stoch_size=30,
+        hidden_size=200,
+        units=400,
+        cnn_depth=32,
+        horizon=15,
+        discount=0.99,
+        return_lambda=0.95,
+        free_nats=3.0,
+        kl_scale=1.0,
+        model_lr=6e-4,
+        value_lr=8e-5,
+        actor_lr=8e-5,
+        grad_clip=100.0,
+        expl_noise=0.3,
+        train_every=1000,
+        train_steps=100,
+        prefill=5000,
+        action_repeat=2,
+        time_limit=1000,
+        eval_every=10_000,
+        image_size=64,
+        steps=1_000_000,
+        init_std=5.0,
+        min_std=1e-4,
+        mean_scale=5.0,
+    )
     for key, value in expected.items():
         assert getattr(cfg, key) == value, key
     for profile in ("cpu", "smoke"):
@@ -28,17 +53,20 @@ def test_every_key_survives_params_yaml_and_the_command_line(profile):
     assert make_config("smoke", parse_set(as_set)) == cfg
 
 
-@pytest.mark.parametrize("overrides, key", [
-    ({"batch_sise": 3}, "batch_sise"),
-    ({"tasks": ["hoppr"]}, "tasks"),
-    ({"obs": "rgb"}, "obs"),
-    ({"steps": 0}, "steps"),
-    ({"steps": -5}, "steps"),
-    ({"steps": "many"}, "steps"),
-    ({"image_size": 32}, "image_size"),
-    ({"precision": "fp8"}, "precision"),
-    ({"discount": 1.5}, "discount"),
-])
+@pytest.mark.parametrize(
+    "overrides, key",
+    [
+        ({"batch_sise": 3}, "batch_sise"),
+        ({"tasks": ["hoppr"]}, "tasks"),
+        ({"obs": "rgb"}, "obs"),
+        ({"steps": 0}, "steps"),
+        ({"steps": -5}, "steps"),
+        ({"steps": "many"}, "steps"),
+        ({"image_size": 32}, "image_size"),
+        ({"precision": "fp8"}, "precision"),
+        ({"discount": 1.5}, "discount"),
+    ],
+)
 def test_bad_values_name_the_key(overrides, key):
     with pytest.raises(ValueError, match=key):
         make_config("smoke", overrides)

@@ -1,4 +1,5 @@
 """The config reference docs/config.md is the generator's output, and the generator reads every key."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -39,8 +40,10 @@ class NewKeys:
 def test_a_new_key_is_read_with_its_comment_group_and_default():
     keys = configdoc.config_keys(NewKeys)
     assert [(k.name, k.type, k.default, k.comment) for k in keys] == [
-        ("seed", "int", 0, ""), ("fresh", "str | None", None, "a key added later, with its comment"),
-        ("units", "list[int]", [4, 4], "")]
+        ("seed", "int", 0, ""),
+        ("fresh", "str | None", None, "a key added later, with its comment"),
+        ("units", "list[int]", [4, 4], ""),
+    ]
     assert [k.group for k in keys] == ["run", "run", "model (NOTES.md section 3); sizes of the networks"]
     assert configdoc._title(keys[2].group) == ("Model", "Sizes of the networks.")
 
@@ -57,7 +60,7 @@ def test_profile_columns_show_what_each_profile_sets():
     row = next(line for line in configdoc.render().splitlines() if line.startswith("| `batch_size` |"))
     cells = [c.strip() for c in row.split("|")[1:-1]]
     assert cells[:3] == ["`batch_size`", "`int`", "`50`"]
-    assert dict(zip(names, cells[3:3 + len(names)]))["smoke"] == "`4`"
+    assert dict(zip(names, cells[3 : 3 + len(names)]))["smoke"] == "`4`"
 
 
 def test_notes_outside_the_repository_are_left_out():

@@ -1,4 +1,5 @@
 """The process-wide CPU settings (ftlkit.cpu): glibc keeping freed memory, threads, the instruction-set limits."""
+
 import json
 import os
 import platform
@@ -18,7 +19,8 @@ import ctypes, json, sys
 from ftlkit import cpu
 class Info(ctypes.Structure):
     _fields_ = [(name, ctypes.c_size_t) for name in
-                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks",
+                 "keepcost")]
 libc = ctypes.CDLL("libc.so.6")
 libc.mallinfo2.restype = Info
 libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
@@ -30,7 +32,8 @@ block = libc.malloc(size)
 during = libc.mallinfo2()
 libc.free(block)
 after = libc.mallinfo2()
-print(json.dumps({"kept": kept, "mmapped": during.hblkhd - before.hblkhd, "kept_free": after.fordblks - before.fordblks}))
+print(json.dumps({"kept": kept, "mmapped": during.hblkhd - before.hblkhd,
+                  "kept_free": after.fordblks - before.fordblks}))
 """
 
 
@@ -45,13 +48,14 @@ def test_keep_freed_memory_serves_large_blocks_from_the_heap_and_keeps_them():
     default, kept = probe("default"), probe("keep")
     assert default["kept"] is False and kept["kept"] is True
     assert default["mmapped"] >= size and default["kept_free"] < size  # mmapped, unmapped on free
-    assert kept["mmapped"] == 0 and kept["kept_free"] >= size          # from the heap, kept for reuse
+    assert kept["mmapped"] == 0 and kept["kept_free"] >= size  # from the heap, kept for reuse
 
 
 def test_configure_sets_threads_and_reports_the_allocator():
     import torch
 
     from ftlkit import cpu
+
     threads = torch.get_num_threads()
     try:
         assert cpu.configure(1, keep_memory=False) == {"threads": 1, "malloc_keep": False}
@@ -61,6 +65,7 @@ def test_configure_sets_threads_and_reports_the_allocator():
 
 def test_bf16_is_not_fast_where_onednn_is_capped_below_it(monkeypatch):
     from ftlkit import cpu
+
     monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
     assert cpu.has_fast_bf16() is False
     monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "avx512_core")
@@ -69,6 +74,7 @@ def test_bf16_is_not_fast_where_onednn_is_capped_below_it(monkeypatch):
 
 def test_isa_limit_names_the_limits_set_in_full(monkeypatch):
     from ftlkit import cpu
+
     for key in cpu.ISA_LIMITS["avx2"]:
         monkeypatch.delenv(key, raising=False)
     assert cpu.isa_limit() is None
@@ -87,14 +93,36 @@ def test_numerics_hold_on_an_avx2_cpu(tmp_path):
     import torch
 
     from ftlkit import cpu
+
     if torch.backends.cpu.get_cpu_capability() == "AVX2" and cpu.isa_limit() is None:
-        pytest.skip("this CPU's own kernels are AVX2 (an AMD Zen 2, say): the suite's own run of "
-                    "tests/test_numerics.py is the AVX2 run")
+        pytest.skip(
+            "this CPU's own kernels are AVX2 (an AMD Zen 2, say): the suite's own run of "
+            "tests/test_numerics.py is the AVX2 run"
+        )
     env = {**os.environ, **cpu.ISA_LIMITS["avx2"]}
-    kernels = subprocess.run([sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
-                             env=env, capture_output=True, text=True, check=True).stdout.strip()
+    kernels = subprocess.run(
+        [sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     assert kernels == "AVX2"
     numerics = Path(__file__).with_name("test_numerics.py")
-    result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--basetemp",
-                             str(tmp_path / "numerics"), str(numerics)], env=env, capture_output=True, text=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            "--basetemp",
+            str(tmp_path / "numerics"),
+            str(numerics),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0, result.stdout[-4000:]

@@ -19,8 +19,14 @@ from ftlkit.envs.tasks import ENV_STEP_SECONDS, Task
 from ftlkit.training.collect import EnvPool
 from ftlkit.training.factory import FINAL_EVAL_SEED, Stream, seed_for, task_specs
 
-IDS = ["ftlkit/HalfCheetah-v0", "ftlkit/Hopper-v0", "ftlkit/Walker2D-v0", "ftlkit/Ant-v0",
-       "ftlkit/InvertedPendulum-v0", "ftlkit/InvertedDoublePendulum-v0"]  # the names
+IDS = [
+    "ftlkit/HalfCheetah-v0",
+    "ftlkit/Hopper-v0",
+    "ftlkit/Walker2D-v0",
+    "ftlkit/Ant-v0",
+    "ftlkit/InvertedPendulum-v0",
+    "ftlkit/InvertedDoublePendulum-v0",
+]  # the names
 
 
 def test_the_six_ids_are_registered():
@@ -102,9 +108,11 @@ def test_the_same_seed_gives_the_same_episode_through_both_paths(task):
 
 
 def test_registering_is_light_and_gymnasiums_module_syntax_works():
-    code = ("import sys, gymnasium; import ftlkit.envs; assert 'pybullet' not in sys.modules\n"
-            "env = gymnasium.make('ftlkit.envs:ftlkit/InvertedPendulum-v0'); obs, _ = env.reset(seed=0)\n"
-            "print(obs.shape, obs.dtype)")
+    code = (
+        "import sys, gymnasium; import ftlkit.envs; assert 'pybullet' not in sys.modules\n"
+        "env = gymnasium.make('ftlkit.envs:ftlkit/InvertedPendulum-v0'); obs, _ = env.reset(seed=0)\n"
+        "print(obs.shape, obs.dtype)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "(64, 64, 3) uint8"
 

@@ -1,4 +1,5 @@
 """The learning check (ftlkit.investigations.evidence): its verdict against a random policy and the paper's baseline."""
+
 import pytest
 
 from ftlkit.errors import ConfigError

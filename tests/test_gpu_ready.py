@@ -1,5 +1,6 @@
 """GPU readiness, checked on the CPU: no host sync in an update, losses that compile as whole
 graphs, a lean policy step, batches prefetched in order, a schedule that keeps the paper's ratio."""
+
 import dataclasses
 
 import numpy as np
@@ -28,17 +29,20 @@ def batch_arrays(agent, seed=0):
     B, T = agent.cfg.batch_size, agent.cfg.batch_length
     mask = np.ones((B, T), np.float32)
     mask[0, 5:] = 0.0  # a padded window
-    return {"obs": rng.integers(0, 255, (B, T, 64, 64, 3), dtype=np.uint8),
-            "action": rng.uniform(-1, 1, (B, T, 3)).astype(np.float32),
-            "reward": rng.standard_normal((B, T)).astype(np.float32), "mask": mask}
+    return {
+        "obs": rng.integers(0, 255, (B, T, 64, 64, 3), dtype=np.uint8),
+        "action": rng.uniform(-1, 1, (B, T, 3)).astype(np.float32),
+        "reward": rng.standard_normal((B, T)).astype(np.float32),
+        "mask": mask,
+    }
 
 
 def test_the_counter_sees_host_syncs():
     x = torch.randn(6, 3)
     mask = x[:, 0] > 0
     with bench.DispatchCounter() as counter:
-        x[mask]            # a data-dependent shape
-        x.sum().item()     # a value read back
+        x[mask]  # a data-dependent shape
+        x.sum().item()  # a value read back
         x.tolist()
         bool(x.max() > 0)
     assert len(counter.syncs) == 4, counter.syncs

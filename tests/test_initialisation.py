@@ -1,4 +1,5 @@
 """init: keras gives every layer Dreamer v1's Keras initialiser; init: torch keeps torch's."""
+
 import math
 
 import pytest
@@ -33,7 +34,7 @@ def assert_uniform(weight: torch.Tensor, limit: float, name: str) -> None:
     assert w.abs().max() <= limit + 1e-7, name
     assert w.abs().max() > 0.9 * limit, name
     if w.numel() >= 2000:
-        assert w.var().item() == pytest.approx(limit ** 2 / 3, rel=0.1), name
+        assert w.var().item() == pytest.approx(limit**2 / 3, rel=0.1), name
 
 
 def test_keras_init_gives_glorot_uniform_kernels_and_zero_biases():

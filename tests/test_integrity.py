@@ -1,5 +1,6 @@
 """Integrity (issue 45): nothing a user can type loses a run, and no damaged file is used in silence.
 Each test names the fault it probes; docs/reliability.md's table of faults names these tests."""
+
 import builtins
 import errno
 import hashlib
@@ -42,7 +43,7 @@ def flip_bytes(path, count=64):
     """Flip `count` bytes in the middle of the file (its size unchanged: no truncation to notice)."""
     data = bytearray(path.read_bytes())
     middle = len(data) // 2
-    data[middle:middle + count] = bytes(b ^ 0xFF for b in data[middle:middle + count])
+    data[middle : middle + count] = bytes(b ^ 0xFF for b in data[middle : middle + count])
     path.write_bytes(bytes(data))
 
 
@@ -80,12 +81,16 @@ def test_publish_into_the_study_itself_inside_it_or_above_it_is_refused_untouche
     study_dir = tmp_path / "study"
     shutil.copytree(smoke_source, study_dir / "source")
     before = folder_state(study_dir)
-    for to, where in ((study_dir, "is the study folder itself"),
-                      (study_dir / "pub", f"lies inside the study folder {study_dir}"),
-                      (tmp_path, f"holds the study folder {study_dir}")):
+    for to, where in (
+        (study_dir, "is the study folder itself"),
+        (study_dir / "pub", f"lies inside the study folder {study_dir}"),
+        (tmp_path, f"holds the study folder {study_dir}"),
+    ):
         assert main(["publish", "--study", str(study_dir), "--to", str(to)]) == BAD_INPUT
-        assert capsys.readouterr().err == (f"error: to: the results folder {to} {where}; publish into a folder "
-                                           f"apart from the study, e.g. results/<profile>\n")
+        assert capsys.readouterr().err == (
+            f"error: to: the results folder {to} {where}; publish into a folder "
+            f"apart from the study, e.g. results/<profile>\n"
+        )
         assert folder_state(study_dir) == before  # every checkpoint and episode still there
     assert main(["evaluate", "--run", str(study_dir / "source"), "--episodes", "1"]) == 0
 
@@ -96,9 +101,11 @@ def test_publish_over_another_studys_run_folder_is_refused_untouched(smoke_sourc
         shutil.copytree(smoke_source, folder / "source")
     before = folder_state(other)
     assert main(["publish", "--study", str(study_dir), "--to", str(other)]) == BAD_INPUT
-    assert capsys.readouterr().err == (f"error: to: {other / 'source'} holds a run folder of a study (checkpoint.pt, "
-                                       f"episodes), not a published run; publish into a results folder apart from "
-                                       f"the study\n")
+    assert capsys.readouterr().err == (
+        f"error: to: {other / 'source'} holds a run folder of a study (checkpoint.pt, "
+        f"episodes), not a published run; publish into a results folder apart from "
+        f"the study\n"
+    )
     assert folder_state(other, leave_out={"study.lock"}) == before
 
 
@@ -134,8 +141,10 @@ def test_a_changed_published_source_is_refused_by_transfer_and_evaluate(publishe
     for name in (k for k in state if k.startswith("reward.")):
         state[name] *= 1000
     torch.save(state, weights)
-    line = (f"error: {published}: weights.pt does not match the run's manifest.json: sha256 {expected} expected, "
-            f"{sha256(weights)} found (damaged or changed after publishing: publish it again, or restore it)\n")
+    line = (
+        f"error: {published}: weights.pt does not match the run's manifest.json: sha256 {expected} expected, "
+        f"{sha256(weights)} found (damaged or changed after publishing: publish it again, or restore it)\n"
+    )
     target = tmp_path / "target"
     args = ["transfer", "--source", str(published), "--target", "walker2d", "--params", "smoke", "--out", str(target)]
     assert main([*args, *SMALL_CLI]) == CORRUPT
@@ -153,16 +162,21 @@ def test_non_finite_source_weights_are_refused_before_the_target_exists(publishe
     args = ["--target", "walker2d", "--params", "smoke", "--out", str(target), *SMALL_CLI]
     assert main(["transfer", "--source", str(published), *args]) == NON_FINITE
     err = capsys.readouterr().err
-    assert re.fullmatch(rf"error: {published / 'weights.pt'}: the agent's weights hold non-finite values "
-                        rf"\(\S+ \(1 of \d+ values\)\)\n", err), err
+    assert re.fullmatch(
+        rf"error: {published / 'weights.pt'}: the agent's weights hold non-finite values "
+        rf"\(\S+ \(1 of \d+ values\)\)\n",
+        err,
+    ), err
     assert not target.exists()
     source = tmp_path / "source"  # a source run of older code (no digest), its checkpoint not finite
     shutil.copytree(smoke_source, source)
     name = nan_checkpoint(source / "checkpoint.pt")
     assert main(["transfer", "--source", str(source), *args]) == NON_FINITE
     err = capsys.readouterr().err
-    assert err.startswith(f"error: {source / 'checkpoint.pt'}: the agent's weights hold non-finite values ({name} "
-                          f"(1 of ") and err.count("\n") == 1, err
+    assert (
+        err.startswith(f"error: {source / 'checkpoint.pt'}: the agent's weights hold non-finite values ({name} (1 of ")
+        and err.count("\n") == 1
+    ), err
     assert not target.exists()
 
 
@@ -172,8 +186,12 @@ def test_non_finite_source_weights_are_refused_before_the_target_exists(publishe
 def test_every_checkpoint_key_is_one_that_train_writes(smoke_source):
     assert tuple(safe_load(smoke_source / "checkpoint.pt")) == CHECKPOINT_KEYS
     listed = (smoke_source / "checkpoint.sha256").read_text().split()
-    assert listed == [sha256(smoke_source / "checkpoint.pt"), "checkpoint.pt",
-                      sha256(smoke_source / "checkpoint.prev.pt"), "checkpoint.prev.pt"]
+    assert listed == [
+        sha256(smoke_source / "checkpoint.pt"),
+        "checkpoint.pt",
+        sha256(smoke_source / "checkpoint.prev.pt"),
+        "checkpoint.prev.pt",
+    ]
 
 
 def test_flipped_bytes_in_a_checkpoint_fall_back_to_the_previous_one(tmp_path, monkeypatch, reference):
@@ -181,15 +199,19 @@ def test_flipped_bytes_in_a_checkpoint_fall_back_to_the_previous_one(tmp_path, m
     ckpt, prev = out / "checkpoint.pt", out / "checkpoint.prev.pt"
     step = safe_load(prev)["counters"]["step"]
     flip_bytes(ckpt)
-    with pytest.warns(RunWarning, match=rf"{ckpt}: corrupt checkpoint, its sha256 [0-9a-f]{{64}} is not the one "
-                                        rf"written with it .*; resuming from the previous checkpoint {prev}, at "
-                                        rf"environment step {step:,}"):
+    with pytest.warns(
+        RunWarning,
+        match=rf"{ckpt}: corrupt checkpoint, its sha256 [0-9a-f]{{64}} is not the one "
+        rf"written with it .*; resuming from the previous checkpoint {prev}, at "
+        rf"environment step {step:,}",
+    ):
         resume(out)
     pd.testing.assert_frame_equal(pd.read_csv(out / "eval.csv"), pd.read_csv(reference / "eval.csv"))
 
 
-def test_a_weights_file_over_the_checkpoint_falls_back_and_both_bad_is_exit_6(tmp_path, monkeypatch, smoke_source,
-                                                                           capsys):
+def test_a_weights_file_over_the_checkpoint_falls_back_and_both_bad_is_exit_6(
+    tmp_path, monkeypatch, smoke_source, capsys
+):
     out = crashed_run(tmp_path / "run", monkeypatch, 3)
     ckpt, prev = out / "checkpoint.pt", out / "checkpoint.prev.pt"
     weights = tmp_path / "weights.pt"
@@ -200,8 +222,11 @@ def test_a_weights_file_over_the_checkpoint_falls_back_and_both_bad_is_exit_6(tm
     out = crashed_run(tmp_path / "old", monkeypatch, 3)
     (out / "checkpoint.sha256").unlink()  # a run of older code: no digest
     shutil.copy(weights, out / "checkpoint.pt")
-    with pytest.warns(RunWarning, match=rf"{out / 'checkpoint.pt'}: not a run's checkpoint, it lacks agent, "
-                                        rf"optimizers, counters, rng, episodes .*resuming from the previous checkpoint"):
+    with pytest.warns(
+        RunWarning,
+        match=rf"{out / 'checkpoint.pt'}: not a run's checkpoint, it lacks agent, "
+        rf"optimizers, counters, rng, episodes .*resuming from the previous checkpoint",
+    ):
         resume(out)
     out = crashed_run(tmp_path / "both", monkeypatch, 3)
     ckpt, prev = out / "checkpoint.pt", out / "checkpoint.prev.pt"
@@ -210,8 +235,11 @@ def test_a_weights_file_over_the_checkpoint_falls_back_and_both_bad_is_exit_6(tm
     args = ["train", "--params", "smoke", "--tasks", "hopper", "--seed", "3", "--out", str(out), *SMALL_CLI]
     assert main(args) == CORRUPT
     err = capsys.readouterr().err
-    assert err.startswith(f"error: {ckpt}: corrupt checkpoint") and f"the previous checkpoint cannot serve either " \
-        f"({prev}: corrupt checkpoint" in err and err.count("\n") == 1, err
+    assert (
+        err.startswith(f"error: {ckpt}: corrupt checkpoint")
+        and f"the previous checkpoint cannot serve either ({prev}: corrupt checkpoint" in err
+        and err.count("\n") == 1
+    ), err
 
 
 def test_a_checkpoint_written_before_digests_resumes_and_is_checked_by_its_crc(tmp_path, monkeypatch, reference):
@@ -225,15 +253,23 @@ def test_a_checkpoint_written_before_digests_resumes_and_is_checked_by_its_crc(t
     out = crashed_run(tmp_path / "flipped", monkeypatch, 3)
     (out / "checkpoint.sha256").unlink()
     flip_bytes(out / "checkpoint.pt")
-    with pytest.warns(RunWarning, match=rf"{out / 'checkpoint.pt'}: corrupt checkpoint, its member \S+ fails its "
-                                        rf"CRC-32 \(bytes changed\); resuming from the previous checkpoint"):
+    with pytest.warns(
+        RunWarning,
+        match=rf"{out / 'checkpoint.pt'}: corrupt checkpoint, its member \S+ fails its "
+        rf"CRC-32 \(bytes changed\); resuming from the previous checkpoint",
+    ):
         resume(out)
 
 
 def test_a_crash_while_a_checkpoint_is_replaced_leaves_each_file_verifiable(tmp_path, monkeypatch):
     def state(step):
-        return {"agent": {"w": torch.full((2,), float(step))}, "optimizers": {}, "counters": {"step": step},
-                "rng": {}, "episodes": []}
+        return {
+            "agent": {"w": torch.full((2,), float(step))},
+            "optimizers": {},
+            "counters": {"step": step},
+            "rng": {},
+            "episodes": [],
+        }
 
     run = RunDir(tmp_path)
     run.save_checkpoint(state(1))
@@ -242,7 +278,7 @@ def test_a_crash_while_a_checkpoint_is_replaced_leaves_each_file_verifiable(tmp_
     for crash_at, latest in (("checkpoint.pt", 2), ("checkpoint.sha256", 3)):
         writes = []
 
-        def write(path, data, previous=None):
+        def write(path, data, previous=None, writes=writes, crash_at=crash_at):
             writes.append(path.name)
             if path.name == crash_at and writes.count(crash_at) == (1 if crash_at == "checkpoint.pt" else 2):
                 raise Crash  # before the rename of the checkpoint, or of the digest file after it
@@ -262,15 +298,21 @@ def test_a_non_finite_checkpoint_is_neither_written_nor_resumed_as_good(tmp_path
     out = crashed_run(tmp_path / "run", monkeypatch, 3)
     ckpt, prev = out / "checkpoint.pt", out / "checkpoint.prev.pt"
     name = nan_checkpoint(ckpt)
-    with pytest.warns(RunWarning, match=rf"{ckpt}: the agent's weights hold non-finite values \({re.escape(name)} "
-                                        rf"\(1 of \d+ values\)\): not a good checkpoint; resuming from the previous "
-                                        rf"checkpoint {prev}"):
+    with pytest.warns(
+        RunWarning,
+        match=rf"{ckpt}: the agent's weights hold non-finite values \({re.escape(name)} "
+        rf"\(1 of \d+ values\)\): not a good checkpoint; resuming from the previous "
+        rf"checkpoint {prev}",
+    ):
         resume(out)
     pd.testing.assert_frame_equal(pd.read_csv(out / "eval.csv"), pd.read_csv(reference / "eval.csv"))
     state = safe_load(ckpt)
     poison(state["agent"], float("inf"))
-    with pytest.raises(NonFiniteError, match=rf"the agent's weights hold non-finite values .*not checkpointed, the "
-                                             rf"last good checkpoint is {ckpt}"):
+    with pytest.raises(
+        NonFiniteError,
+        match=rf"the agent's weights hold non-finite values .*not checkpointed, the "
+        rf"last good checkpoint is {ckpt}",
+    ):
         RunDir(out).save_checkpoint(state)
 
 
@@ -280,8 +322,11 @@ def test_evaluate_on_a_non_finite_checkpoint_is_one_line_exit_4(smoke_source, tm
     name = nan_checkpoint(run / "checkpoint.pt")
     assert main(["evaluate", "--run", str(run), "--episodes", "1"]) == NON_FINITE
     err = capsys.readouterr().err
-    assert re.fullmatch(rf"error: {run / 'checkpoint.pt'}: the agent's weights hold non-finite values "
-                        rf"\({re.escape(name)} \(1 of \d+ values\)\): not a good checkpoint\n", err), err
+    assert re.fullmatch(
+        rf"error: {run / 'checkpoint.pt'}: the agent's weights hold non-finite values "
+        rf"\({re.escape(name)} \(1 of \d+ values\)\): not a good checkpoint\n",
+        err,
+    ), err
 
 
 # ---------------------------------------------------------------- 4. eval.csv rows: duplicates, order, schedule
@@ -291,11 +336,18 @@ def baseline(tmp_path, eval_every=100, steps=300, episodes=2, at=(0, 100, 200, 3
     """A complete baseline folder whose eval.csv follows its params' schedule (eval_episodes per step)."""
     folder = tmp_path / "baseline"
     folder.mkdir()
-    params = {"kind": "baseline", "tasks": ["hopper"], "seed": 0, "steps": steps, "eval_every": eval_every,
-              "eval_episodes": episodes}
+    params = {
+        "kind": "baseline",
+        "tasks": ["hopper"],
+        "seed": 0,
+        "steps": steps,
+        "eval_every": eval_every,
+        "eval_episodes": episodes,
+    }
     (folder / "params.yaml").write_text(yaml.safe_dump(params))
-    rows = [{"step": s, "task": "hopper", "episode": k, "return": 10.0 + s + k, "length": 50}
-            for s in at for k in range(2)]
+    rows = [
+        {"step": s, "task": "hopper", "episode": k, "return": 10.0 + s + k, "length": 50} for s in at for k in range(2)
+    ]
     pd.DataFrame(rows).to_csv(folder / "eval.csv", index=False)
     (folder / "done").touch()
     return folder
@@ -306,8 +358,11 @@ def test_a_duplicated_evaluation_row_is_refused_naming_the_file_and_line(tmp_pat
     assert load_evals(tmp_path)["return"].tolist() == [10.5, 110.5, 210.5, 310.5]
     eval_csv = folder / "eval.csv"
     eval_csv.write_text(eval_csv.read_text() + "300,hopper,1,9999,50\n")
-    with pytest.raises(CorruptFileError, match=rf"^{eval_csv}, line 10: step 300, task hopper, episode 1 repeats "
-                                               rf"line 9: a duplicated evaluation row$"):
+    with pytest.raises(
+        CorruptFileError,
+        match=rf"^{eval_csv}, line 10: step 300, task hopper, episode 1 repeats "
+        rf"line 9: a duplicated evaluation row$",
+    ):
         load_evals(tmp_path)
 
 
@@ -315,19 +370,34 @@ def test_evaluation_steps_going_backwards_are_refused(tmp_path):
     eval_csv = baseline(tmp_path) / "eval.csv"
     lines = eval_csv.read_text().splitlines(keepends=True)
     eval_csv.write_text("".join(lines[:5] + lines[7:9] + lines[5:7]))  # 0, 100, 300, 200
-    with pytest.raises(CorruptFileError, match=rf"^{eval_csv}, line 8: step 200 of hopper after its step 300: the "
-                                               rf"evaluation steps go backwards$"):
+    with pytest.raises(
+        CorruptFileError,
+        match=rf"^{eval_csv}, line 8: step 200 of hopper after its step 300: the "
+        rf"evaluation steps go backwards$",
+    ):
         load_evals(tmp_path)
 
 
-@pytest.mark.parametrize("folder, message", [
-    (dict(eval_every=200), r"evaluations at steps 0 and 100, in one interval of its params.yaml's eval_every \(200\)"),
-    (dict(steps=200), "an evaluation at step 300 after the one at 200, which reached the budget of its params.yaml "
-                      r"\(steps 200\)"),
-    (dict(steps=400), r"the run is complete but its last evaluation is at step 300, before the budget of its "
-                      r"params.yaml \(steps 400\)"),
-    (dict(episodes=3), r"step 0: 2 evaluation episode\(s\) of hopper, where its params.yaml asks 3"),
-])
+@pytest.mark.parametrize(
+    "folder, message",
+    [
+        (
+            dict(eval_every=200),
+            r"evaluations at steps 0 and 100, in one interval of its params.yaml's eval_every \(200\)",
+        ),
+        (
+            dict(steps=200),
+            "an evaluation at step 300 after the one at 200, which reached the budget of its params.yaml "
+            r"\(steps 200\)",
+        ),
+        (
+            dict(steps=400),
+            r"the run is complete but its last evaluation is at step 300, before the budget of its "
+            r"params.yaml \(steps 400\)",
+        ),
+        (dict(episodes=3), r"step 0: 2 evaluation episode\(s\) of hopper, where its params.yaml asks 3"),
+    ],
+)
 def test_evaluations_off_the_params_schedule_are_refused(tmp_path, folder, message):
     eval_csv = baseline(tmp_path, **folder) / "eval.csv"
     with pytest.raises(CorruptFileError, match=rf"^{eval_csv}: {message}"):
@@ -343,9 +413,11 @@ def test_the_report_and_finding_refuse_a_duplicated_row_of_a_published_study(tmp
     lines = (run / "eval.csv").read_text().splitlines(keepends=True)
     (run / "eval.csv").write_text("".join(lines + [lines[-1].replace(lines[-1].split(",")[3], "9999")]))
     publish.write_manifest(run)  # sealed so: only the row is wrong
-    line = (f"error: {run / 'eval.csv'}, line {len(lines) + 1}: step {lines[-1].split(',')[0]}, task "
-            f"{lines[-1].split(',')[1]}, episode {lines[-1].split(',')[2]} repeats line {len(lines)}: a duplicated "
-            f"evaluation row\n")
+    line = (
+        f"error: {run / 'eval.csv'}, line {len(lines) + 1}: step {lines[-1].split(',')[0]}, task "
+        f"{lines[-1].split(',')[1]}, episode {lines[-1].split(',')[2]} repeats line {len(lines)}: a duplicated "
+        f"evaluation row\n"
+    )
     assert main(["finding", "--root", str(results)]) == CORRUPT
     assert capsys.readouterr().err == line
     assert main(["report", "--profile", "cpu", "--root", str(results)]) == CORRUPT
@@ -399,12 +471,16 @@ def test_a_read_only_out_is_one_line_of_bad_input(tmp_path, monkeypatch, capsys,
     ro = tmp_path / "ro"
     ro.mkdir()
     read_only(monkeypatch, ro)
-    for args, folder in ((["train", "--params", "smoke", "--tasks", "hopper", "--out", str(ro / "run")], ro / "run"),
-                         (["transfer", "--source", str(smoke_source), "--target", "walker2d", "--out", str(ro)], ro),
-                         (["study", "--profile", "smoke", "--out", str(ro / "study")], ro / "study")):
+    for args, folder in (
+        (["train", "--params", "smoke", "--tasks", "hopper", "--out", str(ro / "run")], ro / "run"),
+        (["transfer", "--source", str(smoke_source), "--target", "walker2d", "--out", str(ro)], ro),
+        (["study", "--profile", "smoke", "--out", str(ro / "study")], ro / "study"),
+    ):
         assert main([*args, *(SMALL_CLI if args[0] != "study" else [])]) == BAD_INPUT
-        assert capsys.readouterr().err == (f"error: out: cannot write into {folder} (Read-only file system); nothing "
-                                           f"was written, rerun once it is writable\n")
+        assert capsys.readouterr().err == (
+            f"error: out: cannot write into {folder} (Read-only file system); nothing "
+            f"was written, rerun once it is writable\n"
+        )
     assert list(ro.iterdir()) == []
 
 
@@ -412,8 +488,10 @@ def test_report_on_a_read_only_root_names_root(tmp_path, monkeypatch, capsys):
     folder = baseline(tmp_path)
     read_only(monkeypatch, tmp_path)
     assert main(["report", "--profile", "smoke", "--root", str(tmp_path)]) == BAD_INPUT
-    assert capsys.readouterr().err == (f"error: root: cannot write into {tmp_path} (Read-only file system); nothing "
-                                       f"was written, rerun once it is writable\n")
+    assert capsys.readouterr().err == (
+        f"error: root: cannot write into {tmp_path} (Read-only file system); nothing "
+        f"was written, rerun once it is writable\n"
+    )
     assert sorted(p.name for p in tmp_path.iterdir()) == [folder.name]
 
 
@@ -426,16 +504,20 @@ def test_report_of_an_empty_folder_is_one_line_of_bad_input(tmp_path, capsys):
 def test_a_failed_report_prints_its_cause_with_its_exit_code(tmp_path, capsys):
     from conftest import write_sweep_run
 
-    section = {**study.load_grid(study.GRID, "smoke"), "seeds": [0],
-               "report": {"omega": 0.2, "final_window": -200, "n_boot": 100}}  # the notebook refuses it
+    section = {
+        **study.load_grid(study.GRID, "smoke"),
+        "seeds": [0],
+        "report": {"omega": 0.2, "final_window": -200, "n_boot": 100},
+    }  # the notebook refuses it
     grid, root = tmp_path / "grid.yaml", tmp_path / "study"
     grid.write_text(yaml.safe_dump({"smoke": section}))
     runs_ = study.expand(grid, "smoke")
     for run in runs_[:-1]:
         write_sweep_run(root, run, {r.name: r for r in runs_}, {})
     assert main(["report", "--profile", "smoke", "--root", str(root), "--grid", str(grid)]) == BAD_INPUT
-    assert capsys.readouterr().err == (f"error: window must be > 0 environment steps, got -200.0 (the report's log: "
-                                       f"{root / 'report.log'})\n")
+    assert capsys.readouterr().err == (
+        f"error: window must be > 0 environment steps, got -200.0 (the report's log: {root / 'report.log'})\n"
+    )
 
 
 @pytest.mark.parametrize("n", [0, -1])
@@ -449,8 +531,12 @@ def test_sigterm_stops_a_study_saying_what_is_done_and_how_to_resume(tmp_path):
     import psutil
 
     root = tmp_path / "study"
-    proc = subprocess.Popen([sys.executable, "-m", "ftlkit", "study", "--profile", "smoke", "--out", str(root)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ftlkit", "study", "--profile", "smoke", "--out", str(root)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 300
     while not list(root.glob("*/log.txt")) and proc.poll() is None and time.time() < deadline:
         time.sleep(0.1)  # the first run's papermill has started
@@ -458,8 +544,10 @@ def test_sigterm_stops_a_study_saying_what_is_done_and_how_to_resume(tmp_path):
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == -signal.SIGTERM
-    assert (f"\nstudy: stopped by SIGTERM; 0 of 7 runs complete in {root}; the runs that were running resume from their "
-            f"last checkpoint: rerun the same command to resume\n") in err, err
+    assert (
+        f"\nstudy: stopped by SIGTERM; 0 of 7 runs complete in {root}; the runs that were running resume from their "
+        f"last checkpoint: rerun the same command to resume\n"
+    ) in err, err
     gone, alive = psutil.wait_procs(children, timeout=30)
     assert children and not alive  # papermill and its kernel died with the study
 

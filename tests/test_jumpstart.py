@@ -1,4 +1,5 @@
 """The jumpstart taken apart (ftlkit.investigations.jumpstart, python -m ftlkit jumpstart) on smoke transfers."""
+
 import pytest
 import torch
 
@@ -11,8 +12,16 @@ from conftest import FAST, published_transfer
 
 
 def smoke_transfer(source, out, target, plan="paper"):
-    return transfer_run(out, source, target, 0.2 if plan == "paper" else None, plan=plan, profile="smoke",
-                        overrides={**FAST, "steps": 200}, progress=False).path
+    return transfer_run(
+        out,
+        source,
+        target,
+        0.2 if plan == "paper" else None,
+        plan=plan,
+        profile="smoke",
+        overrides={**FAST, "steps": 200},
+        progress=False,
+    ).path
 
 
 @pytest.fixture(scope="module")

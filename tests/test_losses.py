@@ -9,7 +9,7 @@ def direct_lambda_return(reward, value, bootstrap, gamma, lam):
     values = list(value) + [bootstrap]  # v(s_0) .. v(s_H)
 
     def v_n(t, n):  # n-step return from t, bootstrapped with v(s_{t+n})
-        return sum(gamma ** k * reward[t + k] for k in range(n)) + gamma ** n * values[t + n]
+        return sum(gamma**k * reward[t + k] for k in range(n)) + gamma**n * values[t + n]
 
     out = []
     for t in range(H):
@@ -23,8 +23,9 @@ def test_lambda_return_matches_direct_formula():
     reward = [0.5, -1.0, 2.0, 0.25]
     value = [1.0, 0.3, -0.7, 1.5]
     bootstrap, gamma, lam = 0.8, 0.9, 0.7
-    got = losses.lambda_return(torch.tensor(reward)[:, None], torch.tensor(value)[:, None],
-                               torch.tensor([bootstrap]), gamma, lam)[:, 0]
+    got = losses.lambda_return(
+        torch.tensor(reward)[:, None], torch.tensor(value)[:, None], torch.tensor([bootstrap]), gamma, lam
+    )[:, 0]
     want = torch.tensor(direct_lambda_return(reward, value, bootstrap, gamma, lam))
     torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-6)
 

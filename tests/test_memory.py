@@ -1,4 +1,5 @@
 """The memory estimate's parameter count, from the config sizes alone, against the real model."""
+
 import pytest
 
 from ftlkit.config import make_config
@@ -11,5 +12,3 @@ from ftlkit.training.factory import build_agent
 def test_the_parameter_count_is_the_models(profile, obs):
     cfg = make_config(profile, {"obs": obs, "tasks": ["halfcheetah", "invertedpendulum"], "device": "cpu"})
     assert memory.parameters(cfg) == sum(p.numel() for p in build_agent(cfg).parameters())
-
-

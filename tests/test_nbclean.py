@@ -1,5 +1,6 @@
 """Git stores the notebooks without outputs: the clean filter, and a clone that stays clean after Run All and save
 in JupyterLab, after papermill onto the notebook itself, and beside executed copies."""
+
 import json
 import shutil
 import subprocess
@@ -21,8 +22,7 @@ def executed(path: Path) -> str:
     outputs, counts, run metadata, the widgets' state."""
     nb = nbformat.read(path, as_version=4)
     injected = nbformat.v4.new_code_cell("omega = 0.3\n", metadata={"tags": [nbclean.INJECTED]})
-    nb.cells.insert(next(i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])) + 1,
-                    injected)
+    nb.cells.insert(next(i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])) + 1, injected)
     for i, cell in enumerate(nb.cells):
         cell.metadata["execution"] = {"iopub.status.busy": "2025-01-01T00:00:00"}
         if cell.cell_type == "code":
@@ -35,8 +35,9 @@ def executed(path: Path) -> str:
 
 
 def run_filter(text: str, cwd: Path) -> str:
-    return subprocess.run(nbclean.COMMAND.split(), input=text.encode(), capture_output=True, check=True,
-                          cwd=cwd).stdout.decode()
+    return subprocess.run(
+        nbclean.COMMAND.split(), input=text.encode(), capture_output=True, check=True, cwd=cwd
+    ).stdout.decode()
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
@@ -52,8 +53,9 @@ def test_the_repository_names_the_filter_and_ignores_checkpoints():
 
 
 def git_in(folder: Path):
-    return lambda *args: subprocess.run(["git", "-C", str(folder), *args], capture_output=True, text=True,
-                                        check=True).stdout
+    return lambda *args: (
+        subprocess.run(["git", "-C", str(folder), *args], capture_output=True, text=True, check=True).stdout
+    )
 
 
 @pytest.fixture
@@ -67,8 +69,19 @@ def clone(tmp_path):
     subprocess.run([sys.executable, str(folder / "ftlkit" / "nbclean.py"), "--install"], check=True)
     git = git_in(folder)
     git("add", "-A")
-    git("-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false", "commit", "-q", "--allow-empty",
-        "-m", "the working tree's notebooks")
+    git(
+        "-c",
+        "user.name=t",
+        "-c",
+        "user.email=t@t",
+        "-c",
+        "commit.gpgsign=false",
+        "commit",
+        "-q",
+        "--allow-empty",
+        "-m",
+        "the working tree's notebooks",
+    )
     assert git("status", "--porcelain") == ""
     return folder
 
@@ -84,8 +97,12 @@ def test_a_notebook_saved_in_place_leaves_git_status_clean(clone):
     assert git("status", "--porcelain") == "" and "2 MB of output" in saved.read_text()  # outputs kept on disk
     papermill.execute_notebook(str(saved), str(saved), parameters={"omega": 0.5}, prepare_only=True)
     assert nbclean.INJECTED in saved.read_text()  # papermill onto the notebook itself
-    subprocess.run(["python3", "ftlkit/nbclean.py", "--refresh", f"notebooks/{saved.name}"], cwd=clone, check=True,
-                   capture_output=True)
+    subprocess.run(
+        ["python3", "ftlkit/nbclean.py", "--refresh", f"notebooks/{saved.name}"],
+        cwd=clone,
+        check=True,
+        capture_output=True,
+    )
     assert git("status", "--porcelain") == ""
     (clone / "notebooks" / "out.ipynb").write_text(executed(NOTEBOOKS[1]), encoding="utf-8")  # an executed copy
     (clone / "notebooks" / ".ipynb_checkpoints").mkdir()
@@ -98,8 +115,12 @@ def test_a_notebook_saved_in_place_leaves_git_status_clean(clone):
 def test_a_notebook_whose_code_changed_stays_modified_after_the_hook(clone):
     git = git_in(clone)
     saved = clone / "notebooks" / NOTEBOOKS[0].name
-    saved.write_text(executed(NOTEBOOKS[0]).replace("from ftlkit import notebook as nb", "from ftlkit import notebook as nb  # edited"),
-                     encoding="utf-8")
+    saved.write_text(
+        executed(NOTEBOOKS[0]).replace(
+            "from ftlkit import notebook as nb", "from ftlkit import notebook as nb  # edited"
+        ),
+        encoding="utf-8",
+    )
     assert not nbclean.refresh(saved)
     assert git("status", "--porcelain") == f" M notebooks/{saved.name}\n"
 

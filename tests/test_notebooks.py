@@ -4,6 +4,7 @@ Every notebook runs with its kernel in notebooks/, as JupyterLab starts it; the 
 given its folder and profile as paths relative to the project root. The report is run over
 synthetic run folders whose table values are known by hand.
 """
+
 import ast
 import inspect
 import os
@@ -31,9 +32,15 @@ NOTEBOOKS = sorted(FOLDER.glob("*.ipynb"))
 
 def execute(name, output, **parameters):
     """The notebook executed as JupyterLab runs it: the kernel's working directory is notebooks/."""
-    return papermill.execute_notebook(str(FOLDER / name), str(output), parameters=parameters,
-                                      kernel_name=study.KERNEL, engine_name=papermill_engine.ENGINE, progress_bar=False,
-                                      cwd=str(FOLDER))
+    return papermill.execute_notebook(
+        str(FOLDER / name),
+        str(output),
+        parameters=parameters,
+        kernel_name=study.KERNEL,
+        engine_name=papermill_engine.ENGINE,
+        progress_bar=False,
+        cwd=str(FOLDER),
+    )
 
 
 # ---------------------------------------------------------------- the committed notebooks
@@ -64,36 +71,47 @@ def test_a_notebook_uses_only_the_public_notebook_api(path):
     from ftlkit import notebook
 
     tree = ast.parse("\n".join(c.source for c in nbformat.read(path, as_version=4).cells if c.cell_type == "code"))
-    imported = {(n.module or "") + ":" + ",".join(a.name for a in n.names) for n in ast.walk(tree)
-                if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("ftlkit")}
-    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names
-                 if a.name.startswith("ftlkit")}
+    imported = {
+        (n.module or "") + ":" + ",".join(a.name for a in n.names)
+        for n in ast.walk(tree)
+        if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("ftlkit")
+    }
+    imported |= {
+        a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names if a.name.startswith("ftlkit")
+    }
     assert imported <= {"ftlkit:notebook", "ftlkit:analysis"}
-    used = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
-            and n.value.id == "nb"}
+    used = {
+        n.attr
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name) and n.value.id == "nb"
+    }
     assert used and used <= set(notebook.__all__)
     assert all(getattr(notebook, name) is not None for name in used)
 
 
 def test_the_notebook_api_imports_neither_torch_nor_papermill_until_asked():
-    code = ("import sys, ftlkit.notebook as nb; print(sorted({m for m in sys.modules} & {'torch', 'papermill', "
-            "'ftlkit.training.experiment'}), nb.run_study.__module__, nb.train_run.__module__)")
+    code = (
+        "import sys, ftlkit.notebook as nb; print(sorted({m for m in sys.modules} & {'torch', 'papermill', "
+        "'ftlkit.training.experiment'}), nb.run_study.__module__, nb.train_run.__module__)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["[]", "ftlkit.study.runner", "ftlkit.training.experiment"]
 
 
 def parameter_defaults(name):
     """The literal defaults of a notebook's parameters cell, by parameter name."""
-    (cell,) = [c for c in nbformat.read(FOLDER / name, as_version=4).cells
-               if "parameters" in c.metadata.get("tags", [])]
+    (cell,) = [
+        c for c in nbformat.read(FOLDER / name, as_version=4).cells if "parameters" in c.metadata.get("tags", [])
+    ]
     return {n.target.id: ast.literal_eval(n.value) for n in ast.parse(cell.source).body if isinstance(n, ast.AnnAssign)}
 
 
 def test_the_notebooks_literal_defaults_are_the_papers_facts():
     """papermill needs literals in a parameters cell: each equals its one home in ftlkit.paper (and the
     transfer notebook's the defaults of transfer_run, which it calls)."""
-    transfer, ablation, report = map(parameter_defaults, ("02_transfer.ipynb", "03_omega_ablation.ipynb",
-                                                          "04_report.ipynb"))
+    transfer, ablation, report = map(
+        parameter_defaults, ("02_transfer.ipynb", "03_omega_ablation.ipynb", "04_report.ipynb")
+    )
     assert transfer["omega"] == report["omega"] == paper.HEADLINE_OMEGA
     assert ablation["omegas"] == list(paper.OMEGAS) and ablation["seeds"] == list(range(paper.SEEDS))
     assert ablation["final_window"] == report["final_window"] == paper.FINAL_WINDOW
@@ -117,9 +135,16 @@ def source_notebook(tmp_path_factory):
     """01_source on two tasks: the executed notebook and its run folder, both paths given relative to the
     project root (against the kernel's notebooks/ they would name other places)."""
     folder = tmp_path_factory.mktemp("nb")
-    execute("01_source.ipynb", folder / "source.ipynb", tasks=["hopper", "invertedpendulum"], steps=400,
-            profile="params/smoke.yaml", out=os.path.relpath(folder / "source", study.REPO), overrides=FAST,
-            progress=False)
+    execute(
+        "01_source.ipynb",
+        folder / "source.ipynb",
+        tasks=["hopper", "invertedpendulum"],
+        steps=400,
+        profile="params/smoke.yaml",
+        out=os.path.relpath(folder / "source", study.REPO),
+        overrides=FAST,
+        progress=False,
+    )
     return folder
 
 
@@ -148,10 +173,24 @@ def test_source_notebook_writes_a_source_run(source):
 @pytest.mark.slow
 def test_transfer_notebook_from_the_source(source, tmp_path):
     out = tmp_path / "transfer"
-    execute("02_transfer.ipynb", tmp_path / "transfer.ipynb", source=str(source), target="walker2d", omega=0.3,
-            profile="smoke", steps=400, out=str(out), overrides=FAST, progress=False)
+    execute(
+        "02_transfer.ipynb",
+        tmp_path / "transfer.ipynb",
+        source=str(source),
+        target="walker2d",
+        omega=0.3,
+        profile="smoke",
+        steps=400,
+        out=str(out),
+        overrides=FAST,
+        progress=False,
+    )
     params = yaml.safe_load((out / "params.yaml").read_text())
-    assert (params["kind"], params["omega"], params["source_tasks"]) == ("transfer", 0.3, ["hopper", "invertedpendulum"])
+    assert (params["kind"], params["omega"], params["source_tasks"]) == (
+        "transfer",
+        0.3,
+        ["hopper", "invertedpendulum"],
+    )
     audit = pd.read_csv(out / "transfer.csv")
     assert set(audit.loc[audit["treatment"] == "fractional", "omega"]) == {0.3}
     ev = pd.read_csv(out / "eval.csv")
@@ -161,8 +200,16 @@ def test_transfer_notebook_from_the_source(source, tmp_path):
 @pytest.mark.slow
 def test_the_same_transfer_again_says_it_is_complete(source, tmp_path):
     out = tmp_path / "transfer"
-    arguments = dict(source=str(source), target="walker2d", omega=0.2, profile="smoke", steps=200, out=str(out),
-                     overrides=FAST, progress=False)
+    arguments = dict(
+        source=str(source),
+        target="walker2d",
+        omega=0.2,
+        profile="smoke",
+        steps=200,
+        out=str(out),
+        overrides=FAST,
+        progress=False,
+    )
     execute("02_transfer.ipynb", tmp_path / "first.ipynb", **arguments)
     before = (out / "eval.csv").read_bytes()
     nb = execute("02_transfer.ipynb", tmp_path / "again.ipynb", **arguments)
@@ -172,39 +219,61 @@ def test_the_same_transfer_again_says_it_is_complete(source, tmp_path):
 
 def test_the_default_run_folders_are_named_after_their_parameters(tmp_path):
     source = tmp_path / "source_halfcheetah+hopper_s0"
-    folders = {study.transfer_run_folder(source, "walker2d", omega, seed, plan)
-               for omega in (0.2, 0.3, 0.5) for seed in (0, 1) for plan in ("paper", "dynamics")}
+    folders = {
+        study.transfer_run_folder(source, "walker2d", omega, seed, plan)
+        for omega in (0.2, 0.3, 0.5)
+        for seed in (0, 1)
+        for plan in ("paper", "dynamics")
+    }
     assert len(folders) == 12 and {f.parent for f in folders} == {study.REPO / "outputs" / "notebooks"}
-    assert study.transfer_run_folder(source, "walker2d", 0.3, 1, "paper").name == \
-        "transfer_walker2d_from_source_halfcheetah+hopper_s0_w0.3_s1"
+    assert (
+        study.transfer_run_folder(source, "walker2d", 0.3, 1, "paper").name
+        == "transfer_walker2d_from_source_halfcheetah+hopper_s0_w0.3_s1"
+    )
     assert study.source_run_folder(["halfcheetah", "hopper"], 2).name == "source_halfcheetah+hopper_s2"
     assert study.source_run_folder(["walker2d"], 0).name == "baseline_walker2d_s0"
-    assert (parameter_defaults("01_source.ipynb")["out"], parameter_defaults("02_transfer.ipynb")["out"]) == (None, None)
+    assert (parameter_defaults("01_source.ipynb")["out"], parameter_defaults("02_transfer.ipynb")["out"]) == (
+        None,
+        None,
+    )
     assert parameter_defaults("02_transfer.ipynb")["source"] == study.SMOKE_SOURCE
 
 
 def outputs_text(nb):
-    return "".join(o.get("text", "") + o.get("data", {}).get("text/plain", "")
-                   for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    return "".join(
+        o.get("text", "") + o.get("data", {}).get("text/plain", "")
+        for c in nb.cells
+        if c.cell_type == "code"
+        for o in c.outputs
+    )
 
 
-@pytest.mark.parametrize("notebook, parameters, message", [
-    ("02_transfer.ipynb", {"omega": 1.5}, "omega: must be a number in \\[0, 1\\]; got 1.5"),
-    ("02_transfer.ipynb", {"omega": -1}, "omega: must be a number in \\[0, 1\\]; got -1"),
-    ("02_transfer.ipynb", {"omega": "abc"}, "omega: expected a number; got 'abc'"),
-    ("02_transfer.ipynb", {"source": "outputs/no_such_source"},
-     "source: outputs/no_such_source is not a run folder yet; make it first with papermill 01_source.ipynb "
-     "source.ipynb -p out outputs/no_such_source"),
-    ("01_source.ipynb", {"overrides": {"bogus_key": 1}}, "unknown config key 'bogus_key'"),
-    ("01_source.ipynb", {"ometa": 0.3}, "unknown notebook parameter.*ometa"),
-])
-def test_a_bad_parameter_fails_the_notebook_with_one_line_naming_it(source, tmp_path, notebook, parameters,
-                                                                       message):
+@pytest.mark.parametrize(
+    "notebook, parameters, message",
+    [
+        ("02_transfer.ipynb", {"omega": 1.5}, "omega: must be a number in \\[0, 1\\]; got 1.5"),
+        ("02_transfer.ipynb", {"omega": -1}, "omega: must be a number in \\[0, 1\\]; got -1"),
+        ("02_transfer.ipynb", {"omega": "abc"}, "omega: expected a number; got 'abc'"),
+        (
+            "02_transfer.ipynb",
+            {"source": "outputs/no_such_source"},
+            "source: outputs/no_such_source is not a run folder yet; make it first with papermill 01_source.ipynb "
+            "source.ipynb -p out outputs/no_such_source",
+        ),
+        ("01_source.ipynb", {"overrides": {"bogus_key": 1}}, "unknown config key 'bogus_key'"),
+        ("01_source.ipynb", {"ometa": 0.3}, "unknown notebook parameter.*ometa"),
+    ],
+)
+def test_a_bad_parameter_fails_the_notebook_with_one_line_naming_it(source, tmp_path, notebook, parameters, message):
     out = tmp_path / "run"
     with pytest.raises(papermill.PapermillExecutionError, match=message) as failure:
-        execute(notebook, tmp_path / "bad.ipynb", **{"source": str(source), "out": str(out), "overrides": FAST,
-                                                      **parameters}
-                if notebook.startswith("02") else {"out": str(out), **parameters})
+        execute(
+            notebook,
+            tmp_path / "bad.ipynb",
+            **{"source": str(source), "out": str(out), "overrides": FAST, **parameters}
+            if notebook.startswith("02")
+            else {"out": str(out), **parameters},
+        )
     (line,) = failure.value.traceback  # one line, no traceback: as the command line reports it
     assert line.startswith("error: ")
     assert not out.exists()  # refused before anything was written
@@ -214,21 +283,43 @@ def test_a_bad_parameter_fails_the_notebook_with_one_line_naming_it(source, tmp_
 
 STEPS = [200, 400, 600]
 BASELINE = [0, 0, 30]  # + 10 x seed; transfers add 100 (omega 0.2) or 50 (omega 0.0)
-GRID = {"smoke": {"targets": {"walker2d": [["halfcheetah", "hopper"]]}, "omegas": [0.2, 0.0], "seeds": [0, 1],
-                  "source_seed": 0, "source_steps": 600, "target_steps": 600, "baseline": True}}
+GRID = {
+    "smoke": {
+        "targets": {"walker2d": [["halfcheetah", "hopper"]]},
+        "omegas": [0.2, 0.0],
+        "seeds": [0, 1],
+        "source_seed": 0,
+        "source_steps": 600,
+        "target_steps": 600,
+        "baseline": True,
+    }
+}
 
 
 def write_synthetic_run(root, run, source_tasks):
     """A complete run folder of `run`: evaluations a few steps past each boundary, 2 episodes at return ± 1."""
     folder = root / run.out
     folder.mkdir(parents=True)
-    params = {"kind": run.kind, "tasks": list(run.tasks), "seed": run.seed, "steps": run.steps, "omega": run.omega,
-              "plan": run.plan, "source": run.parameters.get("source"), "profile": "smoke", "eval_every": 200,
-              "source_tasks": source_tasks if run.kind == "transfer" else None}
+    params = {
+        "kind": run.kind,
+        "tasks": list(run.tasks),
+        "seed": run.seed,
+        "steps": run.steps,
+        "omega": run.omega,
+        "plan": run.plan,
+        "source": run.parameters.get("source"),
+        "profile": "smoke",
+        "eval_every": 200,
+        "source_tasks": source_tasks if run.kind == "transfer" else None,
+    }
     (folder / "params.yaml").write_text(yaml.safe_dump(params))
     shift = {None: 0, 0.2: 100, 0.0: 50}[run.omega] + 10 * run.seed
-    rows = [{"step": step + 7 * run.seed, "task": task, "episode": ep, "return": r + shift + 2 * ep - 1, "length": 9}
-            for step, r in zip(STEPS, BASELINE) for task in run.tasks for ep in (0, 1)]  # as training writes it
+    rows = [
+        {"step": step + 7 * run.seed, "task": task, "episode": ep, "return": r + shift + 2 * ep - 1, "length": 9}
+        for step, r in zip(STEPS, BASELINE)
+        for task in run.tasks
+        for ep in (0, 1)
+    ]  # as training writes it
     pd.DataFrame(rows).to_csv(folder / "eval.csv", index=False)
     (folder / "done").touch()
 
@@ -272,9 +363,19 @@ def test_report_tables_are_known_by_hand(synthetic):
 
 def test_omega_ablation_collects_existing_runs(synthetic, tmp_path):
     root, runs = synthetic
-    nb = execute("03_omega_ablation.ipynb", tmp_path / "ablation.ipynb", target="walker2d", run=False,
-                 source_sets=[["halfcheetah", "hopper"]], omegas=[0.2, 0.0], seeds=[0, 1],
-                 source_steps=600, target_steps=600, out=str(root), final_window=200)
+    nb = execute(
+        "03_omega_ablation.ipynb",
+        tmp_path / "ablation.ipynb",
+        target="walker2d",
+        run=False,
+        source_sets=[["halfcheetah", "hopper"]],
+        omegas=[0.2, 0.0],
+        seeds=[0, 1],
+        source_steps=600,
+        target_steps=600,
+        out=str(root),
+        final_window=200,
+    )
     text = outputs_text(nb)
     assert f"0 of {len(runs) - 1} runs are not complete" in text
     assert "115 ± 7" in text and "65 ± 7" in text

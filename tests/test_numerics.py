@@ -1,4 +1,5 @@
 """The optimised update keeps float32 numerics, and bf16 autocast tracks float32."""
+
 import copy
 import math
 
@@ -15,8 +16,10 @@ from ftlkit.model.fast import SplitBiasConvTranspose2d, SubPixelConvTranspose2d,
 
 def build(precision="float32", seed=0, fast=True):
     torch.manual_seed(seed)
-    cfg = make_config("smoke", {"tasks": ["hopper"], "threads": 1, "precision": precision,
-                                "batch_size": 3, "batch_length": 6, "horizon": 5})
+    cfg = make_config(
+        "smoke",
+        {"tasks": ["hopper"], "threads": 1, "precision": precision, "batch_size": 3, "batch_length": 6, "horizon": 5},
+    )
     return Dreamer(cfg, (64, 64, 3), 3, fast=fast)
 
 
@@ -27,8 +30,12 @@ def arrays(agent, seed=0):
     obs[:, :, 10:30] = 220
     mask = np.ones((B, T), np.float32)
     mask[1, 4:] = 0.0
-    return {"obs": obs, "action": rng.uniform(-1, 1, (B, T, 3)).astype(np.float32),
-            "reward": rng.standard_normal((B, T)).astype(np.float32), "mask": mask}
+    return {
+        "obs": obs,
+        "action": rng.uniform(-1, 1, (B, T, 3)).astype(np.float32),
+        "reward": rng.standard_normal((B, T)).astype(np.float32),
+        "mask": mask,
+    }
 
 
 @pytest.fixture
@@ -36,8 +43,11 @@ def no_noise(monkeypatch):
     """Zero sampling noise, so that the two implementations see the same latent samples."""
     monkeypatch.setattr(torch, "randn_like", torch.zeros_like)
     monkeypatch.setattr(torch, "randn", torch.zeros)
-    monkeypatch.setattr(torch.distributions.normal, "_standard_normal",
-                        lambda shape, dtype, device: torch.zeros(shape, dtype=dtype, device=device))
+    monkeypatch.setattr(
+        torch.distributions.normal,
+        "_standard_normal",
+        lambda shape, dtype, device: torch.zeros(shape, dtype=dtype, device=device),
+    )
     yield
     # The update may have made dynamo map torch's functions while torch.randn was patched: a
     # later torch.compile would then take the real torch.randn for an untraceable builtin.
@@ -83,8 +93,14 @@ def test_bf16_training_run_tracks_float32(tmp_path):
 
     logs = {}
     for precision in ("float32", "bfloat16"):
-        run = train_run(tmp_path / precision, "smoke", ["hopper"], seed=0, progress=False,
-                        overrides={"parallel": False, "threads": 1, "precision": precision, "steps": 2000})
+        run = train_run(
+            tmp_path / precision,
+            "smoke",
+            ["hopper"],
+            seed=0,
+            progress=False,
+            overrides={"parallel": False, "threads": 1, "precision": precision, "steps": 2000},
+        )
         logs[precision] = pd.read_csv(run.train_file)
     fp32, bf16 = logs["float32"], logs["bfloat16"]
     n = min(len(fp32), len(bf16))
@@ -98,6 +114,7 @@ def test_bf16_training_run_tracks_float32(tmp_path):
 
 def test_gru_cell_and_its_fused_step_equal_torch_gru_cell():
     from ftlkit.model.rssm import GRUCell
+
     torch.manual_seed(0)
     ours, ref = GRUCell(7, 5), torch.nn.GRUCell(7, 5)
     ours.load_state_dict(ref.state_dict())
@@ -131,6 +148,7 @@ def test_fused_observe_equals_the_plain_loop_with_the_same_noise(monkeypatch):
     """FusedRSSM.observe's restructuring (per-step weight views, one float32 matmul of h_t, noise
     drawn once per sequence) against RSSM.observe, obs_step T times, values and gradients in float32."""
     from ftlkit.model.rssm import RSSM
+
     torch.manual_seed(0)
     plain, B, T, S = RSSM(3, 12, deter=8, stoch=4, hidden=6), 2, 5, 4
     rssm = copy.deepcopy(plain)
@@ -139,8 +157,10 @@ def test_fused_observe_equals_the_plain_loop_with_the_same_noise(monkeypatch):
     params = list(rssm.parameters())
 
     def loss(post, prior):
-        return sum((x * torch.linspace(-1, 1, x.numel()).reshape(x.shape)).sum()
-                   for x in (post.deter, post.stoch, post.mean, post.std, prior.mean, prior.std))
+        return sum(
+            (x * torch.linspace(-1, 1, x.numel()).reshape(x.shape)).sum()
+            for x in (post.deter, post.stoch, post.mean, post.std, prior.mean, prior.std)
+        )
 
     monkeypatch.setattr(torch, "randn", lambda *shape, **kwargs: noise.clone())
     monkeypatch.setattr(torch, "randn_like", torch.zeros_like)  # the prior's sample, unused
@@ -162,6 +182,7 @@ def test_the_imagined_policy_samples_the_actors_distribution():
     """networks.ImaginedPolicy's action at its noise is dist(feat).rsample(), for the plain actor and for the fast
     one (its network an UnrolledMLP: per-step weight views); it keeps the start's mean, std and action."""
     from ftlkit.model.networks import Actor, ImaginedPolicy
+
     torch.manual_seed(0)
     actor, feat = Actor(10, 3, layers=2, units=8), torch.randn(4, 10)
     torch.manual_seed(1)
@@ -182,6 +203,7 @@ def test_the_imagined_policy_samples_the_actors_distribution():
 
 def test_actor_mode_is_tanh_of_the_policy_normals_mean():
     from ftlkit.model.networks import Actor
+
     torch.manual_seed(0)
     actor, feat = Actor(10, 3, layers=2, units=8, mean_scale=0.5), torch.randn(4, 10) * 10
     normal = actor.dist(feat).base_dist.base_dist  # Independent(Transformed(Normal))
@@ -199,7 +221,7 @@ def outputs_and_gradients(layer, x, precision=torch.float32):
 
 # bf16 keeps 8 significant bits: a layer's output and gradients in bf16 are within a few of its
 # roundings (2^-8) of the float32 result, relative to the tensor's scale, whatever the fast.
-BF16_TOLERANCE = 2 ** -5
+BF16_TOLERANCE = 2**-5
 
 
 def assert_layer_equals_torch_s(mine, ref, x, precision=torch.float32):
@@ -223,8 +245,15 @@ def assert_layer_equals_torch_s(mine, ref, x, precision=torch.float32):
 
 
 @pytest.mark.parametrize("precision", [torch.float32, torch.bfloat16])
-@pytest.mark.parametrize("layer, kernel, stride", [(SplitBiasConvTranspose2d, 6, 2), (SubPixelConvTranspose2d, 6, 2),
-                                                   (SubPixelConvTranspose2d, 4, 2), (SubPixelConvTranspose2d, 6, 3)])
+@pytest.mark.parametrize(
+    "layer, kernel, stride",
+    [
+        (SplitBiasConvTranspose2d, 6, 2),
+        (SubPixelConvTranspose2d, 6, 2),
+        (SubPixelConvTranspose2d, 4, 2),
+        (SubPixelConvTranspose2d, 6, 3),
+    ],
+)
 def test_transposed_convs_equal_torch_s_with_their_gradients(layer, kernel, stride, precision):
     """fast.SplitBiasConvTranspose2d (the bias's gradient summed apart) and SubPixelConvTranspose2d
     (a conv per row phase) against nn.ConvTranspose2d."""

@@ -1,4 +1,5 @@
 """The pendulum plateau factorial (ftlkit.investigations.plateau): its runs, their read-out and the command."""
+
 import csv
 
 import pytest
@@ -14,9 +15,10 @@ from conftest import write_final_eval
 def test_the_collapse_stage_is_the_full_factorial_seed_by_seed():
     runs = plateau.planned_runs("collapse")
     assert len(runs) == 8 * 5 and len({name for name, _, _ in runs}) == 40
-    assert [seed for _, _, seed in runs[:8]] == [0] * 8        # every cell of a seed before the next seed
+    assert [seed for _, _, seed in runs[:8]] == [0] * 8  # every cell of a seed before the next seed
     assert {tuple(cell.values()) for _, cell, _ in runs[:8]} == {
-        (i, e, t) for i in ("keras", "torch") for e in (1e-7, 1e-4) for t in (50, 100)}
+        (i, e, t) for i in ("keras", "torch") for e in (1e-7, 1e-4) for t in (50, 100)
+    }
     assert runs[0][0] == "keras_eps1e-07_ts50_s0" and runs[0][1] == plateau.DEFAULT_CELL
     assert [dict(c) for c in plateau.STAGES["long"].cells] == [plateau.DEFAULT_CELL, plateau.FAITHFUL_CELL]
 
@@ -44,8 +46,17 @@ def write_run(folder, actions, returns):
     (folder / "done").write_text("")
     with open(folder / "train.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["step", "updates", "actor_grad_norm", "policy_mean_abs", "policy_std", "policy_saturated",
-                    "episode_action"])
+        w.writerow(
+            [
+                "step",
+                "updates",
+                "actor_grad_norm",
+                "policy_mean_abs",
+                "policy_std",
+                "policy_saturated",
+                "episode_action",
+            ]
+        )
         for k, action in enumerate(actions):
             w.writerow([2000 + 1000 * k, 50 * (k + 1), 0.001, 4.9, 0.1, 0.99, action])
     with open(folder / "eval.csv", "w", newline="") as f:
@@ -61,8 +72,8 @@ def test_the_summary_counts_the_seeds_that_push_against_one_end_and_those_that_l
     write_final_eval(check / "invertedpendulum_s0", "invertedpendulum", [-835], [-890, -910])
     cell = plateau.cell_name(plateau.DEFAULT_CELL)
     write_run(tmp_path / "collapse" / f"{cell}_s0", [0.1, 0.88, 0.87, -0.88], (-900, -835, -836))  # wall to wall
-    write_run(tmp_path / "collapse" / f"{cell}_s1", [0.9, 0.88, 0.2, 0.1], (-900, -400, -200))      # left the wall
-    write_run(tmp_path / "collapse" / f"{cell}_s2", [0.0, 0.5, 0.6, 0.5], (-900, -400, -600))       # never pinned
+    write_run(tmp_path / "collapse" / f"{cell}_s1", [0.9, 0.88, 0.2, 0.1], (-900, -400, -200))  # left the wall
+    write_run(tmp_path / "collapse" / f"{cell}_s2", [0.0, 0.5, 0.6, 0.5], (-900, -400, -600))  # never pinned
     runs, cells = plateau.summary("collapse", tmp_path, check)
     assert list(runs.collapsed) == [True, False, False]
     assert list(runs.learned) == [False, True, False] and list(runs.learned_at.fillna(-1)) == [-1, 5000, 5000]
@@ -71,15 +82,30 @@ def test_the_summary_counts_the_seeds_that_push_against_one_end_and_those_that_l
     assert (row.seeds, row.collapsed, row.learned) == (3, 1, 1)
     assert row.return_5000 == pytest.approx((-835 - 400 - 400) / 3)
     assert row.return_final == pytest.approx((-836 - 200 - 600) / 3) and row.best == -200
-    assert main(["plateau", "summary", "--stage", "collapse", "--results", str(tmp_path),
-                 "--learning-check", str(check)]) == 0
+    assert (
+        main(["plateau", "summary", "--stage", "collapse", "--results", str(tmp_path), "--learning-check", str(check)])
+        == 0
+    )
     assert {"runs.csv", "cells.csv", "curves.png"} <= {p.name for p in (tmp_path / "collapse").iterdir()}
 
 
 def test_the_summary_of_no_run_is_one_line_naming_the_folder(tmp_path, capsys):
     write_final_eval(tmp_path / "evidence" / "invertedpendulum_s0", "invertedpendulum", [-835], [-900])
-    assert main(["plateau", "summary", "--stage", "collapse", "--results", str(tmp_path),
-                 "--learning-check", str(tmp_path / "evidence")]) == 2
+    assert (
+        main(
+            [
+                "plateau",
+                "summary",
+                "--stage",
+                "collapse",
+                "--results",
+                str(tmp_path),
+                "--learning-check",
+                str(tmp_path / "evidence"),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"no complete run of stage 'collapse' in {tmp_path / 'collapse'}" in err
 
@@ -87,8 +113,9 @@ def test_the_summary_of_no_run_is_one_line_naming_the_folder(tmp_path, capsys):
 @pytest.mark.slow
 def test_a_stage_trains_publishes_and_skips_what_is_published(tmp_path, monkeypatch):
     monkeypatch.setattr(plateau, "PROFILE", "smoke")
-    monkeypatch.setitem(plateau.STAGES, "collapse", Stage(200, (0,), ((("init", "torch"), ("adam_eps", 1e-4),
-                                                                       ("train_steps", 2)),)))
+    monkeypatch.setitem(
+        plateau.STAGES, "collapse", Stage(200, (0,), ((("init", "torch"), ("adam_eps", 1e-4), ("train_steps", 2)),))
+    )
     published = []
     status = plateau.run_stage("collapse", 1, tmp_path / "out", tmp_path / "results", published.append)
     name = "torch_eps1e-04_ts2_s0"

@@ -1,6 +1,7 @@
 """Publishing a study into results/: light files only, a source's weights, and a runner that
 continues from the published runs; the manifest that a published run must match, and the faults of
 the publish path."""
+
 import builtins
 import errno
 import hashlib
@@ -46,8 +47,9 @@ def test_a_complete_run_publishes_its_light_files_and_a_source_its_weights(smoke
     assert sessions["precision"].item() == "float32" and sessions["wall_s"].item() > 0
     # a transfer starts from the published source alone (no checkpoint, no replay)
     out = tmp_path / "transfer"
-    transfer_run(out, dest, "walker2d", omega=0.2, profile="smoke", seed=0, overrides={**FAST, "steps": 200},
-                 progress=False)
+    transfer_run(
+        out, dest, "walker2d", omega=0.2, profile="smoke", seed=0, overrides={**FAST, "steps": 200}, progress=False
+    )
     transferred = torch.load(out / "transferred.pt", weights_only=True)
     assert torch.equal(transferred["encoder.convs.0.weight"], weights["encoder.convs.0.weight"])
 
@@ -64,12 +66,15 @@ def test_an_incomplete_run_is_not_published(smoke_source, tmp_path):
 @pytest.fixture
 def tiny(tmp_path):
     """A notebook that logs its `out` to order.txt (in its working folder) and leaves a complete baseline run."""
-    return tiny_notebook(tmp_path / "tiny.ipynb", 'out: str = "."\nroot: str = "."',
-                         'import os\nfrom pathlib import Path\n'
-                         'with open("order.txt", "a") as f:\n    f.write(os.path.relpath(out) + "\\n")\n'
-                         'Path(out, "params.yaml").write_text("kind: baseline\\n")\n'
-                         'Path(out, "eval.csv").write_text("step,task,episode,return,length\\n")\n'
-                         'Path(out, "done").touch()')
+    return tiny_notebook(
+        tmp_path / "tiny.ipynb",
+        'out: str = "."\nroot: str = "."',
+        "import os\nfrom pathlib import Path\n"
+        'with open("order.txt", "a") as f:\n    f.write(os.path.relpath(out) + "\\n")\n'
+        'Path(out, "params.yaml").write_text("kind: baseline\\n")\n'
+        'Path(out, "eval.csv").write_text("step,task,episode,return,length\\n")\n'
+        'Path(out, "done").touch()',
+    )
 
 
 def tiny_run(notebook, name, depends_on=(), kind="baseline"):
@@ -87,8 +92,8 @@ def test_the_study_runner_continues_from_the_published_runs(tmp_path, tiny):
     runs = [tiny_run(tiny, "a"), tiny_run(tiny, "b", ["a"]), tiny_run(tiny, "report", ["a", "b"], "report")]
     status = study.run_study(runs, root, results=results)
     assert status == {"a": "skipped", "b": "done", "report": "done"}
-    assert (root / "order.txt").read_text().split() == ["b"]     # only what was missing ran
-    assert publish.is_published(results / "b")                    # published as it completed
+    assert (root / "order.txt").read_text().split() == ["b"]  # only what was missing ran
+    assert publish.is_published(results / "b")  # published as it completed
     assert (results / "report.html").exists() and not (root / "report.html").exists()
     assert set(study.run_study(runs, root, results=results).values()) == {"skipped"}
 
@@ -150,8 +155,16 @@ def text_files(folder):
 def test_a_published_run_verifies_its_manifest_and_holds_no_absolute_path(smoke_source, tmp_path):
     study_dir, results = tmp_path / "study", tmp_path / "results"
     shutil.copytree(smoke_source, study_dir / "source")
-    transfer_run(study_dir / "transfer", study_dir / "source", "walker2d", omega=0.2, profile="smoke", seed=0,
-                 overrides={**FAST, "steps": 200}, progress=False)
+    transfer_run(
+        study_dir / "transfer",
+        study_dir / "source",
+        "walker2d",
+        omega=0.2,
+        profile="smoke",
+        seed=0,
+        overrides={**FAST, "steps": 200},
+        progress=False,
+    )
     assert main(["publish", "--study", str(study_dir), "--to", str(results)]) == 0
     for name in ("source", "transfer"):
         manifest = json.loads((results / name / "manifest.json").read_text())["files"]
@@ -167,13 +180,17 @@ def test_a_published_run_verifies_its_manifest_and_holds_no_absolute_path(smoke_
     data = bytearray(eval_csv.read_bytes())
     data[-3] = ord("7") if data[-3] != ord("7") else ord("8")  # one byte of the last return
     eval_csv.write_bytes(bytes(data))
-    with pytest.raises(CorruptFileError, match=rf"{eval_csv.parent}: eval.csv does not match the run's manifest.json: "
-                                               rf"sha256 [0-9a-f]{{64}} expected, {sha256(eval_csv)} found"):
+    with pytest.raises(
+        CorruptFileError,
+        match=rf"{eval_csv.parent}: eval.csv does not match the run's manifest.json: "
+        rf"sha256 [0-9a-f]{{64}} expected, {sha256(eval_csv)} found",
+    ):
         publish.is_published(results / "transfer")
 
 
-def test_an_interrupted_publish_leaves_no_manifest_and_publish_again_completes_it(smoke_source, tmp_path, monkeypatch,
-                                                                                capsys):
+def test_an_interrupted_publish_leaves_no_manifest_and_publish_again_completes_it(
+    smoke_source, tmp_path, monkeypatch, capsys
+):
     study_dir, results = tmp_path / "study", tmp_path / "results"
     shutil.copytree(smoke_source, study_dir / "source")
     real_fsync = os.fsync
@@ -187,9 +204,11 @@ def test_an_interrupted_publish_leaves_no_manifest_and_publish_again_completes_i
     args = ["publish", "--study", str(study_dir), "--to", str(results)]
     assert main(args) == EXIT_CODES[DiskFullError]
     err = capsys.readouterr().err
-    assert err == (f"error: could not write {results / 'source' / 'train.csv'}: no space left on the device; "
-                   f"{results / 'source'} is not published (it has no manifest.json): the next study run with these "
-                   f"results, or python -m ftlkit publish, publishes it again once there is space\n")
+    assert err == (
+        f"error: could not write {results / 'source' / 'train.csv'}: no space left on the device; "
+        f"{results / 'source'} is not published (it has no manifest.json): the next study run with these "
+        f"results, or python -m ftlkit publish, publishes it again once there is space\n"
+    )
     assert not (results / "source" / "done").exists() and not publish.is_published(results / "source")
     assert not list(results.rglob("*.tmp"))
     monkeypatch.undo()
@@ -209,8 +228,10 @@ def test_a_read_only_target_and_a_corrupt_source_are_one_line_each(smoke_source,
 
     monkeypatch.setattr(builtins, "open", read_only)
     assert main(args) == EXIT_CODES[ConfigError]
-    assert capsys.readouterr().err.startswith(f"error: to: cannot write into {results / 'source'} (Read-only file "
-                                              f"system); {results / 'source'} is not published")
+    assert capsys.readouterr().err.startswith(
+        f"error: to: cannot write into {results / 'source'} (Read-only file "
+        f"system); {results / 'source'} is not published"
+    )
     monkeypatch.undo()
     checkpoint = study_dir / "source" / "checkpoint.pt"
     checkpoint.write_bytes(checkpoint.read_bytes()[:1000])
@@ -227,8 +248,15 @@ def test_a_run_published_before_manifests_gets_one_and_portable_paths(smoke_sour
     (old / "manifest.json").unlink()
     params = (old / "params.yaml").read_text()
     (old / "params.yaml").write_text(params.replace("source: null", "source: /elsewhere/study/source_x"))
-    notebook = {"metadata": {"papermill": {"input_path": "/elsewhere/repo/notebooks/01_source.ipynb",
-                                           "parameters": {"out": "/elsewhere/study/source"}}}, "cells": []}
+    notebook = {
+        "metadata": {
+            "papermill": {
+                "input_path": "/elsewhere/repo/notebooks/01_source.ipynb",
+                "parameters": {"out": "/elsewhere/study/source"},
+            }
+        },
+        "cells": [],
+    }
     (old / "notebook.ipynb").write_text(json.dumps(notebook))
     (results / "partial").mkdir()
     (results / "partial" / "params.yaml").write_text("kind: baseline\n")
@@ -238,20 +266,26 @@ def test_a_run_published_before_manifests_gets_one_and_portable_paths(smoke_sour
     assert main(["manifest", "--root", str(results)]) == 0
     assert publish.is_published(old) and read_params(old)["source"] == "source_x"
     assert json.loads((old / "notebook.ipynb").read_text())["metadata"]["papermill"] == {
-        "input_path": "notebooks/01_source.ipynb", "parameters": {"out": "source"}}
+        "input_path": "notebooks/01_source.ipynb",
+        "parameters": {"out": "source"},
+    }
     assert publish.seal_study(results) == []  # sealed once
 
 
-@pytest.mark.parametrize("cut, message", [
-    (lambda text: text[:text.rindex(",")], "its last line has no line break: the file was cut short"),
-    (lambda text: text.rstrip()[:text.rstrip().rindex(",")] + "\n", r"line 4: 4 fields where the header has 5"),
-    (lambda text: text.replace(text.splitlines()[2].split(",")[3], "n/a"), r"line 3: return 'n/a' is not a finite"),
-])
+@pytest.mark.parametrize(
+    "cut, message",
+    [
+        (lambda text: text[: text.rindex(",")], "its last line has no line break: the file was cut short"),
+        (lambda text: text.rstrip()[: text.rstrip().rindex(",")] + "\n", r"line 4: 4 fields where the header has 5"),
+        (lambda text: text.replace(text.splitlines()[2].split(",")[3], "n/a"), r"line 3: return 'n/a' is not a finite"),
+    ],
+)
 def test_a_damaged_eval_csv_is_refused_by_name_not_read(tmp_path, cut, message):
     folder = tmp_path / "run"
     folder.mkdir()
-    (folder / "params.yaml").write_text(yaml.safe_dump({"kind": "baseline", "tasks": ["walker2d"], "seed": 0,
-                                                        "steps": 600}))
+    (folder / "params.yaml").write_text(
+        yaml.safe_dump({"kind": "baseline", "tasks": ["walker2d"], "seed": 0, "steps": 600})
+    )
     rows = [{"step": s, "task": "walker2d", "episode": 0, "return": 22.99 + s, "length": 50} for s in (0, 200, 400)]
     pd.DataFrame(rows).to_csv(folder / "eval.csv", index=False)
     (folder / "done").touch()
@@ -264,16 +298,22 @@ def test_a_damaged_eval_csv_is_refused_by_name_not_read(tmp_path, cut, message):
 def test_a_published_study_needs_every_complete_run_published_whole(tmp_path):
     for name in ("a", "b"):
         (tmp_path / name).mkdir()
-        (tmp_path / name / "params.yaml").write_text(yaml.safe_dump({"kind": "baseline", "tasks": ["walker2d"],
-                                                                     "seed": 0, "steps": 600}))
+        (tmp_path / name / "params.yaml").write_text(
+            yaml.safe_dump({"kind": "baseline", "tasks": ["walker2d"], "seed": 0, "steps": 600})
+        )
         (tmp_path / name / "eval.csv").write_text("step,task,episode,return,length\n0,walker2d,0,1.5,50\n")
         (tmp_path / name / "done").touch()
     assert len(load_runs(tmp_path)) == 2  # a study folder: no manifests
     publish.write_manifest(tmp_path / "a")
-    with pytest.raises(CorruptFileError, match=rf"{tmp_path / 'b' / 'manifest.json'}: missing, in a published study.*"
-                                               + re.escape(f"publish it again from the study folder that ran it (python "
-                                                           f"-m ftlkit publish --study STUDY --to {tmp_path}, STUDY "
-                                                           f"apart from it)")):
+    with pytest.raises(
+        CorruptFileError,
+        match=rf"{tmp_path / 'b' / 'manifest.json'}: missing, in a published study.*"
+        + re.escape(
+            f"publish it again from the study folder that ran it (python "
+            f"-m ftlkit publish --study STUDY --to {tmp_path}, STUDY "
+            f"apart from it)"
+        ),
+    ):
         load_runs(tmp_path)
 
 
@@ -290,14 +330,15 @@ def smoke_study(root):
         (root / run.out / "params.yaml").write_text(yaml.safe_dump(study.runner.asked_params(run, by_name)))
         (root / run.out / "notebook.ipynb").unlink()
     source = root / runs[0].out
-    torch.save({"agent": {"w": torch.ones(2)}, "optimizers": {}, "counters": {"step": 600}, "rng": {}, "episodes": []},
-               source / "checkpoint.pt")
+    torch.save(
+        {"agent": {"w": torch.ones(2)}, "optimizers": {}, "counters": {"step": 600}, "rng": {}, "episodes": []},
+        source / "checkpoint.pt",
+    )
     return grid, runs
 
 
 @pytest.mark.slow
-def test_a_published_study_end_to_end_publish_corrupt_one_byte_and_the_report_refuses_it(tmp_path, capsys,
-                                                                                        monkeypatch):
+def test_a_published_study_end_to_end_publish_corrupt_one_byte_and_the_report_refuses_it(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(video, "PUBLISH_SEEDS", ())  # the source's checkpoint is a stand-in: nothing to film
     root, results = tmp_path / "study", tmp_path / "results"
     grid, runs = smoke_study(root)

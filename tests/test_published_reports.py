@@ -1,4 +1,5 @@
 """A published report is today's: its tables and figures are what today's analysis makes of its published runs."""
+
 import ast
 import functools
 import io
@@ -16,8 +17,10 @@ from conftest import assert_same_picture
 
 REPORTED = sorted(p.parent for p in (REPO / "results").glob("*/report.ipynb"))
 # The report notebook's own defaults: a rendered report's metadata holds only the parameters it was given.
-DEFAULTS = {name: ast.literal_eval(p["default"])
-            for name, p in papermill.inspect_notebook(str(REPO / "notebooks" / "04_report.ipynb")).items()}
+DEFAULTS = {
+    name: ast.literal_eval(p["default"])
+    for name, p in papermill.inspect_notebook(str(REPO / "notebooks" / "04_report.ipynb")).items()
+}
 
 
 @functools.cache
@@ -26,8 +29,11 @@ def todays_report(study):
     given = json.loads((study / "report.ipynb").read_text())["metadata"]["papermill"]["parameters"]
     p = {**DEFAULTS, **given}
     evals = analysis.load_evals(study)
-    return p, evals, analysis.report_tables(evals, p["omega"], p["final_window"], p["statistic"], p["n_boot"],
-                                            p["seed"])
+    return (
+        p,
+        evals,
+        analysis.report_tables(evals, p["omega"], p["final_window"], p["statistic"], p["n_boot"], p["seed"]),
+    )
 
 
 @pytest.mark.parametrize("study", REPORTED, ids=[p.name for p in REPORTED])

@@ -1,6 +1,7 @@
 """The published summaries of the learning check and of the plateau factorial are today's: what today's
 summary code writes from their published runs (run `python -m ftlkit evidence summary` or
 `python -m ftlkit plateau summary --stage S` when this fails)."""
+
 import pandas as pd
 import pytest
 
@@ -17,8 +18,7 @@ def assert_same_files(today, published, names):
         if name.endswith(".png"):
             assert_same_picture(today / name, published / name, name)
         else:
-            pd.testing.assert_frame_equal(pd.read_csv(today / name), pd.read_csv(published / name), rtol=1e-9,
-                                          obj=name)
+            pd.testing.assert_frame_equal(pd.read_csv(today / name), pd.read_csv(published / name), rtol=1e-9, obj=name)
 
 
 def test_the_learning_checks_verdict_and_figure_are_todays(tmp_path):

@@ -1,5 +1,6 @@
 """A local Ray instance ends with the study that started it, even when the study is killed by SIGKILL
 (issue 45): without the guard, Ray's dashboard and runtime-env agents outlived it by about 3 minutes."""
+
 import signal
 import subprocess
 import sys
@@ -24,8 +25,9 @@ def ray_processes(driver: psutil.Process) -> list[psutil.Process]:
 
 @pytest.mark.slow
 def test_a_local_ray_instance_dies_with_a_study_killed_by_sigkill():
-    proc = subprocess.Popen([sys.executable, "-c", DRIVER], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", DRIVER], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
     try:
         assert proc.stdout.readline().strip() == "started"
         started = ray_processes(psutil.Process(proc.pid))

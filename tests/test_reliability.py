@@ -1,4 +1,5 @@
 """Crash safety, numerical faults, safe loading and bad input (each refused before compute)."""
+
 import errno
 import hashlib
 import os
@@ -37,14 +38,32 @@ from ftlkit.training.run_files import read_params, resolved_params
 
 from conftest import FAST
 
-CMD = [sys.executable, "-m", "ftlkit", "train", "--params", "smoke", "--tasks", "hopper,invertedpendulum",
-       "--seed", "5", "--no-progress", "--set", "parallel=false", "--set", "threads=1", "--set", "steps=1500"]
+CMD = [
+    sys.executable,
+    "-m",
+    "ftlkit",
+    "train",
+    "--params",
+    "smoke",
+    "--tasks",
+    "hopper,invertedpendulum",
+    "--seed",
+    "5",
+    "--no-progress",
+    "--set",
+    "parallel=false",
+    "--set",
+    "threads=1",
+    "--set",
+    "steps=1500",
+]
 
 
 def folder_state(path, leave_out=()):
     """Every file below path (but those named in leave_out) and its bytes."""
-    return {p.relative_to(path): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()
-            and p.name not in leave_out}
+    return {
+        p.relative_to(path): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file() and p.name not in leave_out
+    }
 
 
 @pytest.mark.slow
@@ -59,8 +78,9 @@ def test_sigkill_at_a_random_point_then_resume(tmp_path):
         proc = subprocess.Popen([*CMD, "--out", str(killed)])
         deadline = time.time() + 300
         # Wait for a checkpoint written by this process, then kill it at a random moment.
-        while (not ckpt.exists() or ckpt.stat().st_mtime_ns == before) and proc.poll() is None \
-                and time.time() < deadline:
+        while (
+            (not ckpt.exists() or ckpt.stat().st_mtime_ns == before) and proc.poll() is None and time.time() < deadline
+        ):
             time.sleep(0.02)
         time.sleep(rng.uniform(0.0, 1.0))
         proc.send_signal(signal.SIGKILL)
@@ -92,8 +112,7 @@ def test_non_finite_loss_stops_with_name_and_step_keeping_checkpoint(tmp_path, m
 
     monkeypatch.setattr(losses, "reward_log_likelihood", poisoned)
     with pytest.raises(NonFiniteError, match=r"reward_ll is nan at update 5 \(environment step \d+\)"):
-        train_run(out, "smoke", ["hopper"], seed=0, overrides={**FAST, "steps": 400, "eval_every": 100},
-                  progress=False)
+        train_run(out, "smoke", ["hopper"], seed=0, overrides={**FAST, "steps": 400, "eval_every": 100}, progress=False)
     ckpt = safe_load(out / "checkpoint.pt")
     assert ckpt["counters"]["updates"] == 4
     assert all(torch.isfinite(v).all() for v in ckpt["agent"].values())
@@ -134,31 +153,44 @@ def test_unknown_key_in_yaml_profile(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["train", "--tasks", "hopper,pong"], "tasks: unknown task 'pong'"),
-    (["train", "--tasks", ","], "tasks: ',' is not valid YAML; expected a list"),
-    (["train", "--tasks", "hopper", "--set", "steps=0"], "steps: must be a positive integer"),
-    (["train", "--tasks", "hopper", "--set", "steps=-10"], "steps: must be a positive integer"),
-    (["train", "--tasks", "hopper", "--set", "batchsize=3"], "unknown config key 'batchsize'"),
-    (["train", "--tasks", "hopper", "--set", "image_size=48"], "image_size: 48 is not allowed; allowed: 64"),
-    (["transfer", "--target", "walker2d", "--omega", "2"], "omega: must be a number in [0, 1]"),
-    (["transfer", "--target", "walker2d", "--set", "omega=abc"], "omega: expected None or a number"),
-    (["transfer", "--target", "chess"], "tasks: unknown task 'chess'"),
-    (["transfer", "--target", "walker2d", "--plan", "half"], "argument --plan: invalid choice: 'half'"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["train", "--tasks", "hopper,pong"], "tasks: unknown task 'pong'"),
+        (["train", "--tasks", ","], "tasks: ',' is not valid YAML; expected a list"),
+        (["train", "--tasks", "hopper", "--set", "steps=0"], "steps: must be a positive integer"),
+        (["train", "--tasks", "hopper", "--set", "steps=-10"], "steps: must be a positive integer"),
+        (["train", "--tasks", "hopper", "--set", "batchsize=3"], "unknown config key 'batchsize'"),
+        (["train", "--tasks", "hopper", "--set", "image_size=48"], "image_size: 48 is not allowed; allowed: 64"),
+        (["transfer", "--target", "walker2d", "--omega", "2"], "omega: must be a number in [0, 1]"),
+        (["transfer", "--target", "walker2d", "--set", "omega=abc"], "omega: expected None or a number"),
+        (["transfer", "--target", "chess"], "tasks: unknown task 'chess'"),
+        (["transfer", "--target", "walker2d", "--plan", "half"], "argument --plan: invalid choice: 'half'"),
+    ],
+)
 def test_bad_cli_input_is_refused_before_compute(smoke_source, args, needle):
     before = folder_state(smoke_source)
     extra = ["--source", str(smoke_source)] if args[0] == "transfer" else []
-    proc = subprocess.run([sys.executable, "-m", "ftlkit", *args, *extra, "--out", str(smoke_source)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "ftlkit", *args, *extra, "--out", str(smoke_source)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
     assert folder_state(smoke_source) == before  # the existing run folder is untouched
 
 
 def checkpoint_state(step: int) -> dict:
-    """A small state with every key of a run's checkpoint (ftlkit.training.run_dir.CHECKPOINT_KEYS), its weight `step`."""
-    return {"agent": {"w": torch.full((2,), float(step))}, "optimizers": {}, "counters": {"step": step},
-            "rng": {}, "episodes": []}
+    """A small state with every key of a run's checkpoint (ftlkit.training.run_dir.CHECKPOINT_KEYS), its weight
+    `step`."""
+    return {
+        "agent": {"w": torch.full((2,), float(step))},
+        "optimizers": {},
+        "counters": {"step": step},
+        "rng": {},
+        "episodes": [],
+    }
 
 
 def test_checkpoint_write_is_atomic(tmp_path):
@@ -212,7 +244,7 @@ def crashed_run(out, monkeypatch, n):
 
 def cut_in_half(path):
     data = path.read_bytes()
-    path.write_bytes(data[:len(data) // 2])
+    path.write_bytes(data[: len(data) // 2])
 
 
 def logged_step(out):
@@ -225,9 +257,12 @@ def test_a_truncated_checkpoint_resumes_from_the_previous_one(tmp_path, monkeypa
     step = safe_load(out / "checkpoint.prev.pt")["counters"]["step"]
     lost = logged_step(out) - step
     cut_in_half(out / "checkpoint.pt")
-    with pytest.warns(RunWarning, match=rf"{out / 'checkpoint.pt'}: corrupt checkpoint.*resuming from the previous "
-                                        rf"checkpoint .*at environment step {step:,};.*: {lost:,} environment steps "
-                                        rf"are lost and computed again"):
+    with pytest.warns(
+        RunWarning,
+        match=rf"{out / 'checkpoint.pt'}: corrupt checkpoint.*resuming from the previous "
+        rf"checkpoint .*at environment step {step:,};.*: {lost:,} environment steps "
+        rf"are lost and computed again",
+    ):
         train_run(out, "smoke", ["hopper"], seed=3, overrides=SMALL, progress=False)
     assert lost > 0 and (out / "done").exists()
     # Nothing else is lost: the curve equals the run never interrupted.
@@ -242,23 +277,46 @@ def test_a_corrupt_checkpoint_without_fallback_is_one_line_naming_the_file(tmp_p
     cut_in_half(ckpt)
     # in evaluate: its digest differs (a run of older code, without one: not a whole torch archive)
     assert main(["evaluate", "--run", str(ckpt.parent), "--episodes", "1"]) == EXIT_CODES[CorruptFileError]
-    assert capsys.readouterr().err == (f"error: {ckpt}: corrupt checkpoint, its sha256 "
-                                       f"{hashlib.sha256(ckpt.read_bytes()).hexdigest()} is not the one written with "
-                                       f"it ({ckpt.parent / 'checkpoint.sha256'}): its bytes changed, or another file "
-                                       f"took its place\n")
+    assert capsys.readouterr().err == (
+        f"error: {ckpt}: corrupt checkpoint, its sha256 "
+        f"{hashlib.sha256(ckpt.read_bytes()).hexdigest()} is not the one written with "
+        f"it ({ckpt.parent / 'checkpoint.sha256'}): its bytes changed, or another file "
+        f"took its place\n"
+    )
     (ckpt.parent / "checkpoint.sha256").unlink()
     assert main(["evaluate", "--run", str(ckpt.parent), "--episodes", "1"]) == EXIT_CODES[CorruptFileError]
     assert capsys.readouterr().err == f"error: {ckpt}: corrupt checkpoint, not a whole torch archive (truncated?)\n"
     # as a transfer's source: refused before the target folder exists
     target = tmp_path / "target"
-    assert main(["transfer", "--source", str(ckpt.parent), "--target", "walker2d", "--params", "smoke",
-                 "--out", str(target), *SMALL_CLI]) == EXIT_CODES[CorruptFileError]
+    assert (
+        main(
+            [
+                "transfer",
+                "--source",
+                str(ckpt.parent),
+                "--target",
+                "walker2d",
+                "--params",
+                "smoke",
+                "--out",
+                str(target),
+                *SMALL_CLI,
+            ]
+        )
+        == EXIT_CODES[CorruptFileError]
+    )
     assert f"error: {ckpt}: corrupt checkpoint" in capsys.readouterr().err and not target.exists()
     # on resume, with no previous checkpoint to fall back to
     (ckpt.parent / "done").unlink()
     with pytest.raises(CorruptFileError, match=rf"{ckpt}: corrupt checkpoint.*no previous checkpoint to resume"):
-        train_run(ckpt.parent, "smoke", ["hopper", "invertedpendulum"], seed=0, overrides={**FAST, "steps": 400},
-                  progress=False)
+        train_run(
+            ckpt.parent,
+            "smoke",
+            ["hopper", "invertedpendulum"],
+            seed=0,
+            overrides={**FAST, "steps": 400},
+            progress=False,
+        )
 
 
 def test_a_truncated_episode_file_is_left_out_with_a_warning(tmp_path, monkeypatch):
@@ -268,9 +326,12 @@ def test_a_truncated_episode_file_is_left_out_with_a_warning(tmp_path, monkeypat
     victim = listed[1]
     cut_in_half(out / "episodes" / victim)
     steps = victim.removesuffix(".npz").rsplit("-", 1)[-1]
-    with pytest.warns(RunWarning, match=rf"{out / 'episodes' / victim}: the episode cannot be read \(BadZipFile.*"
-                                        rf"its {steps} agent steps of replay data are lost, 1 of the {len(listed)} "
-                                        rf"episodes"):
+    with pytest.warns(
+        RunWarning,
+        match=rf"{out / 'episodes' / victim}: the episode cannot be read \(BadZipFile.*"
+        rf"its {steps} agent steps of replay data are lost, 1 of the {len(listed)} "
+        rf"episodes",
+    ):
         train_run(out, "smoke", ["hopper"], seed=3, overrides=SMALL, progress=False)
     final = safe_load(out / "checkpoint.pt")["episodes"]
     assert (out / "done").exists() and victim not in final and set(listed) - {victim} <= set(final)
@@ -296,9 +357,11 @@ def test_a_full_disk_names_the_file_and_the_intact_checkpoint(tmp_path, monkeypa
     monkeypatch.undo()
     step = safe_load(out / "checkpoint.pt")["counters"]["step"]
     err = capsys.readouterr().err.splitlines()
-    assert err == [f"error: could not write {out / 'checkpoint.pt'}: no space left on the device; the previous "
-                   f"checkpoint, at environment step {step:,}, is intact ({out / 'checkpoint.pt'}): free space and "
-                   f"rerun to resume from it (traceback in {out / 'log.txt'})"]
+    assert err == [
+        f"error: could not write {out / 'checkpoint.pt'}: no space left on the device; the previous "
+        f"checkpoint, at environment step {step:,}, is intact ({out / 'checkpoint.pt'}): free space and "
+        f"rerun to resume from it (traceback in {out / 'log.txt'})"
+    ]
     assert "Traceback" in (out / "log.txt").read_text()
     assert not list(out.rglob("*.tmp"))  # no partial file left behind
     assert main(args) == 0  # space again: it resumes, and nothing was lost
@@ -333,8 +396,13 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, capsys):
         args = ["train", "--params", "smoke", "--tasks", "hopper", "--seed", "3", "--out", str(out), *SMALL_CLI]
         assert main(args) == EXIT_CODES[RunLockedError]
         err = capsys.readouterr().err
-        assert err.startswith(f"error: out: the run folder {out} is in use by another process (PID {holder.pid} on "
-                              f"host {socket.gethostname()}, since ") and err.count("\n") == 1, err
+        assert (
+            err.startswith(
+                f"error: out: the run folder {out} is in use by another process (PID {holder.pid} on "
+                f"host {socket.gethostname()}, since "
+            )
+            and err.count("\n") == 1
+        ), err
         assert sorted(p.name for p in out.iterdir()) == ["lock"]  # the second writer wrote nothing
     finally:
         holder.kill()
@@ -344,9 +412,20 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, capsys):
 
 
 def test_a_run_executed_elsewhere_is_not_executed_twice(tmp_path):
-    runs = study.expand({"smoke": {"targets": {"walker2d": [["halfcheetah", "hopper"]]}, "omegas": [0.2],
-                                   "seeds": [0], "source_seed": 0, "source_steps": 400, "target_steps": 400,
-                                   "baseline": True}}, "smoke")
+    runs = study.expand(
+        {
+            "smoke": {
+                "targets": {"walker2d": [["halfcheetah", "hopper"]]},
+                "omegas": [0.2],
+                "seeds": [0],
+                "source_seed": 0,
+                "source_steps": 400,
+                "target_steps": 400,
+                "baseline": True,
+            }
+        },
+        "smoke",
+    )
     run = runs[0]
     with exclusive_lock(tmp_path / f"{run.executed}.lock", "test"):
         assert not study.execute_run(run, tmp_path, retries=0)
@@ -370,22 +449,44 @@ def test_a_non_finite_loss_is_one_line_with_its_exit_code(tmp_path, monkeypatch,
     args = ["train", "--params", "smoke", "--tasks", "hopper", "--out", str(out), *SMALL_CLI]
     assert main(args) == NON_FINITE_EXIT_CODE
     err = capsys.readouterr().err
-    assert re.fullmatch(rf"error: reward_ll is nan at update 1 \(environment step \d+\); the last good checkpoint "
-                        rf"is {out / 'checkpoint.pt'} \(traceback in {out / 'log.txt'}\)\n", err), err
+    assert re.fullmatch(
+        rf"error: reward_ll is nan at update 1 \(environment step \d+\); the last good checkpoint "
+        rf"is {out / 'checkpoint.pt'} \(traceback in {out / 'log.txt'}\)\n",
+        err,
+    ), err
     assert "NonFiniteError" in (out / "log.txt").read_text()
 
 
 def test_a_baseline_is_refused_as_a_source_unless_asked(tmp_path, capsys):
-    base = train_run(tmp_path / "base", "smoke", ["hopper"], seed=0, overrides={**FAST, "steps": 200},
-                     progress=False).path
+    base = train_run(
+        tmp_path / "base", "smoke", ["hopper"], seed=0, overrides={**FAST, "steps": 200}, progress=False
+    ).path
     target = tmp_path / "target"
-    args = ["transfer", "--source", str(base), "--target", "walker2d", "--params", "smoke", "--out", str(target),
-            "--no-progress", "--set", "parallel=false", "--set", "threads=1", "--set", "steps=200"]
+    args = [
+        "transfer",
+        "--source",
+        str(base),
+        "--target",
+        "walker2d",
+        "--params",
+        "smoke",
+        "--out",
+        str(target),
+        "--no-progress",
+        "--set",
+        "parallel=false",
+        "--set",
+        "threads=1",
+        "--set",
+        "steps=200",
+    ]
     assert main(args) == 2
-    assert capsys.readouterr().err == (f"error: source: {base} is a baseline run of the single task hopper, not a "
-                                       f"multi-task source run; to transfer from it on purpose (single-source "
-                                       f"transfer), pass --allow-single-source "
-                                       f"(transfer_run(..., allow_single_source=True))\n")
+    assert capsys.readouterr().err == (
+        f"error: source: {base} is a baseline run of the single task hopper, not a "
+        f"multi-task source run; to transfer from it on purpose (single-source "
+        f"transfer), pass --allow-single-source "
+        f"(transfer_run(..., allow_single_source=True))\n"
+    )
     assert not target.exists()
     assert main([*args, "--allow-single-source"]) == 0
     params = read_params(target)
@@ -405,10 +506,13 @@ def test_a_run_written_before_source_kind_still_resumes(tmp_path, smoke_source):
 
 
 def test_a_run_that_cannot_fit_in_memory_is_refused_before_compute(tmp_path, monkeypatch):
-    monkeypatch.setattr(memory, "available_bytes", lambda: 2 ** 20)
-    with pytest.raises(ValueError, match=r"steps: a run of 400 environment steps needs about [\d.]+ MiB of memory "
-                                         r"\(replay [\d.]+ MiB for 204 frames, model state [\d.]+ MiB\), more than "
-                                         r"the 1.0 MiB available on this machine"):
+    monkeypatch.setattr(memory, "available_bytes", lambda: 2**20)
+    with pytest.raises(
+        ValueError,
+        match=r"steps: a run of 400 environment steps needs about [\d.]+ MiB of memory "
+        r"\(replay [\d.]+ MiB for 204 frames, model state [\d.]+ MiB\), more than "
+        r"the 1.0 MiB available on this machine",
+    ):
         train_run(tmp_path / "run", "smoke", ["hopper"], seed=3, overrides=SMALL, progress=False)
     assert not (tmp_path / "run").exists()
 
@@ -416,22 +520,41 @@ def test_a_run_that_cannot_fit_in_memory_is_refused_before_compute(tmp_path, mon
 def test_the_replay_estimate_is_the_replay_of_a_real_run(tmp_path):
     """Halfcheetah's episodes never end early: the replay holds exactly the estimated bytes."""
     run = train_run(tmp_path / "run", "smoke", ["halfcheetah"], seed=3, overrides=SMALL, progress=False)
-    held = sum(ep.obs.nbytes + ep.action.nbytes + ep.reward.nbytes
-               for ep in (load_episode(p) for p in run.episodes_dir.iterdir()))
+    held = sum(
+        ep.obs.nbytes + ep.action.nbytes + ep.reward.nbytes
+        for ep in (load_episode(p) for p in run.episodes_dir.iterdir())
+    )
     assert held == memory.replay_bytes(run.config())
 
 
 def test_a_local_sweep_refuses_a_max_parallel_that_cannot_fit(tmp_path, monkeypatch):
-    runs = study.expand({"smoke": {"targets": {"walker2d": [["halfcheetah", "hopper"]]}, "omegas": [0.2],
-                                   "seeds": [0, 1], "source_seed": 0, "source_steps": 400, "target_steps": 400,
-                                   "baseline": True}}, "smoke")
+    runs = study.expand(
+        {
+            "smoke": {
+                "targets": {"walker2d": [["halfcheetah", "hopper"]]},
+                "omegas": [0.2],
+                "seeds": [0, 1],
+                "source_seed": 0,
+                "source_steps": 400,
+                "target_steps": 400,
+                "baseline": True,
+            }
+        },
+        "smoke",
+    )
     needs = sorted((study.run_memory(r) for r in runs), reverse=True)
     monkeypatch.setattr(memory, "available_bytes", lambda: needs[0] + needs[1] - 1)
-    with pytest.raises(ValueError, match=r"max_parallel: 2 runs at a time need up to [\d.]+ MiB of memory "
-                                         r"\(transfer_.*\), more than the [\d.]+ MiB available on this machine; use "
-                                         r"--max-parallel 1 or less"):
+    with pytest.raises(
+        ValueError,
+        match=r"max_parallel: 2 runs at a time need up to [\d.]+ MiB of memory "
+        r"\(transfer_.*\), more than the [\d.]+ MiB available on this machine; use "
+        r"--max-parallel 1 or less",
+    ):
         study.run_study(runs, tmp_path / "study", max_parallel=2)
     assert not (tmp_path / "study").exists()
     assert "with 2 run(s) at a time: up to" in study.describe(runs, max_parallel=2)
     assert study.ray_options({"num_cpus": 1, "num_gpus": 0}, {}, needs[0]) == {
-        "num_cpus": 1, "num_gpus": 0, "memory": needs[0]}
+        "num_cpus": 1,
+        "num_gpus": 0,
+        "memory": needs[0],
+    }

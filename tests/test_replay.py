@@ -93,7 +93,9 @@ def test_restore_drops_files_after_checkpoint(tmp_path):
 
 
 def test_the_replay_and_its_episodes_import_neither_torch_nor_pybullet():
-    code = ("import sys, ftlkit.training.replay, ftlkit.training.episode; "
-            "print(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'pybullet', 'gymnasium'}))")
+    code = (
+        "import sys, ftlkit.training.replay, ftlkit.training.episode; "
+        "print(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'pybullet', 'gymnasium'}))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

@@ -1,5 +1,6 @@
 """The rendered study report over real smoke runs: videos linked, captions, scale, no prompts, no machine paths,
 re-renders."""
+
 import re
 import shutil
 
@@ -19,18 +20,22 @@ def smoke_study(smoke_source, tmp_path_factory):
     root = tmp_path_factory.mktemp("study")
     overrides = {**FAST, "steps": 400}
     train_run(root / "baseline", "smoke", ["walker2d"], seed=0, overrides=overrides, progress=False)
-    transfer_run(root / "transfer", smoke_source, "walker2d", 0.2, profile="smoke", overrides=overrides,
-                 progress=False)
+    transfer_run(root / "transfer", smoke_source, "walker2d", 0.2, profile="smoke", overrides=overrides, progress=False)
     shutil.copytree(smoke_source, root / "source")
     return root
 
 
 def render(root, name):
     executed = root / f"{name}.ipynb"
-    papermill.execute_notebook(str(study.REPO / "notebooks" / "04_report.ipynb"), str(executed),
-                               parameters={"root": str(root), "final_window": 200, "n_boot": 200},
-                               kernel_name=study.KERNEL, engine_name=papermill_engine.ENGINE, progress_bar=False,
-                               cwd=str(root))  # as a study runs it: the videos link from its folder
+    papermill.execute_notebook(
+        str(study.REPO / "notebooks" / "04_report.ipynb"),
+        str(executed),
+        parameters={"root": str(root), "final_window": 200, "n_boot": 200},
+        kernel_name=study.KERNEL,
+        engine_name=papermill_engine.ENGINE,
+        progress_bar=False,
+        cwd=str(root),
+    )  # as a study runs it: the videos link from its folder
     tables = {p.name: p.read_bytes() for p in sorted((root / "tables").iterdir())}
     return study.render_html(executed).read_text(), tables
 
@@ -52,11 +57,21 @@ def test_the_smoke_report_links_videos_and_re_renders_the_same_tables(smoke_stud
     assert {"transfer_metrics.csv", "aggregate_metrics.csv", "performance_profile.csv", "sources.csv"} <= set(tables)
     assert "How each source run did on each of its tasks" in html
     figures = {p.name for p in (smoke_study / "figures").iterdir()}
-    assert {"sweep_walker2d_overall.png", "sweep_walker2d_final.png", "performance_profile.png",
-            "source_curves.png"} <= figures
+    assert {
+        "sweep_walker2d_overall.png",
+        "sweep_walker2d_final.png",
+        "performance_profile.png",
+        "source_curves.png",
+    } <= figures
     header = tables["transfer_metrics.csv"].decode().splitlines()[0].split(",")
-    assert {"transfer_gain", "time_to_threshold", "time_to_threshold_median", "reached", "interval",
-            "negative_transfer"} <= set(header)
+    assert {
+        "transfer_gain",
+        "time_to_threshold",
+        "time_to_threshold_median",
+        "reached",
+        "interval",
+        "negative_transfer",
+    } <= set(header)
     assert "comparisons.csv" in tables and "the exact sign-flip test" in html and "tables/comparisons.csv" in html
     _, again = render(smoke_study, "again")
     assert again == tables  # seeded intervals, ordered rows: byte-identical

@@ -5,6 +5,7 @@ of the whole page is saved beside the report (report.png) for a person to look a
 notebook executed from a notebooks/ folder, opened in JupyterLab (loopback only): its videos load, and
 a tqdm bar shows as a widget.
 """
+
 import contextlib
 import os
 import re
@@ -29,12 +30,21 @@ from conftest import FAST
 pytestmark = pytest.mark.slow
 VIEWPORT = {"width": 1280, "height": 900}  # a laptop's page width
 # Chromium as CI runs it: headless, nothing fetched or synced in the background.
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 # What the rendered page shows of its images and tables (sizes in CSS pixels).
 RENDERED = """() => ({
     images: [...document.images].map(i => ({complete: i.complete, natural: [i.naturalWidth, i.naturalHeight],
-                                             shown: [i.getBoundingClientRect().width, i.getBoundingClientRect().height]})),
+                                             shown: [i.getBoundingClientRect().width,
+                                                     i.getBoundingClientRect().height]})),
     tables: [...document.querySelectorAll("table")].map(t => ({rows: t.querySelectorAll("tbody tr").length,
                                                                shown: [t.getBoundingClientRect().width,
                                                                        t.getBoundingClientRect().height]})),
@@ -73,12 +83,15 @@ def expected_content(executed):
 def render(chromium, html, screenshot, user_data):
     """What Chromium renders of the file html (RENDERED), after its load event; a full-page screenshot."""
     with sync_playwright() as pw:
-        browser = pw.chromium.launch_persistent_context(user_data, executable_path=chromium, args=CHROMIUM_ARGS,
-                                                        headless=True, viewport=VIEWPORT, offline=True)
+        browser = pw.chromium.launch_persistent_context(
+            user_data, executable_path=chromium, args=CHROMIUM_ARGS, headless=True, viewport=VIEWPORT, offline=True
+        )
         try:
             # no network: the page's scripts from the web (nbconvert's require.js, MathJax) are refused
-            browser.route("**/*", lambda route: route.continue_() if route.request.url.startswith(("file:", "data:"))
-                          else route.abort())
+            browser.route(
+                "**/*",
+                lambda route: route.continue_() if route.request.url.startswith(("file:", "data:")) else route.abort(),
+            )
             page = browser.new_page()
             page.goto(html.as_uri(), wait_until="load")
             page.screenshot(path=screenshot, full_page=True)
@@ -121,9 +134,15 @@ def lab_folder(smoke_report, tmp_path_factory):
     executed there as from notebooks/, its kernel's working directory that folder; a notebook with a bar."""
     folder = tmp_path_factory.mktemp("lab") / "notebooks"
     folder.mkdir()
-    papermill.execute_notebook(str(study.REPO / "notebooks" / "04_report.ipynb"), str(folder / "report.ipynb"),
-                               parameters={"root": str(smoke_report.parent), "n_boot": 200}, kernel_name=study.KERNEL,
-                               engine_name=papermill_engine.ENGINE, cwd=str(folder), progress_bar=False)
+    papermill.execute_notebook(
+        str(study.REPO / "notebooks" / "04_report.ipynb"),
+        str(folder / "report.ipynb"),
+        parameters={"root": str(smoke_report.parent), "n_boot": 200},
+        kernel_name=study.KERNEL,
+        engine_name=papermill_engine.ENGINE,
+        cwd=str(folder),
+        progress_bar=False,
+    )
     bar = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(BAR_CELL)])
     bar.metadata["kernelspec"] = {"name": study.KERNEL, "display_name": "Python 3 (ipykernel)", "language": "python"}
     nbformat.write(bar, folder / "bar.ipynb")
@@ -134,8 +153,12 @@ BAR_CELL = "from tqdm.auto import tqdm\nfor _ in tqdm(range(3), desc='bar'):\n  
 
 
 def test_the_report_run_from_notebooks_links_every_video_from_its_own_folder(lab_folder):
-    outputs = [o for c in nbformat.read(lab_folder / "report.ipynb", as_version=4).cells if c.cell_type == "code"
-               for o in c.outputs]
+    outputs = [
+        o
+        for c in nbformat.read(lab_folder / "report.ipynb", as_version=4).cells
+        if c.cell_type == "code"
+        for o in c.outputs
+    ]
     sources = [s for o in outputs for s in re.findall(r'<img src="([^"]+)"', o.get("data", {}).get("text/html", ""))]
     assert sources and all(s.startswith("../") and (lab_folder / s).is_file() for s in sources), sources
 
@@ -144,10 +167,22 @@ def test_the_report_run_from_notebooks_links_every_video_from_its_own_folder(lab
 def jupyter_lab(root):
     """JupyterLab serving root on a free loopback port: its URL with the token."""
     port, token = free_port(), "ftlkit-test"
-    server = subprocess.Popen([sys.executable, "-m", "jupyter", "lab", "--no-browser", "--allow-root",
-                               f"--ServerApp.root_dir={root}", "--ServerApp.ip=127.0.0.1", f"--ServerApp.port={port}",
-                               f"--IdentityProvider.token={token}"], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "jupyter",
+            "lab",
+            "--no-browser",
+            "--allow-root",
+            f"--ServerApp.root_dir={root}",
+            "--ServerApp.ip=127.0.0.1",
+            f"--ServerApp.port={port}",
+            f"--IdentityProvider.token={token}",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     url = f"http://127.0.0.1:{port}"
     try:
         for _ in range(120):
@@ -165,17 +200,27 @@ def jupyter_lab(root):
 def test_jupyterlab_shows_the_reports_videos_and_widget_bars(chromium, lab_folder, tmp_path):
     expected = len(re.findall("<img", (lab_folder / "report.ipynb").read_text()))
     with jupyter_lab(lab_folder.parent.parent) as (url, token), sync_playwright() as pw:
-        browser = pw.chromium.launch_persistent_context(tmp_path / "chromium-profile", executable_path=chromium,
-                                                        args=CHROMIUM_ARGS, headless=True, viewport=VIEWPORT)
+        browser = pw.chromium.launch_persistent_context(
+            tmp_path / "chromium-profile",
+            executable_path=chromium,
+            args=CHROMIUM_ARGS,
+            headless=True,
+            viewport=VIEWPORT,
+        )
         try:
-            browser.route("**/*", lambda route: route.continue_() if route.request.url.startswith((url, "data:"))
-                          else route.abort())
+            browser.route(
+                "**/*",
+                lambda route: route.continue_() if route.request.url.startswith((url, "data:")) else route.abort(),
+            )
             page = browser.new_page()
             folder = f"{lab_folder.parent.name}/notebooks"
             page.goto(f"{url}/lab/tree/{folder}/report.ipynb?token={token}")
-            page.wait_for_function(f"() => document.querySelectorAll('.jp-OutputArea-output img').length >= "
-                                   f"{expected} && [...document.querySelectorAll('.jp-OutputArea-output img')]"
-                                   ".every(i => i.complete)", timeout=180_000)
+            page.wait_for_function(
+                f"() => document.querySelectorAll('.jp-OutputArea-output img').length >= "
+                f"{expected} && [...document.querySelectorAll('.jp-OutputArea-output img')]"
+                ".every(i => i.complete)",
+                timeout=180_000,
+            )
             images = page.evaluate(LAB_IMAGES)
             gifs = [i for i in images if i["src"].endswith(".gif") or "videos" in i["src"]]
             assert gifs and all(i["complete"] and min(i["natural"]) > 0 for i in images), images

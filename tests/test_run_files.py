@@ -1,4 +1,5 @@
 """The run folder's contract (ftlkit.training.run_files): each name in one place, docs/runs.md's table made from it."""
+
 from __future__ import annotations
 
 from ftlkit.config import KEYS, make_config
@@ -29,6 +30,7 @@ def test_params_yaml_adds_the_derived_keys_and_reads_back_as_the_config():
 
 def test_a_run_set_and_a_study_count_their_outcomes_alike():
     from ftlkit.investigations.jobs import status_line
+
     S = run_files.RunStatus
     status = {"a": S.DONE, "b": S.SKIPPED, "c": S.SKIPPED, "d": S.FAILED, "e": S.BLOCKED}
     assert run_files.tally(status) == {"done": 1, "skipped": 2, "failed": 1}

@@ -1,4 +1,5 @@
 """Tests of ftlkit.study: grids into runs, dependency order, skipping and failures (tiny notebooks)."""
+
 import contextlib
 import json
 import os
@@ -28,8 +29,15 @@ from conftest import tiny_notebook, write_sweep_run
 
 
 def smoke_section(**changes):
-    section = {"targets": {"walker2d": [["halfcheetah", "hopper"]]}, "omegas": [0.2, 0.0], "seeds": [0, 1],
-               "source_seed": 0, "source_steps": 600, "target_steps": 600, "baseline": True}
+    section = {
+        "targets": {"walker2d": [["halfcheetah", "hopper"]]},
+        "omegas": [0.2, 0.0],
+        "seeds": [0, 1],
+        "source_seed": 0,
+        "source_steps": 600,
+        "target_steps": 600,
+        "baseline": True,
+    }
     return {"smoke": {**section, **changes}}
 
 
@@ -54,7 +62,8 @@ def test_paper_grid_is_the_appendix():
         transfers = [r for r in runs if r.kind == "transfer" and r.tasks == (target,)]
         assert len(transfers) == 3 * 6 * 3
         assert {frozenset(by_name[r.depends_on[0]].tasks) for r in transfers} == {
-            frozenset(order[:n]) for n in (2, 3, 4)}
+            frozenset(order[:n]) for n in (2, 3, 4)
+        }
         assert {r.omega for r in transfers} == set(paper.OMEGAS)
         assert {(r.seed, r.steps, r.plan) for r in transfers} == {(s, 1_000_000, "paper") for s in (0, 1, 2)}
         baselines = [r for r in runs if r.kind == "baseline" and r.tasks == (target,)]
@@ -124,8 +133,10 @@ def test_the_grid_sets_how_many_local_runs_go_at_a_time(tmp_path, monkeypatch, c
 
 
 def test_the_dry_run_imports_neither_torch_nor_pybullet():
-    code = ("import sys; from ftlkit.__main__ import main; code = main(['study', '--profile', 'smoke', '--dry-run']); "
-            "print(code, sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'pybullet'}))")
+    code = (
+        "import sys; from ftlkit.__main__ import main; code = main(['study', '--profile', 'smoke', '--dry-run']); "
+        "print(code, sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'pybullet'}))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.splitlines()[-1] == "0 []"
 
@@ -148,18 +159,21 @@ def test_dry_run_prices_the_runs_from_the_benchmark_or_the_table(tmp_path):
         study.estimate(runs, bench)
 
 
-@pytest.mark.parametrize("changes, message", [
-    ({"omegaz": [0.2]}, "unknown key.*omegaz"),
-    ({"resources": {"num_cpus": 0}}, "resources: num_cpus must be a number > 0"),
-    ({"resources": {"num_gpus": "all"}}, "resources: num_gpus must be a number >= 0 or 'auto'"),
-    ({"resources": {"memory": 4}}, "resources: unknown key.*memory"),
-    ({"overrides": {"batchsize": 3}}, "unknown config key 'batchsize'"),
-    ({"omegas": [0.2, 1.5]}, "omegas"),
-    ({"seeds": [0, -1]}, "seeds"),
-    ({"targets": {"walker2d": [["halfcheetah", "hoper"]]}}, "hoper"),
-    ({"source_steps": 0}, "steps"),
-    ({"max_parallel": 0}, "max_parallel must be an integer >= 1"),
-])
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"omegaz": [0.2]}, "unknown key.*omegaz"),
+        ({"resources": {"num_cpus": 0}}, "resources: num_cpus must be a number > 0"),
+        ({"resources": {"num_gpus": "all"}}, "resources: num_gpus must be a number >= 0 or 'auto'"),
+        ({"resources": {"memory": 4}}, "resources: unknown key.*memory"),
+        ({"overrides": {"batchsize": 3}}, "unknown config key 'batchsize'"),
+        ({"omegas": [0.2, 1.5]}, "omegas"),
+        ({"seeds": [0, -1]}, "seeds"),
+        ({"targets": {"walker2d": [["halfcheetah", "hoper"]]}}, "hoper"),
+        ({"source_steps": 0}, "steps"),
+        ({"max_parallel": 0}, "max_parallel must be an integer >= 1"),
+    ],
+)
 def test_bad_grids_are_refused_naming_the_key(changes, message):
     with pytest.raises(ValueError, match=message):
         study.expand(smoke_section(**changes), "smoke")
@@ -172,8 +186,15 @@ def test_unknown_grid_section():
 
 def test_notebook_parameters_are_converted_and_checked():
     declared = {"omega": float, "steps": "Optional[int]", "tasks": list, "overrides": dict}
-    ns = {"study": None, "__annotations__": declared, "_i3": "", "omega": 1, "steps": 2e6,
-          "tasks": "hopper, ant", "overrides": '{"batch_size": 16}'}
+    ns = {
+        "study": None,
+        "__annotations__": declared,
+        "_i3": "",
+        "omega": 1,
+        "steps": 2e6,
+        "tasks": "hopper, ant",
+        "overrides": '{"batch_size": 16}',
+    }
     p = study.notebook_parameters(ns, before={"study"})
     assert (p.omega, p.steps, p.tasks, p.overrides) == (1.0, 2_000_000, ["hopper", "ant"], {"batch_size": 16})
     assert study.notebook_parameters({**ns, "steps": None}, {"study"}).steps is None
@@ -204,8 +225,9 @@ def test_a_run_gets_absolute_paths_below_the_study_folder_where_it_is_now(tmp_pa
         args = study.notebook_arguments(transfer, root)
         assert (args["out"], args["source"]) == (str(root / transfer.out), str(root / runs[0].out))
         assert study.notebook_arguments(report, root)["root"] == str(root)
-        assert {k: v for k, v in args.items() if k not in study.PATH_PARAMETERS} == \
-            {k: v for k, v in transfer.parameters.items() if k not in study.PATH_PARAMETERS}
+        assert {k: v for k, v in args.items() if k not in study.PATH_PARAMETERS} == {
+            k: v for k, v in transfer.parameters.items() if k not in study.PATH_PARAMETERS
+        }
     assert transfer.parameters["out"] == transfer.name  # the spec itself is unchanged
 
 
@@ -216,17 +238,21 @@ def test_a_run_gets_absolute_paths_below_the_study_folder_where_it_is_now(tmp_pa
 def tiny(tmp_path):
     """A notebook that appends its `out` (relative to the study folder, its cwd) to order.txt there, then
     fails or marks done."""
-    return tiny_notebook(tmp_path / "tiny.ipynb", 'out: str = "."\nfail: bool = False',
-                         'import os\nfrom pathlib import Path\n'
-                         'with open("order.txt", "a") as f:\n    f.write(os.path.relpath(out) + "\\n")\n'
-                         'if fail:\n    raise RuntimeError("planned failure")\n'
-                         'Path(out, "done").touch()')
+    return tiny_notebook(
+        tmp_path / "tiny.ipynb",
+        'out: str = "."\nfail: bool = False',
+        "import os\nfrom pathlib import Path\n"
+        'with open("order.txt", "a") as f:\n    f.write(os.path.relpath(out) + "\\n")\n'
+        'if fail:\n    raise RuntimeError("planned failure")\n'
+        'Path(out, "done").touch()',
+    )
 
 
 def tiny_run(notebook, name, depends_on=(), kind="source", fail=False):
     out = "." if kind == "report" else name
-    return study.RunSpec(name, kind, (), None, None, 0, 1, tuple(depends_on), str(notebook),
-                         {"out": out, "fail": fail}, out)
+    return study.RunSpec(
+        name, kind, (), None, None, 0, 1, tuple(depends_on), str(notebook), {"out": out, "fail": fail}, out
+    )
 
 
 @pytest.mark.slow
@@ -260,8 +286,12 @@ def test_a_moved_study_folder_resumes_and_reports_where_it_is(tmp_path, tiny):
 
 def test_a_failed_run_is_retried_reported_and_stops_only_its_dependents(tmp_path, tiny, capsys):
     root = tmp_path / "study"
-    runs = [tiny_run(tiny, "bad", fail=True), tiny_run(tiny, "after_bad", ["bad"]), tiny_run(tiny, "good"),
-            tiny_run(tiny, "report", ["bad", "after_bad", "good"], "report")]
+    runs = [
+        tiny_run(tiny, "bad", fail=True),
+        tiny_run(tiny, "after_bad", ["bad"]),
+        tiny_run(tiny, "good"),
+        tiny_run(tiny, "report", ["bad", "after_bad", "good"], "report"),
+    ]
     status = study.run_study(runs, root, max_parallel=2, retries=1)
     assert status == {"bad": "failed", "after_bad": "blocked", "good": "done", "report": "blocked"}
     log = (root / "bad" / "log.txt").read_text()
@@ -278,10 +308,18 @@ def test_the_ray_backend_starts_a_local_instance_and_shuts_it_down(tmp_path, tin
 
     monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
     root = tmp_path / "study"
-    runs = [tiny_run(tiny, "b", ["a"]), tiny_run(tiny, "a"), tiny_run(tiny, "c", ["b"], fail=True),
-            tiny_run(tiny, "d", ["c"])]
-    assert study.run_study(runs, root, retries=0, backend="ray") == {"a": "done", "b": "done", "c": "failed",
-                                                                     "d": "blocked"}
+    runs = [
+        tiny_run(tiny, "b", ["a"]),
+        tiny_run(tiny, "a"),
+        tiny_run(tiny, "c", ["b"], fail=True),
+        tiny_run(tiny, "d", ["c"]),
+    ]
+    assert study.run_study(runs, root, retries=0, backend="ray") == {
+        "a": "done",
+        "b": "done",
+        "c": "failed",
+        "d": "blocked",
+    }
     assert (root / "order.txt").read_text().split() == ["a", "b", "c"] and not ray.is_initialized()
 
 
@@ -303,8 +341,14 @@ def test_bad_studies_are_refused(tiny, tmp_path):
 
 @pytest.mark.slow
 def test_the_report_renders_the_paper_tables_from_a_sweep_folder(tmp_path):
-    section = {**study.load_grid(study.GRID, "paper"), "omegas": [0.0, 0.2, 0.4], "seeds": [0, 1],
-               "source_steps": 600, "target_steps": 600, "report": {"final_window": 200, "n_boot": 100}}
+    section = {
+        **study.load_grid(study.GRID, "paper"),
+        "omegas": [0.0, 0.2, 0.4],
+        "seeds": [0, 1],
+        "source_steps": 600,
+        "target_steps": 600,
+        "report": {"final_window": 200, "n_boot": 100},
+    }
     runs = study.expand({"paper": section}, "paper")
     by_name = {r.name: r for r in runs}
     offsets = {target: 10_000 * i for i, target in enumerate(paper.SOURCE_SETS)}
@@ -331,9 +375,15 @@ def test_the_report_renders_the_paper_tables_from_a_sweep_folder(tmp_path):
         sweep = read(f"sweep_{target}_overall")
         transfers = sweep[sweep["column"] != "Baseline"]
         assert set(zip(transfers["omega"], transfers["column"])) == {
-            (w, c) for w in (0.0, 0.2, 0.4) for c in columns - {"Baseline"}}
-    for name in ("overall_omega0.2", "final_omega0.0", "sweep_halfcheetah", "sweep_hopper",
-                 "sweep_inverteddoublependulum"):
+            (w, c) for w in (0.0, 0.2, 0.4) for c in columns - {"Baseline"}
+        }
+    for name in (
+        "overall_omega0.2",
+        "final_omega0.0",
+        "sweep_halfcheetah",
+        "sweep_hopper",
+        "sweep_inverteddoublependulum",
+    ):
         compared = read(f"paper_{name}")
         ours = compared.dropna(subset=["ours_mean"])
         assert len(ours) == (24 if name.startswith(("overall", "final")) else 3 * 3 + 1)
@@ -348,6 +398,7 @@ def test_the_report_renders_the_paper_tables_from_a_sweep_folder(tmp_path):
 def fake_execute(executed):
     """execute_run as a run's notebook would leave its folder: the params that the grid asks, a source's
     checkpoint, done."""
+
     def execute(run, root, retries=1):
         executed.append(run.name)
         if run.kind == "report":
@@ -361,6 +412,7 @@ def fake_execute(executed):
             torch.save(state, root / run.out / "checkpoint.pt")
         (root / run.out / "done").touch()
         return True
+
     return execute
 
 
@@ -386,9 +438,12 @@ def test_a_run_folder_of_another_configuration_is_refused_or_run_again(tmp_path,
     baseline = root / runs[1].out
     params = read_yaml(baseline / "params.yaml")
     (baseline / "params.yaml").write_text(yaml.safe_dump({**params, "steps": 300, "threads": 2}))
-    with pytest.raises(ValueError, match=rf"{runs[1].name}: {re.escape(str(baseline))} holds a run with another "
-                                         rf"configuration \(steps: folder has 300, grid asks 600\); remove it, or "
-                                         rf"pass --rerun-changed"):
+    with pytest.raises(
+        ValueError,
+        match=rf"{runs[1].name}: {re.escape(str(baseline))} holds a run with another "
+        rf"configuration \(steps: folder has 300, grid asks 600\); remove it, or "
+        rf"pass --rerun-changed",
+    ):
         study.run_study(runs, root)
     assert executed == []
     status = study.run_study(runs, root, rerun_changed=True)
@@ -400,8 +455,11 @@ def test_a_run_folder_of_another_configuration_is_refused_or_run_again(tmp_path,
     shutil.copytree(root / transfer.out, published)
     (published / "params.yaml").write_text(yaml.safe_dump({**transfer.asked, "omega": 0.5}))
     publish.write_manifest(published)
-    with pytest.raises(ValueError, match=rf"{re.escape(str(published))} holds a run with another configuration "
-                                         rf"\(omega: folder has 0.5, grid asks 0.2\)"):
+    with pytest.raises(
+        ValueError,
+        match=rf"{re.escape(str(published))} holds a run with another configuration "
+        rf"\(omega: folder has 0.5, grid asks 0.2\)",
+    ):
         study.run_study(runs, root, results=results)
 
 
@@ -410,8 +468,11 @@ def test_a_second_study_on_the_same_folders_is_refused_at_the_start(tmp_path, sm
     root, results = tmp_path / "study", tmp_path / "results"
     for folder in (root, results):
         with exclusive_lock(folder / "study.lock", "test"):
-            with pytest.raises(RunLockedError, match=rf"the (study|results) folder {folder} is in use by another "
-                                                     rf"process \(PID {os.getpid()}"):
+            with pytest.raises(
+                RunLockedError,
+                match=rf"the (study|results) folder {folder} is in use by another "
+                rf"process \(PID {os.getpid()}",
+            ):
                 study.run_study(runs, root, results=results)
     assert executed == [] and sorted(p.name for p in root.iterdir()) == ["study.lock"]
     grid = tmp_path / "grid.yaml"
@@ -435,9 +496,12 @@ def test_a_run_complete_meanwhile_is_not_executed_again(tmp_path, tiny):
 @pytest.mark.slow
 def test_a_runs_kernel_talks_over_unix_sockets_of_its_own(tmp_path):
     """No TCP port that another process could take between jupyter_client's pick and the kernel's bind."""
-    notebook = tiny_notebook(tmp_path / "sockets.ipynb", 'out: str = "."',
-                             'from pathlib import Path\nfrom ipykernel import get_connection_info\n'
-                             'Path("connection.json").write_text(get_connection_info())')
+    notebook = tiny_notebook(
+        tmp_path / "sockets.ipynb",
+        'out: str = "."',
+        "from pathlib import Path\nfrom ipykernel import get_connection_info\n"
+        'Path("connection.json").write_text(get_connection_info())',
+    )
     assert study.execute_run(tiny_run(notebook, "a"), tmp_path, retries=0), (tmp_path / "a" / "log.txt").read_text()
     connection = json.loads((tmp_path / "connection.json").read_text())
     assert connection["transport"] == "ipc"
@@ -458,12 +522,18 @@ study.run_study([run], Path(sys.argv[2]), retries=0)
 def test_a_killed_study_takes_its_papermill_and_kernel_with_it(tmp_path):
     import psutil
 
-    notebook = tiny_notebook(tmp_path / "sleeper.ipynb", 'out: str = "."',
-                             'import os, time\nfrom pathlib import Path\n'
-                             'Path("pids.txt").write_text(f"{os.getppid()} {os.getpid()}")\ntime.sleep(600)')
+    notebook = tiny_notebook(
+        tmp_path / "sleeper.ipynb",
+        'out: str = "."',
+        "import os, time\nfrom pathlib import Path\n"
+        'Path("pids.txt").write_text(f"{os.getppid()} {os.getpid()}")\ntime.sleep(600)',
+    )
     root = tmp_path / "study"
-    proc = subprocess.Popen([sys.executable, "-c", KILLED_STUDY, str(notebook), str(root)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", KILLED_STUDY, str(notebook), str(root)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     pids = root / "pids.txt"
     try:
         deadline = time.time() + 300

@@ -1,4 +1,6 @@
-"""The study as the terminal shows it: --set for one invocation, the bar's run-hours, the report's path, no lock left."""
+"""The study as the terminal shows it: --set for one invocation, the bar's run-hours, the report's path, no lock
+left."""
+
 import pytest
 
 from ftlkit import study
@@ -23,11 +25,14 @@ def test_set_replaces_source_seed_by_source_seeds(capsys):
     assert study.load_grid(grid, "smoke")["source_seeds"] == [0, 1]
 
 
-@pytest.mark.parametrize("item, message", [
-    ("bogus=1", "--set: unknown grid key\\(s\\) bogus; allowed: targets"),
-    ("seeds=[-1]", "seeds must be a non-empty list of integers >= 0"),
-    ("seeds", "--set: expected key=value"),
-])
+@pytest.mark.parametrize(
+    "item, message",
+    [
+        ("bogus=1", "--set: unknown grid key\\(s\\) bogus; allowed: targets"),
+        ("seeds=[-1]", "seeds must be a non-empty list of integers >= 0"),
+        ("seeds", "--set: expected key=value"),
+    ],
+)
 def test_a_bad_set_is_one_line(item, message, capsys):
     assert main(["study", "--profile", "smoke", "--dry-run", "--set", item]) == 2
     err = capsys.readouterr().err
@@ -39,20 +44,27 @@ def test_the_bar_counts_run_hours_done_and_left(tmp_path):
     runs = study.expand(study.GRID, "smoke")
     progress = Progress(runs, tmp_path, 0)
     progress.hours = study.run_hours(runs)
-    assert progress.hours["source_halfcheetah+hopper_s0"] == pytest.approx(600 / 1e6 * study.HOURS_PER_1E6_STEPS["smoke"])
+    assert progress.hours["source_halfcheetah+hopper_s0"] == pytest.approx(
+        600 / 1e6 * study.HOURS_PER_1E6_STEPS["smoke"]
+    )
     total = sum(progress.hours.values())
     assert progress.hours_done_and_left() == {"run-hours": f"0.0 done, {total:.1f} left"}
     progress.finish(runs[0], RunStatus.DONE)
-    assert progress.hours_done_and_left() == {"run-hours": f"{progress.hours[runs[0].name]:.1f} done, "
-                                                            f"{total - progress.hours[runs[0].name]:.1f} left"}
+    assert progress.hours_done_and_left() == {
+        "run-hours": f"{progress.hours[runs[0].name]:.1f} done, {total - progress.hours[runs[0].name]:.1f} left"
+    }
     progress.bar.close()
 
 
 @pytest.mark.slow
 def test_a_finished_study_leaves_no_lock_file(tmp_path):
-    notebook = tiny_notebook(tmp_path / "tiny.ipynb", 'out: str = "."', 'from pathlib import Path\nPath(out, "done").touch()')
-    runs = [study.RunSpec(name, "source", (), None, None, 0, 1, (), str(notebook), {"out": name}, name)
-            for name in ("a", "b")]
+    notebook = tiny_notebook(
+        tmp_path / "tiny.ipynb", 'out: str = "."', 'from pathlib import Path\nPath(out, "done").touch()'
+    )
+    runs = [
+        study.RunSpec(name, "source", (), None, None, 0, 1, (), str(notebook), {"out": name}, name)
+        for name in ("a", "b")
+    ]
     root = tmp_path / "study"
     assert study.run_study(runs, root) == {"a": "done", "b": "done"}
     assert not list(root.rglob("*.lock"))
@@ -61,6 +73,7 @@ def test_a_finished_study_leaves_no_lock_file(tmp_path):
 def test_the_grid_table_of_docs_studies_md_is_the_grids():
     from ftlkit.study import gridtable
 
-    assert gridtable.DOC.read_text() == gridtable.with_table(gridtable.DOC.read_text()), \
+    assert gridtable.DOC.read_text() == gridtable.with_table(gridtable.DOC.read_text()), (
         "regenerate it: python -m ftlkit.study.gridtable"
+    )
     assert gridtable.row(study.GRID, "paper").endswith("| 2e6 / 1e6 | 16, 18, 324 |")

@@ -1,4 +1,5 @@
 """The halfcheetah study's set-up (issue 27): its grid section, omegas with seeds of their own, its profile."""
+
 import pytest
 
 from ftlkit import study
@@ -35,24 +36,39 @@ def test_the_study_is_one_source_5_baselines_and_19_transfers(capsys):
 
 
 def test_seed_by_seed_each_omega_with_its_own_seeds():
-    section = {"targets": {"walker2d": [["halfcheetah", "hopper"]]}, "omegas": [0.2], "seeds": [0, 1],
-               "omega_seeds": {0.5: [1, 2]}, "source_seed": 0, "source_steps": 600, "target_steps": 600,
-               "baseline": True}
+    section = {
+        "targets": {"walker2d": [["halfcheetah", "hopper"]]},
+        "omegas": [0.2],
+        "seeds": [0, 1],
+        "omega_seeds": {0.5: [1, 2]},
+        "source_seed": 0,
+        "source_steps": 600,
+        "target_steps": 600,
+        "baseline": True,
+    }
     names = [run.name for run in study.expand({"smoke": section}, "smoke")]
-    assert names == ["source_halfcheetah+hopper_s0",
-                     "baseline_walker2d_s0", "transfer_walker2d_from_halfcheetah+hopper_w0.2_s0",
-                     "baseline_walker2d_s1", "transfer_walker2d_from_halfcheetah+hopper_w0.2_s1",
-                     "transfer_walker2d_from_halfcheetah+hopper_w0.5_s1",
-                     "transfer_walker2d_from_halfcheetah+hopper_w0.5_s2", "report"]
+    assert names == [
+        "source_halfcheetah+hopper_s0",
+        "baseline_walker2d_s0",
+        "transfer_walker2d_from_halfcheetah+hopper_w0.2_s0",
+        "baseline_walker2d_s1",
+        "transfer_walker2d_from_halfcheetah+hopper_w0.2_s1",
+        "transfer_walker2d_from_halfcheetah+hopper_w0.5_s1",
+        "transfer_walker2d_from_halfcheetah+hopper_w0.5_s2",
+        "report",
+    ]
 
 
-@pytest.mark.parametrize("omega_seeds, message", [
-    ([0.1], "omega_seeds must map omegas"),
-    ({1.5: [0]}, "omega_seeds must map omegas .numbers in .0, 1.."),
-    ({0.2: [0]}, r"omega_seeds: omega \[0.2\] is in omegas too"),
-    ({0.1: []}, "omega_seeds.0.1 must be a non-empty list of integers >= 0"),
-    ({0.1: [-1]}, "omega_seeds.0.1 must be a non-empty list"),
-])
+@pytest.mark.parametrize(
+    "omega_seeds, message",
+    [
+        ([0.1], "omega_seeds must map omegas"),
+        ({1.5: [0]}, "omega_seeds must map omegas .numbers in .0, 1.."),
+        ({0.2: [0]}, r"omega_seeds: omega \[0.2\] is in omegas too"),
+        ({0.1: []}, "omega_seeds.0.1 must be a non-empty list of integers >= 0"),
+        ({0.1: [-1]}, "omega_seeds.0.1 must be a non-empty list"),
+    ],
+)
 def test_bad_omega_seeds_are_refused_naming_the_key(omega_seeds, message):
     section = {**study.load_grid(study.GRID, SECTION), "omega_seeds": omega_seeds}
     with pytest.raises(ValueError, match=message):

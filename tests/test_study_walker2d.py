@@ -1,5 +1,6 @@
 """The walker2d study's set-up (issue 41): two source seeds, the even/odd pairing, paired seeds,
 its profile, and the source gate that the study runner enforces."""
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -23,7 +24,9 @@ def test_the_study_is_two_sources_8_baselines_and_16_transfers(capsys):
     sources = {run.name: run for run in runs if run.kind == "source"}
     assert sorted(sources) == ["source_halfcheetah+hopper_s0", "source_halfcheetah+hopper_s1"]
     assert {(run.tasks, run.steps, run.seed) for run in sources.values()} == {
-        (("halfcheetah", "hopper"), 100_000, 0), (("halfcheetah", "hopper"), 100_000, 1)}
+        (("halfcheetah", "hopper"), 100_000, 0),
+        (("halfcheetah", "hopper"), 100_000, 1),
+    }
     assert all(run.gate == GATE for run in sources.values())
     transfers = [run for run in runs if run.kind == "transfer"]
     for run in transfers:  # even seeds from source 0, odd from source 1
@@ -33,7 +36,9 @@ def test_the_study_is_two_sources_8_baselines_and_16_transfers(capsys):
     baselines = sorted(run.seed for run in runs if run.kind == "baseline")
     assert baselines == list(range(8))
     assert {omega: sorted(r.seed for r in transfers if r.omega == omega) for omega in (0.2, 0.0)} == {
-        0.2: baselines, 0.0: baselines}  # every transfer seed has its baseline: paired
+        0.2: baselines,
+        0.0: baselines,
+    }  # every transfer seed has its baseline: paired
     assert {run.steps for run in runs if run.kind in ("baseline", "transfer")} == {50_000}
     assert main(["study", "--profile", SECTION, "--dry-run"]) == 0
     out = capsys.readouterr().out
@@ -48,29 +53,46 @@ def test_its_profile_is_cpus_but_for_the_name_and_three_evaluation_episodes():
 
 
 def section(**changes):
-    base = {"targets": {"walker2d": [["halfcheetah", "hopper"]]}, "omegas": [0.2], "seeds": [0, 1, 2],
-            "source_seeds": [0, 1], "source_steps": 600, "target_steps": 600, "baseline": False}
+    base = {
+        "targets": {"walker2d": [["halfcheetah", "hopper"]]},
+        "omegas": [0.2],
+        "seeds": [0, 1, 2],
+        "source_seeds": [0, 1],
+        "source_steps": 600,
+        "target_steps": 600,
+        "baseline": False,
+    }
     return {"smoke": {**base, **changes}}
 
 
 def test_source_seeds_take_turns_by_seed():
     runs = study.expand(section(source_seeds=[3, 5, 7], seeds=[0, 1, 2, 3]), "smoke")
     pairs = [(run.seed, run.depends_on) for run in runs if run.kind == "transfer"]
-    assert pairs == [(0, ("source_halfcheetah+hopper_s3",)), (1, ("source_halfcheetah+hopper_s5",)),
-                     (2, ("source_halfcheetah+hopper_s7",)), (3, ("source_halfcheetah+hopper_s3",))]
+    assert pairs == [
+        (0, ("source_halfcheetah+hopper_s3",)),
+        (1, ("source_halfcheetah+hopper_s5",)),
+        (2, ("source_halfcheetah+hopper_s7",)),
+        (3, ("source_halfcheetah+hopper_s3",)),
+    ]
 
 
-@pytest.mark.parametrize("changes, message", [
-    ({"source_seed": 0}, "give one of source_seed .an integer. or source_seeds"),
-    ({"source_seeds": []}, "source_seeds must be a non-empty list of distinct integers"),
-    ({"source_seeds": [0, 0]}, "source_seeds must be a non-empty list of distinct"),
-    ({"source_seeds": 1}, "source_seeds must be a non-empty list"),
-    ({"source_gate": {"task": "ant", "above": 0}}, "source_gate.task 'ant' is not a task of the source set"),
-    ({"source_gate": {"task": "hopper"}}, "source_gate must be a mapping with task, above"),
-    ({"source_gate": {"task": "hopper", "above": "high"}}, "source_gate.above must be a number"),
-    ({"source_gate": {"task": "hopper", "above": 0, "last": 0}}, r"source_gate.last must be a fraction .* \(0, 1\]"),
-    ({"source_gate": {"task": "hopper", "above": 0, "when": 1}}, "source_gate must be a mapping"),
-])
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"source_seed": 0}, "give one of source_seed .an integer. or source_seeds"),
+        ({"source_seeds": []}, "source_seeds must be a non-empty list of distinct integers"),
+        ({"source_seeds": [0, 0]}, "source_seeds must be a non-empty list of distinct"),
+        ({"source_seeds": 1}, "source_seeds must be a non-empty list"),
+        ({"source_gate": {"task": "ant", "above": 0}}, "source_gate.task 'ant' is not a task of the source set"),
+        ({"source_gate": {"task": "hopper"}}, "source_gate must be a mapping with task, above"),
+        ({"source_gate": {"task": "hopper", "above": "high"}}, "source_gate.above must be a number"),
+        (
+            {"source_gate": {"task": "hopper", "above": 0, "last": 0}},
+            r"source_gate.last must be a fraction .* \(0, 1\]",
+        ),
+        ({"source_gate": {"task": "hopper", "above": 0, "when": 1}}, "source_gate must be a mapping"),
+    ],
+)
 def test_bad_source_keys_are_refused_naming_the_key(changes, message):
     with pytest.raises(ValueError, match=message):
         study.load_grid(section(**changes), "smoke")
@@ -79,8 +101,12 @@ def test_bad_source_keys_are_refused_naming_the_key(changes, message):
 def write_source(folder, returns_by_step):
     """A complete source folder whose halfcheetah evaluations return `returns_by_step` (3 episodes each)."""
     folder.mkdir(parents=True)
-    rows = [(step, task, k, ret if task == "halfcheetah" else 50.0, 10)
-            for step, ret in returns_by_step.items() for task in ("halfcheetah", "hopper") for k in range(3)]
+    rows = [
+        (step, task, k, ret if task == "halfcheetah" else 50.0, 10)
+        for step, ret in returns_by_step.items()
+        for task in ("halfcheetah", "hopper")
+        for k in range(3)
+    ]
     pd.DataFrame(rows, columns=["step", "task", "episode", "return", "length"]).to_csv(folder / EVAL_FILE, index=False)
     (folder / DONE_FILE).write_text("")
     return folder
@@ -96,21 +122,28 @@ def test_the_gate_averages_the_last_tenth_of_the_gate_task(tmp_path):
 
 
 def test_the_runner_blocks_the_transfers_of_a_source_that_fails_its_gate(tmp_path, capsys):
-    runs = [run for run in study.expand(section(source_gate={"task": "halfcheetah", "above": -267}), "smoke")
-            if run.kind != "report"]
+    runs = [
+        run
+        for run in study.expand(section(source_gate={"task": "halfcheetah", "above": -267}), "smoke")
+        if run.kind != "report"
+    ]
     write_source(tmp_path / "source_halfcheetah+hopper_s0", {540: -1200.0, 600: -1100.0})
     write_source(tmp_path / "source_halfcheetah+hopper_s1", {540: -100.0, 600: -50.0})
     (tmp_path / "transfer_walker2d_from_halfcheetah+hopper_w0.2_s1").mkdir()
     (tmp_path / "transfer_walker2d_from_halfcheetah+hopper_w0.2_s1" / DONE_FILE).write_text("")
     status = study.run_study(runs, tmp_path)  # the only run left to execute would be from source s0
-    assert status == {"source_halfcheetah+hopper_s0": RunStatus.SKIPPED,
-                      "source_halfcheetah+hopper_s1": RunStatus.SKIPPED,
-                      "transfer_walker2d_from_halfcheetah+hopper_w0.2_s0": RunStatus.BLOCKED,
-                      "transfer_walker2d_from_halfcheetah+hopper_w0.2_s1": RunStatus.SKIPPED,
-                      "transfer_walker2d_from_halfcheetah+hopper_w0.2_s2": RunStatus.BLOCKED}
+    assert status == {
+        "source_halfcheetah+hopper_s0": RunStatus.SKIPPED,
+        "source_halfcheetah+hopper_s1": RunStatus.SKIPPED,
+        "transfer_walker2d_from_halfcheetah+hopper_w0.2_s0": RunStatus.BLOCKED,
+        "transfer_walker2d_from_halfcheetah+hopper_w0.2_s1": RunStatus.SKIPPED,
+        "transfer_walker2d_from_halfcheetah+hopper_w0.2_s2": RunStatus.BLOCKED,
+    }
     out = capsys.readouterr().out
-    assert ("BLOCKED transfer_walker2d_from_halfcheetah+hopper_w0.2_s0: source source_halfcheetah+hopper_s0 has "
-            "not learned: its halfcheetah evaluations over the last 0.1 of its budget average -1150.0") in out
+    assert (
+        "BLOCKED transfer_walker2d_from_halfcheetah+hopper_w0.2_s0: source source_halfcheetah+hopper_s0 has "
+        "not learned: its halfcheetah evaluations over the last 0.1 of its budget average -1150.0"
+    ) in out
 
 
 def test_task_balance_counts_each_tasks_episodes_steps_and_sampled_share(tmp_path):
@@ -135,10 +168,18 @@ def test_task_balance_predicts_what_the_replay_samples(tmp_path, sampling):
     replay = Replay(tmp_path / "run" / "episodes")
     replay.restore([])
     for task, decisions in [(t, d) for t, ds in lengths.items() for d in ds]:
-        replay.add(Episode(task, np.full((decisions + 1, 1), task == "hopper", np.uint8),
-                           np.zeros((decisions + 1, 1), np.float32), np.zeros(decisions + 1, np.float32), 2 * decisions))
-    (tmp_path / "run" / "params.yaml").write_text(f"replay_sampling: {sampling}\nbatch_length: {length}\n"
-                                                  f"action_repeat: 2\n")
+        replay.add(
+            Episode(
+                task,
+                np.full((decisions + 1, 1), task == "hopper", np.uint8),
+                np.zeros((decisions + 1, 1), np.float32),
+                np.zeros(decisions + 1, np.float32),
+                2 * decisions,
+            )
+        )
+    (tmp_path / "run" / "params.yaml").write_text(
+        f"replay_sampling: {sampling}\nbatch_length: {length}\naction_repeat: 2\n"
+    )
     rng, sampled = np.random.default_rng(0), {"halfcheetah": 0.0, "hopper": 0.0}
     for _ in range(200):
         batch = replay.sample(50, length, rng, sampling)

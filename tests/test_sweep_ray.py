@@ -4,6 +4,7 @@ One Ray instance (2 CPUs, no dashboard, no usage stats, listening on loopback on
 swept once (module fixture): before it, one baseline's training is SIGKILLed halfway, so the
 sweep resumes it. A second study reuses the finished source and corrupts a baseline's checkpoint.
 """
+
 import os
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # before Ray is imported: nothing leaves the machine
@@ -26,16 +27,24 @@ from ftlkit.__main__ import main
 
 OVERRIDES = {"parallel": False, "threads": 1}
 # The issue's smoke grid: one target, one source set, two omegas, two seeds, the baseline.
-SECTION = {"targets": {"walker2d": [["halfcheetah", "hopper"]]}, "omegas": [0.2, 0.0], "seeds": [0, 1],
-           "source_seed": 0, "source_steps": 400, "target_steps": 400, "baseline": True,
-           "report": {"final_window": 200, "n_boot": 100}, "overrides": OVERRIDES,
-           "resources": {"num_cpus": 1, "num_gpus": 0}}
+SECTION = {
+    "targets": {"walker2d": [["halfcheetah", "hopper"]]},
+    "omegas": [0.2, 0.0],
+    "seeds": [0, 1],
+    "source_seed": 0,
+    "source_steps": 400,
+    "target_steps": 400,
+    "baseline": True,
+    "report": {"final_window": 200, "n_boot": 100},
+    "overrides": OVERRIDES,
+    "resources": {"num_cpus": 1, "num_gpus": 0},
+}
 KILLED = "baseline_walker2d_s0"
 
 
 @pytest.fixture(scope="module")
 def local_ray():
-    study.start_local_ray(2, object_store_memory=80 * 2 ** 20)
+    study.start_local_ray(2, object_store_memory=80 * 2**20)
     yield
     ray.shutdown()
 
@@ -65,13 +74,31 @@ def write_grid(path, **changes):
 
 def kill_halfway(folder):
     """Train the baseline as its notebook would; SIGKILL it once its first evaluation after step 0 is written."""
-    cmd = [sys.executable, "-m", "ftlkit", "train", "--params", "smoke", "--tasks", "walker2d", "--seed", "0",
-           "--no-progress", "--out", str(folder), "--set", f"steps={SECTION['target_steps']}",
-           *[f"--set={k}={str(v).lower()}" for k, v in OVERRIDES.items()]]
+    cmd = [
+        sys.executable,
+        "-m",
+        "ftlkit",
+        "train",
+        "--params",
+        "smoke",
+        "--tasks",
+        "walker2d",
+        "--seed",
+        "0",
+        "--no-progress",
+        "--out",
+        str(folder),
+        "--set",
+        f"steps={SECTION['target_steps']}",
+        *[f"--set={k}={str(v).lower()}" for k, v in OVERRIDES.items()],
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
     evals, deadline = folder / "eval.csv", time.time() + 300
-    while not (evals.exists() and len(evals.read_text().splitlines()) > 2) and proc.poll() is None \
-            and time.time() < deadline:
+    while (
+        not (evals.exists() and len(evals.read_text().splitlines()) > 2)
+        and proc.poll() is None
+        and time.time() < deadline
+    ):
         time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
@@ -92,8 +119,10 @@ def swept(local_ray, tmp_path_factory):
     killed = root / KILLED
     kill_halfway(killed)
     episodes = sorted((killed / "episodes").iterdir())
-    before = {"first_episode": (episodes[0], episodes[0].read_bytes(), episodes[0].stat().st_mtime_ns),
-              "steps": pd.read_csv(killed / "eval.csv")["step"].max()}
+    before = {
+        "first_episode": (episodes[0], episodes[0].read_bytes(), episodes[0].stat().st_mtime_ns),
+        "steps": pd.read_csv(killed / "eval.csv")["step"].max(),
+    }
     args = ["sweep", str(grid), "--profile", "smoke", "--backend", "ray", "--out", str(root), "--retries", "1"]
     return {"root": root, "runs": runs, "args": args, "killed": before, "rc": main(args)}
 
@@ -107,8 +136,9 @@ def test_every_run_completes_once(swept, capsys):
         assert (root / run.log).read_text().count(f"== {run.name}: attempt") == 1, run.name
     # Ray started each transfer after its source had finished, and the report after every run.
     source = root / runs[0].out / "done"
-    assert all((root / r.out / "params.yaml").stat().st_mtime >= source.stat().st_mtime
-               for r in runs if r.kind == "transfer")
+    assert all(
+        (root / r.out / "params.yaml").stat().st_mtime >= source.stat().st_mtime for r in runs if r.kind == "transfer"
+    )
     html = root / "report.html"
     assert all(html.stat().st_mtime >= (root / r.out / "done").stat().st_mtime for r in runs if r.kind != "report")
     assert (root / "tables" / "overall_omega0.2.csv").exists()

@@ -1,4 +1,5 @@
 """A run's TensorBoard events hold the numbers of its train.csv and eval.csv; its progress bar stops at its budget."""
+
 import re
 
 import pandas as pd
@@ -39,8 +40,17 @@ def test_a_smoke_runs_events_hold_its_losses_and_returns(smoke_source):
 
 
 def test_a_transfers_omega_is_in_its_run_text():
-    params = {"kind": "transfer", "tasks": ["walker2d"], "seed": 1, "steps": 600, "profile": "smoke",
-              "plan": "paper", "omega": 0.3, "source_kind": "source", "source_tasks": ["hopper", "ant"]}
+    params = {
+        "kind": "transfer",
+        "tasks": ["walker2d"],
+        "seed": 1,
+        "steps": 600,
+        "profile": "smoke",
+        "plan": "paper",
+        "omega": 0.3,
+        "source_kind": "source",
+        "source_tasks": ["hopper", "ant"],
+    }
     assert "plan paper, omega 0.3, from a source run on hopper, ant" in board.run_text(params)
 
 

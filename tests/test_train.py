@@ -27,8 +27,9 @@ def test_smoke_run_writes_the_run_folder(smoke_source):
     assert set(ev.task) == {"hopper", "invertedpendulum"} and ev.step.is_monotonic_increasing
     assert ev.step.max() >= 400
     tr = pd.read_csv(run.train_file)
-    assert {"step", "model_loss", "kl", "actor_loss", "value_loss", "model_grad_norm", "update_s",
-            "wall_s"} <= set(tr.columns)
+    assert {"step", "model_loss", "kl", "actor_loss", "value_loss", "model_grad_norm", "update_s", "wall_s"} <= set(
+        tr.columns
+    )
     assert tr.wall_s.is_monotonic_increasing and (tr.wall_s > 0).all()
     ckpt = torch.load(run.checkpoint_file, weights_only=True)
     assert {"agent", "optimizers", "counters", "rng", "episodes"} <= set(ckpt)
@@ -71,12 +72,19 @@ def test_same_seed_same_run_and_resume_continues(tmp_path, monkeypatch):
 
 def test_complete_run_does_nothing_and_other_config_is_refused(smoke_source, capsys):
     before = (smoke_source / "eval.csv").read_bytes()
-    train_run(smoke_source, "smoke", ["hopper", "invertedpendulum"], seed=0, overrides={**FAST, "steps": 400},
-              progress=False)
+    train_run(
+        smoke_source, "smoke", ["hopper", "invertedpendulum"], seed=0, overrides={**FAST, "steps": 400}, progress=False
+    )
     assert "nothing to do" in capsys.readouterr().out
     with pytest.raises(ValueError, match="batch_size"):
-        train_run(smoke_source, "smoke", ["hopper", "invertedpendulum"], seed=0,
-                  overrides={**FAST, "steps": 400, "batch_size": 7}, progress=False)
+        train_run(
+            smoke_source,
+            "smoke",
+            ["hopper", "invertedpendulum"],
+            seed=0,
+            overrides={**FAST, "steps": 400, "batch_size": 7},
+            progress=False,
+        )
     assert (smoke_source / "eval.csv").read_bytes() == before
 
 
@@ -101,14 +109,19 @@ def test_a_multitask_round_gathers_train_every_steps_of_short_episodes(tmp_path)
     assert tasks.count("hopper") == tasks.count("walker2d") > 2 * len(rows)  # balanced, several per round
 
 
-
 def test_round_updates_ratio_repays_a_rounds_overshoot_in_the_next(tmp_path):
     """round_updates 'ratio': after every round the run has done train_steps updates per train_every
     steps collected since the prefill, the coming round's train_every included (the authors' schedule),
     where 'fixed' (above) does train_steps a round whatever the round's overshoot."""
     out = tmp_path / "src"
-    train_run(out, "smoke", ["hopper", "walker2d"], seed=0,
-              overrides={**FAST, "steps": 400, "train_every": 40, "round_updates": "ratio"}, progress=False)
+    train_run(
+        out,
+        "smoke",
+        ["hopper", "walker2d"],
+        seed=0,
+        overrides={**FAST, "steps": 400, "train_every": 40, "round_updates": "ratio"},
+        progress=False,
+    )
     rows = pd.read_csv(out / "train.csv")
     since_prefill = rows["step"] - rows["step"].iloc[0]
     assert (rows["updates"] == 2 * (since_prefill + 40) // 40).all()
@@ -118,33 +131,61 @@ def test_round_updates_ratio_repays_a_rounds_overshoot_in_the_next(tmp_path):
 
 def test_round_updates_agree_where_rounds_collect_exactly_train_every_steps():
     from ftlkit.config import make_config
+
     fixed, ratio = (make_config("smoke", {"round_updates": rule, "envs_per_task": 2}) for rule in ("fixed", "ratio"))
     for n in range(5):  # n rounds done, each of exactly envs_per_task x train_every steps
         counters = train_mod.Counters(step=300 + n * 200, updates=n * 4, prefill_end=300)
         assert train_mod.updates_per_round(ratio, counters) == train_mod.updates_per_round(fixed, counters) == 4
     assert train_mod.updates_per_round(ratio, train_mod.Counters(step=300 + 250, updates=4, prefill_end=300)) == 5
 
+
 @pytest.mark.slow
 def test_cli_train_parallel(tmp_path):
     import subprocess
     import sys
+
     out = tmp_path / "cli"
-    proc = subprocess.run([sys.executable, "-m", "ftlkit", "train", "--params", "smoke", "--tasks", "hopper,ant",
-                           "--seed", "1", "--out", str(out), "--set", "steps=200", "--no-progress"],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ftlkit",
+            "train",
+            "--params",
+            "smoke",
+            "--tasks",
+            "hopper,ant",
+            "--seed",
+            "1",
+            "--out",
+            str(out),
+            "--set",
+            "steps=200",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     rows = list(csv.DictReader(open(out / "eval.csv")))
     assert {r["task"] for r in rows} == {"hopper", "ant"}
-    bad = subprocess.run([sys.executable, "-m", "ftlkit", "train", "--tasks", "hoppr", "--out", str(tmp_path / "x")],
-                         capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        [sys.executable, "-m", "ftlkit", "train", "--tasks", "hoppr", "--out", str(tmp_path / "x")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode == 2 and "tasks" in bad.stderr and not (tmp_path / "x").exists()
 
 
 def test_evaluate_compares_with_random_policy(smoke_source):
     from ftlkit.training.experiment import evaluate_run
+
     rows = evaluate_run(smoke_source, episodes=2)
-    assert {(r["task"], r["policy"]) for r in rows} == {(t, p) for t in ("hopper", "invertedpendulum")
-                                                        for p in ("dreamer", "random")}
+    assert {(r["task"], r["policy"]) for r in rows} == {
+        (t, p) for t in ("hopper", "invertedpendulum") for p in ("dreamer", "random")
+    }
     assert len(rows) == 8
     with pytest.raises(ValueError, match="episodes"):
         evaluate_run(smoke_source, episodes=0)
@@ -152,6 +193,7 @@ def test_evaluate_compares_with_random_policy(smoke_source):
 
 def test_cli_evaluate_tables_and_plots_runs(smoke_source, tmp_path, capsys):
     from ftlkit.__main__ import main
+
     plot = tmp_path / "evaluation.png"
     assert main(["evaluate", "--run", str(smoke_source), "--episodes", "1", "--plot", str(plot)]) == 0
     out = capsys.readouterr().out
@@ -168,8 +210,14 @@ def test_the_seed_streams_are_fixed_and_independent():
     """Every published run's resets and noise derive from these stream numbers: renumbering one
     changes every run. Different streams (and indices) give different seeds."""
     from ftlkit.training.factory import Stream, seed_for
-    assert {s.name: int(s) for s in Stream} == {"COLLECT_RESET": 0, "EVAL_RESET": 1, "EXPLORE": 2, "REPLAY": 3,
-                                                "FINAL_EVAL": 4}
+
+    assert {s.name: int(s) for s in Stream} == {
+        "COLLECT_RESET": 0,
+        "EVAL_RESET": 1,
+        "EXPLORE": 2,
+        "REPLAY": 3,
+        "FINAL_EVAL": 4,
+    }
     seeds = {seed_for(0, stream, 7, i) for stream in Stream for i in range(3)}
     assert len(seeds) == 3 * len(Stream)
     assert seed_for(3, Stream.EXPLORE, 5) == seed_for(3, Stream.EXPLORE, 5)

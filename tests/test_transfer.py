@@ -25,9 +25,16 @@ def target_cfg(omega=0.3, plan="paper", **extra):
 
 
 EXPECTED_PAPER = {  # docs/study.md section 4, by module part
-    "encoder": "full", "decoder": "full", "rssm.action_in": "init", "rssm": "full",
-    "reward.hidden": "full", "reward.out": "fractional", "value.hidden": "full", "value.out": "fractional",
-    "actor.hidden": "full", "actor.out": "init",
+    "encoder": "full",
+    "decoder": "full",
+    "rssm.action_in": "init",
+    "rssm": "full",
+    "reward.hidden": "full",
+    "reward.out": "fractional",
+    "value.hidden": "full",
+    "value.out": "fractional",
+    "actor.hidden": "full",
+    "actor.out": "init",
 }
 
 
@@ -118,8 +125,16 @@ def test_target_optimiser_starts_empty():
 
 def test_smoke_transfer_writes_audit_and_resumes_own_checkpoint(smoke_source, tmp_path):
     out = tmp_path / "target"
-    transfer_run(out, smoke_source, "walker2d", omega=0.2, profile="smoke", seed=0,
-                 overrides={**FAST, "steps": 300}, progress=False)
+    transfer_run(
+        out,
+        smoke_source,
+        "walker2d",
+        omega=0.2,
+        profile="smoke",
+        seed=0,
+        overrides={**FAST, "steps": 300},
+        progress=False,
+    )
     params = yaml.safe_load((out / "params.yaml").read_text())
     assert params["kind"] == "transfer" and params["plan"] == "paper" and params["omega"] == 0.2
     assert params["source_tasks"] == ["hopper", "invertedpendulum"] and params["tasks"] == ["walker2d"]
@@ -128,7 +143,9 @@ def test_smoke_transfer_writes_audit_and_resumes_own_checkpoint(smoke_source, tm
     init = torch.load(out / "init.pt", weights_only=True)
     transferred = torch.load(out / "transferred.pt", weights_only=True)
     source = torch.load(smoke_source / "checkpoint.pt", weights_only=True)
-    assert torch.equal(transferred["reward.out.weight"], init["reward.out.weight"] + 0.2 * source["agent"]["reward.out.weight"])
+    assert torch.equal(
+        transferred["reward.out.weight"], init["reward.out.weight"] + 0.2 * source["agent"]["reward.out.weight"]
+    )
     for head in ("reward.out", "value.out"):  # the target's own init: Keras' glorot-uniform and zero bias
         weight = init[f"{head}.weight"]
         assert not init[f"{head}.bias"].any()
@@ -138,33 +155,56 @@ def test_smoke_transfer_writes_audit_and_resumes_own_checkpoint(smoke_source, tm
             assert row["treatment"] == "fractional"
             assert row["target_norm"] == pytest.approx(float(init[f"{head}.{tensor}"].norm()), abs=1e-5)
             assert row["omega_source_norm"] == pytest.approx(
-                0.2 * float(source["agent"][f"{head}.{tensor}"].norm()), abs=1e-5)
+                0.2 * float(source["agent"][f"{head}.{tensor}"].norm()), abs=1e-5
+            )
     assert audit.loc[audit["treatment"] != "fractional", "target_norm"].isna().all()
     evals = pd.read_csv(out / "eval.csv")
     assert evals["step"].iloc[0] == 0  # the transferred agent, before any update
     assert torch.equal(transferred["encoder.convs.0.weight"], source["agent"]["encoder.convs.0.weight"])
     assert set(audit.index) == set(init)
     ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
-    assert ckpt["counters"]["step"] < source["counters"]["step"] or ckpt["counters"]["updates"] < source["counters"]["updates"]
+    assert (
+        ckpt["counters"]["step"] < source["counters"]["step"]
+        or ckpt["counters"]["updates"] < source["counters"]["updates"]
+    )
     assert not any(n in source["episodes"] for n in ckpt["episodes"] if "walker2d" not in n)
     # Rerunning the complete run changes nothing (the transfer is never reapplied).
     stamp = (out / "transferred.pt").stat().st_mtime_ns
-    transfer_run(out, smoke_source, "walker2d", omega=0.2, profile="smoke", seed=0,
-                 overrides={**FAST, "steps": 300}, progress=False)
+    transfer_run(
+        out,
+        smoke_source,
+        "walker2d",
+        omega=0.2,
+        profile="smoke",
+        seed=0,
+        overrides={**FAST, "steps": 300},
+        progress=False,
+    )
     assert (out / "transferred.pt").stat().st_mtime_ns == stamp
 
 
-@pytest.mark.parametrize("kwargs, key", [
-    ({"omega": 1.5}, "omega"),
-    ({"omega": -0.1}, "omega"),
-    ({"target": "pong"}, "tasks"),
-    ({"plan": "half"}, "plan"),
-])
+@pytest.mark.parametrize(
+    "kwargs, key",
+    [
+        ({"omega": 1.5}, "omega"),
+        ({"omega": -0.1}, "omega"),
+        ({"target": "pong"}, "tasks"),
+        ({"plan": "half"}, "plan"),
+    ],
+)
 def test_bad_transfer_input(smoke_source, tmp_path, kwargs, key):
     args = {"target": "walker2d", "omega": 0.2, "plan": "paper", **kwargs}
     with pytest.raises(ValueError, match=key):
-        transfer_run(tmp_path / "t", smoke_source, args["target"], omega=args["omega"], plan=args["plan"],
-                     profile="smoke", overrides=FAST, progress=False)
+        transfer_run(
+            tmp_path / "t",
+            smoke_source,
+            args["target"],
+            omega=args["omega"],
+            plan=args["plan"],
+            profile="smoke",
+            overrides=FAST,
+            progress=False,
+        )
     assert not (tmp_path / "t").exists()
 
 
@@ -172,8 +212,14 @@ def test_missing_unfinished_or_incompatible_source(smoke_source, tmp_path):
     with pytest.raises(ValueError, match="source"):
         transfer_run(tmp_path / "t", tmp_path / "nowhere", "walker2d", profile="smoke", progress=False)
     with pytest.raises(ValueError, match="source: the source's model sizes differ.*deter_size"):
-        transfer_run(tmp_path / "t", smoke_source, "walker2d", profile="smoke",
-                     overrides={**FAST, "deter_size": 32}, progress=False)
+        transfer_run(
+            tmp_path / "t",
+            smoke_source,
+            "walker2d",
+            profile="smoke",
+            overrides={**FAST, "deter_size": 32},
+            progress=False,
+        )
     unfinished = tmp_path / "unfinished"
     unfinished.mkdir()
     for name in ("params.yaml", "checkpoint.pt"):
@@ -203,7 +249,24 @@ def test_omega_has_one_default_and_goes_only_to_plans_that_take_it(smoke_source,
     common = ["transfer", "--source", str(smoke_source), "--target", "walker2d", "--params", "smoke", "--no-progress"]
     assert main([*common, "--out", str(tmp_path / "a")]) == 0
     assert main([*common, "--plan", "full", "--out", str(tmp_path / "b")]) == 0
-    assert main([*common, "--omega", "0.4", "--plan", "dynamics", "--set", "omega_dynamics=0.1",
-                 "--out", str(tmp_path / "c")]) == 0
-    assert [(cfg.plan, cfg.omega) for cfg in trained] == [("paper", paper.HEADLINE_OMEGA), ("full", None),
-                                                          ("dynamics", 0.4)]
+    assert (
+        main(
+            [
+                *common,
+                "--omega",
+                "0.4",
+                "--plan",
+                "dynamics",
+                "--set",
+                "omega_dynamics=0.1",
+                "--out",
+                str(tmp_path / "c"),
+            ]
+        )
+        == 0
+    )
+    assert [(cfg.plan, cfg.omega) for cfg in trained] == [
+        ("paper", paper.HEADLINE_OMEGA),
+        ("full", None),
+        ("dynamics", 0.4),
+    ]

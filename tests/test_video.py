@@ -1,4 +1,5 @@
 """Episode and open-loop videos of smoke runs (ftlkit.training.video, evaluate --video)."""
+
 import os
 import re
 import shutil
@@ -25,8 +26,9 @@ from conftest import FAST, published_transfer
 def transfer(smoke_source, tmp_path_factory):
     """A finished smoke transfer from the two-task smoke source."""
     out = tmp_path_factory.mktemp("video") / "transfer"
-    return transfer_run(out, smoke_source, "walker2d", 0.2, profile="smoke", overrides={**FAST, "steps": 400},
-                        progress=False).path
+    return transfer_run(
+        out, smoke_source, "walker2d", 0.2, profile="smoke", overrides={**FAST, "steps": 400}, progress=False
+    ).path
 
 
 def frames(path):
@@ -47,8 +49,12 @@ def test_the_command_writes_every_task_s_videos(smoke_source, tmp_path, capsys):
     shutil.copytree(smoke_source, run)
     assert main(["evaluate", "--run", str(run), "--episodes", "1", "--video"]) == 0
     names = sorted(p.name for p in (run / "videos").iterdir())
-    assert names == ["episode_hopper.gif", "episode_invertedpendulum.gif", "openloop_hopper.gif",
-                     "openloop_invertedpendulum.gif"]
+    assert names == [
+        "episode_hopper.gif",
+        "episode_invertedpendulum.gif",
+        "openloop_hopper.gif",
+        "openloop_invertedpendulum.gif",
+    ]
     assert "video: " in capsys.readouterr().out
     for task in ("hopper", "invertedpendulum"):
         episode = frames(video.episode_path(run, task))
@@ -89,14 +95,17 @@ def test_open_loop_imagines_from_the_actions_alone(smoke_source, transfer):
     blind.obs[:3] = 255 - blind.obs[:3]  # the context is
     assert not np.array_equal(video.open_loop(agent, blind, context=3, horizon=10, seed=0)[1], model)
     shown = video.openloop_frames(real, model, context=3, scale=2)
-    first = np.asarray(shown[0])[video.CAPTION:]
+    first = np.asarray(shown[0])[video.CAPTION :]
     assert np.array_equal(first[:, :128], video.upscale(real[:1], 2)[0])  # nearest neighbour: no blurring
 
 
 def test_a_transfer_has_its_step0_open_loop(transfer):
     paths = video.write_run_videos(transfer)
-    assert sorted(p.name for p in paths) == ["episode_walker2d.gif", "openloop_walker2d.gif",
-                                             "openloop_walker2d_step0.gif"]
+    assert sorted(p.name for p in paths) == [
+        "episode_walker2d.gif",
+        "openloop_walker2d.gif",
+        "openloop_walker2d_step0.gif",
+    ]
     step0, final = (frames(video.openloop_path(transfer, "walker2d", s)) for s in (True, False))
     assert len(step0) == len(final) and not all(np.array_equal(a, b) for a, b in zip(step0, final))
 
@@ -118,21 +127,32 @@ def test_report_videos_link_gifs_and_name_runs_without_checkpoints(smoke_source,
     assert walker.count("no video, baseline kept neither it nor its checkpoint.pt") == 4
     captions = re.findall(r"<figcaption[^>]*>([^<]*)</figcaption>|<p>(.*?): no video", walker)
     assert [a or b for a, b in captions] == [
-        "baseline: final episode (baseline)", "transfer ω=0: final episode (baseline)",
-        "transfer ω=0.2: final episode (transfer)", "open loop at step 0, the source&#x27;s world model (transfer)",
-        "baseline: open loop at the end", "transfer ω=0: open loop at the end",
-        "transfer ω=0.2: open loop at the end"]
+        "baseline: final episode (baseline)",
+        "transfer ω=0: final episode (baseline)",
+        "transfer ω=0.2: final episode (transfer)",
+        "open loop at step 0, the source&#x27;s world model (transfer)",
+        "baseline: open loop at the end",
+        "transfer ω=0: open loop at the end",
+        "transfer ω=0.2: open loop at the end",
+    ]
     assert 'src="transfer/videos/openloop_walker2d_step0.gif"' in walker  # relative to the page's folder
     source = sections["source hopper+invertedpendulum"]
-    assert source.count("<img ") == 4 and f'src="{os.path.relpath(smoke_source, page)}/videos/episode_hopper.gif"' \
-        in source
+    assert (
+        source.count("<img ") == 4
+        and f'src="{os.path.relpath(smoke_source, page)}/videos/episode_hopper.gif"' in source
+    )
     assert str(tmp_path) not in walker + source and "data:" not in walker + source
 
 
 def test_a_long_episode_keeps_every_kth_frame_and_its_last():
     length = 600
-    episode = Episode("hopper", np.zeros((length + 1, 64, 64, 3), np.uint8), np.zeros((length + 1, 3), np.float32),
-                      np.ones(length + 1, np.float32), length * 2)
+    episode = Episode(
+        "hopper",
+        np.zeros((length + 1, 64, 64, 3), np.uint8),
+        np.zeros((length + 1, 3), np.float32),
+        np.ones(length + 1, np.float32),
+        length * 2,
+    )
     shown = video.episode_frames(episode, np.zeros((length + 1, 192, 192, 3), np.uint8))
     assert video.frame_stride(length + 1) == 3 and len(shown) == 201  # decisions 0, 3, ..., 600: the last one once
     assert video.frame_stride(50) == 1
@@ -180,4 +200,7 @@ def test_publish_videos_are_those_of_seed_0(transfer, tmp_path):
     assert video.write_publish_videos(other) == [] and not (other / "videos").exists()
     assert video.PUBLISH_SEEDS == (0,) and params["seed"] == 0
     assert {p.name for p in video.write_publish_videos(transfer)} == {
-        "episode_walker2d.gif", "openloop_walker2d.gif", "openloop_walker2d_step0.gif"}
+        "episode_walker2d.gif",
+        "openloop_walker2d.gif",
+        "openloop_walker2d_step0.gif",
+    }

@@ -42,9 +42,11 @@ def paper_sweep(target: str, metric: str) -> pd.DataFrame | None:
 def _paper_std_doubts(ref: pd.DataFrame) -> list[str]:
     """A final-table std that repeats the overall table's std of the same cell (omega, target, sources) is
     doubtful: the two tables average different evaluations (7 of the 12 two-task cells do)."""
-    overall = {(t.removeprefix("overall_"), target, sources): std
-               for t, target, sources, std in ref[["table", "target", "sources", "std"]].itertuples(index=False)
-               if t.startswith("overall_")}
+    overall = {
+        (t.removeprefix("overall_"), target, sources): std
+        for t, target, sources, std in ref[["table", "target", "sources", "std"]].itertuples(index=False)
+        if t.startswith("overall_")
+    }
     doubts = []
     for _, row in ref.iterrows():
         twin = overall.get((row["table"].removeprefix("final_"), row["target"], row["sources"]))
@@ -81,7 +83,9 @@ def comparison_table(ours_numeric: pd.DataFrame, table: str) -> pd.DataFrame:
     ref = paper_reference(table)
     metric = ref["metric"].iloc[0]
     if set(ours_numeric["metric"]) - {metric}:
-        raise ConfigError(f"ours_numeric holds metric {sorted(set(ours_numeric['metric']))}, table {table!r} is {metric!r}")
+        raise ConfigError(
+            f"ours_numeric holds metric {sorted(set(ours_numeric['metric']))}, table {table!r} is {metric!r}"
+        )
     key = ["target", "column", "_omega"]
     ref = ref.assign(_omega=ref["omega"].round(6).fillna(-1.0))
     ours = ours_numeric.assign(_omega=ours_numeric["omega"].astype(float).round(6).fillna(-1.0))
@@ -92,13 +96,25 @@ def comparison_table(ours_numeric: pd.DataFrame, table: str) -> pd.DataFrame:
         columns={"mean": "ours_mean", "std": "ours_std", "pooled_std": "ours_pooled_std"}
     )
     theirs = ref[key + ["mean", "std", "std_doubt"]].rename(
-        columns={"mean": "paper_mean", "std": "paper_std", "std_doubt": "paper_std_doubt"})
+        columns={"mean": "paper_mean", "std": "paper_std", "std_doubt": "paper_std_doubt"}
+    )
     merged = theirs.merge(ours, on=key, how="outer")
     merged = merged.assign(omega=merged["_omega"].where(merged["_omega"] >= 0))
     merged = merged.assign(note=merged.apply(_comparison_note, axis=1))
     merged = merged.assign(_t=merged["target"].map(target_rank), _b=merged["column"] == "Baseline")
     merged = merged.sort_values(["_t", "target", "_b", "_omega", "column"]).reset_index(drop=True)
-    return merged[[
-        "target", "omega", "column", "ours_mean", "ours_std", "ours_pooled_std", "n_seeds", "steps",
-        "paper_mean", "paper_std", "note",
-    ]]
+    return merged[
+        [
+            "target",
+            "omega",
+            "column",
+            "ours_mean",
+            "ours_std",
+            "ours_pooled_std",
+            "n_seeds",
+            "steps",
+            "paper_mean",
+            "paper_std",
+            "note",
+        ]
+    ]

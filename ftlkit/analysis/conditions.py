@@ -11,7 +11,16 @@ from ftlkit import paper
 from ftlkit.transfer.plans import DEFAULT_PLAN
 
 CONDITION_COLUMNS = [
-    "target", "task", "kind", "plan", "omega", "omega_dynamics", "n_sources", "source_tasks", "steps", "profile",
+    "target",
+    "task",
+    "kind",
+    "plan",
+    "omega",
+    "omega_dynamics",
+    "n_sources",
+    "source_tasks",
+    "steps",
+    "profile",
 ]
 RUN_CONDITION_COLUMNS = [c for c in CONDITION_COLUMNS if c != "task"]  # of load_runs: a target run's task is its target
 KIND_ORDER = {"transfer": 0, "baseline": 1, "source": 2}
@@ -30,8 +39,11 @@ def condition_label(
     if kind != "transfer":
         return kind
     parts = ["transfer"] + ([plan] if isinstance(plan, str) and plan != DEFAULT_PLAN else [])
-    parts += [f"{name}={omega_label(value)}" for name, value in (("ω", omega), ("ω_dyn", omega_dynamics))
-              if not pd.isna(value)]
+    parts += [
+        f"{name}={omega_label(value)}"
+        for name, value in (("ω", omega), ("ω_dyn", omega_dynamics))
+        if not pd.isna(value)
+    ]
     return " ".join(parts) + f" ({n_sources} task{'' if n_sources == 1 else 's'})"
 
 

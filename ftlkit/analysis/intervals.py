@@ -38,8 +38,13 @@ def _mean(values: np.ndarray, axis: int = -1) -> np.ndarray:
 STATISTICS = {"mean": _mean, "iqm": iqm}  # across-seed statistics of transfer_metrics_table, by name
 
 
-def interval(samples: Sequence[Sequence[float]], statistic: Callable, n_boot: int = 10_000, seed: int = 0,
-             ci: float = CI) -> tuple[np.ndarray, np.ndarray]:
+def interval(
+    samples: Sequence[Sequence[float] | np.ndarray],
+    statistic: Callable,
+    n_boot: int = 10_000,
+    seed: int = 0,
+    ci: float = CI,
+) -> tuple[np.ndarray, np.ndarray]:
     """Percentile bootstrap interval of statistic(*samples, axis=-1), each sample resampled on its own (stratified).
 
     Seeded: the same samples give the same interval. A sample of fewer than two values has
@@ -49,14 +54,21 @@ def interval(samples: Sequence[Sequence[float]], statistic: Callable, n_boot: in
         raise ConfigError(f"n_boot must be >= 1, got {n_boot}")
     if not 0 < ci < 1:
         raise ConfigError(f"ci must be in (0, 1), got {ci}")
-    samples = tuple(np.asarray(s, dtype=float) for s in samples)
-    if not samples or any(s.ndim != 1 for s in samples):
+    arrays = tuple(np.asarray(s, dtype=float) for s in samples)
+    if not arrays or any(s.ndim != 1 for s in arrays):
         raise ConfigError("samples must be one or more 1-D sequences")
-    if min(s.size for s in samples) < 2:
-        shape = np.shape(statistic(*samples, axis=-1))
+    if min(s.size for s in arrays) < 2:
+        shape = np.shape(statistic(*arrays, axis=-1))
         return np.full(shape, np.nan), np.full(shape, np.nan)
-    result = stats.bootstrap(samples, statistic, n_resamples=n_boot, confidence_level=ci, method="percentile",
-                             vectorized=True, rng=np.random.default_rng(seed))
+    result = stats.bootstrap(
+        arrays,
+        statistic,
+        n_resamples=n_boot,
+        confidence_level=ci,
+        method="percentile",
+        vectorized=True,
+        rng=np.random.default_rng(seed),
+    )
     return result.confidence_interval.low, result.confidence_interval.high
 
 
@@ -80,7 +92,7 @@ def welch_interval(x, y, ci: float = CI) -> tuple[float, float]:
     vx, vy = x.var(ddof=1) / len(x), y.var(ddof=1) / len(y)
     if vx + vy == 0:
         return float(x.mean() - y.mean()), float(x.mean() - y.mean())
-    df = (vx + vy) ** 2 / (vx ** 2 / (len(x) - 1) + vy ** 2 / (len(y) - 1))
+    df = (vx + vy) ** 2 / (vx**2 / (len(x) - 1) + vy**2 / (len(y) - 1))
     half = stats.t.ppf(0.5 + ci / 2, df) * math.sqrt(vx + vy)
     return float(x.mean() - y.mean() - half), float(x.mean() - y.mean() + half)
 
@@ -103,7 +115,9 @@ def pooled_iqm(*samples: np.ndarray, axis: int = -1) -> np.ndarray:
 
 def fraction_above(taus: np.ndarray):
     """statistic(*samples): per tau, the fraction of all runs with a score above it -> [len(taus), ...]."""
+
     def statistic(*samples: np.ndarray, axis: int = -1) -> np.ndarray:
         scores = np.concatenate([np.moveaxis(s, axis, -1) for s in samples], axis=-1)  # [..., runs]
         return np.stack([(scores > tau).mean(axis=-1) for tau in taus])
+
     return statistic

@@ -31,8 +31,20 @@ from ftlkit.training.run_files import (
 
 KINDS = ("source", "baseline", "transfer")
 RUN_COLUMNS = [
-    "run", "kind", "target", "tasks", "n_sources", "source_tasks",
-    "omega", "omega_dynamics", "plan", "seed", "steps", "profile", "source", "eval_every",
+    "run",
+    "kind",
+    "target",
+    "tasks",
+    "n_sources",
+    "source_tasks",
+    "omega",
+    "omega_dynamics",
+    "plan",
+    "seed",
+    "steps",
+    "profile",
+    "source",
+    "eval_every",
 ]
 
 
@@ -54,9 +66,11 @@ def check_published(folders: list[Path]) -> None:
         check_manifest(folder)
     unsealed = [f for f in folders if published and is_complete(f) and not has_manifest(f)]
     if unsealed:
-        raise CorruptFileError(f"{unsealed[0] / MANIFEST_FILE}: missing, in a published study: the run was not "
-                               f"published whole; publish it again from the study folder that ran it (python -m "
-                               f"ftlkit publish --study STUDY --to {unsealed[0].parent}, STUDY apart from it)")
+        raise CorruptFileError(
+            f"{unsealed[0] / MANIFEST_FILE}: missing, in a published study: the run was not "
+            f"published whole; publish it again from the study folder that ran it (python -m "
+            f"ftlkit publish --study STUDY --to {unsealed[0].parent}, STUDY apart from it)"
+        )
 
 
 def _run_row(folder: Path) -> dict:
@@ -130,11 +144,15 @@ def _check_order(path: Path, header: list[str], rows: list[list[str]]) -> None:
     for line, row in enumerate(rows, start=2):
         key = (float(row[step]), row[task], float(row[episode]))
         if key in seen:
-            raise CorruptFileError(f"{path}, line {line}: step {row[step]}, task {row[task]}, episode {row[episode]} "
-                                   f"repeats line {seen[key]}: a duplicated evaluation row")
+            raise CorruptFileError(
+                f"{path}, line {line}: step {row[step]}, task {row[task]}, episode {row[episode]} "
+                f"repeats line {seen[key]}: a duplicated evaluation row"
+            )
         if row[task] in last and key[0] < float(last[row[task]]):
-            raise CorruptFileError(f"{path}, line {line}: step {row[step]} of {row[task]} after its step "
-                                   f"{last[row[task]]}: the evaluation steps go backwards")
+            raise CorruptFileError(
+                f"{path}, line {line}: step {row[step]} of {row[task]} after its step "
+                f"{last[row[task]]}: the evaluation steps go backwards"
+            )
         seen[key], last[row[task]] = line, row[step]
 
 
@@ -150,22 +168,30 @@ def check_schedule(episodes: pd.DataFrame, params: dict, path: Path, complete: b
     steps = sorted(episodes["step"].unique())
     for before, step in zip(steps, steps[1:]):
         if before >= budget:
-            raise CorruptFileError(f"{path}: an evaluation at step {step:g} after the one at {before:g}, which "
-                                   f"reached the budget of its params.yaml (steps {budget})")
+            raise CorruptFileError(
+                f"{path}: an evaluation at step {step:g} after the one at {before:g}, which "
+                f"reached the budget of its params.yaml (steps {budget})"
+            )
         if step // every <= before // every and step < budget:
-            raise CorruptFileError(f"{path}: evaluations at steps {before:g} and {step:g}, in one interval of "
-                                   f"its params.yaml's eval_every ({every}): not its schedule")
+            raise CorruptFileError(
+                f"{path}: evaluations at steps {before:g} and {step:g}, in one interval of "
+                f"its params.yaml's eval_every ({every}): not its schedule"
+            )
     if complete and steps[-1] < budget:
-        raise CorruptFileError(f"{path}: the run is complete but its last evaluation is at step {steps[-1]:g}, "
-                               f"before the budget of its params.yaml (steps {budget})")
+        raise CorruptFileError(
+            f"{path}: the run is complete but its last evaluation is at step {steps[-1]:g}, "
+            f"before the budget of its params.yaml (steps {budget})"
+        )
     expected = params.get("eval_episodes")
     counts = episodes.groupby(["step", "task"])["episode"].nunique()
     for task in params.get("tasks") or []:
         for step in steps:
             found = counts.get((step, task), 0)
             if expected is not None and found != expected or expected is None and found == 0:
-                raise CorruptFileError(f"{path}: step {step:g}: {found} evaluation episode(s) of {task}, where its "
-                                       f"params.yaml asks {expected if expected is not None else 'at least 1'}")
+                raise CorruptFileError(
+                    f"{path}: step {step:g}: {found} evaluation episode(s) of {task}, where its "
+                    f"params.yaml asks {expected if expected is not None else 'at least 1'}"
+                )
 
 
 def _is_finite_number(text: str) -> bool:

@@ -15,6 +15,7 @@ Above EXACT_PATTERNS sign patterns or splits, the same permutation distribution 
 is twice the smaller one-sided p, capped at 1, as scipy.stats.permutation_test computes it (the
 tests check the two against each other).
 """
+
 from __future__ import annotations
 
 import functools
@@ -27,15 +28,15 @@ from scipy import stats
 
 from ftlkit.analysis.intervals import CI, t_interval, welch_interval
 
-EXACT_PATTERNS = 2 ** 12  # sign patterns or splits enumerated exactly; above, the normal approximation
-ALPHA = 0.05              # the level of every test, before Holm's correction
+EXACT_PATTERNS = 2**12  # sign patterns or splits enumerated exactly; above, the normal approximation
+ALPHA = 0.05  # the level of every test, before Holm's correction
 PAIRED, UNPAIRED = "paired sign-flip", "unpaired permutation"  # the tests, as the tables name them
 _TOLERANCE = 100 * np.finfo(float).eps  # ties within rounding count as ties (scipy's own tolerance)
 
 
 def sign_flip_floor(n: int) -> float:
     """The least two-sided p of the exact sign-flip test on n differences: 2 / 2^n (0.25 at 3, 0.0625 at 5)."""
-    return min(1.0, 2.0 / 2 ** n)
+    return min(1.0, 2.0 / 2**n)
 
 
 def permutation_floor(n: int, m: int) -> float:
@@ -61,7 +62,7 @@ def _normal_p(observed: np.ndarray, variance: np.ndarray) -> np.ndarray:
 @functools.cache
 def _signs(n: int) -> np.ndarray:
     """Every sign pattern of n differences: [2^n, n] of +-1."""
-    bits = (np.arange(2 ** n)[:, None] >> np.arange(n)[None, :]) & 1
+    bits = (np.arange(2**n)[:, None] >> np.arange(n)[None, :]) & 1
     return 1.0 - 2.0 * bits
 
 
@@ -71,13 +72,21 @@ def sign_flip_p(differences) -> np.ndarray:
     d = np.asarray(differences, dtype=float)
     n = d.shape[-1]
     observed = d.mean(axis=-1)
-    if 2 ** n > EXACT_PATTERNS:
-        return _normal_p(observed, (d ** 2).sum(axis=-1) / n ** 2)
+    if 2**n > EXACT_PATTERNS:
+        return _normal_p(observed, (d**2).sum(axis=-1) / n**2)
     signs = _signs(n)
     rows = d.reshape(-1, n)
-    chunk = max(1, 2 ** 22 // len(signs))  # [chunk, 2^n] floats at a time
-    p = np.concatenate([_two_sided(rows[i:i + chunk] @ signs.T / n, observed.reshape(-1)[i:i + chunk])
-                        for i in range(0, len(rows), chunk)]) if len(rows) else np.array([])
+    chunk = max(1, 2**22 // len(signs))  # [chunk, 2^n] floats at a time
+    p = (
+        np.concatenate(
+            [
+                _two_sided(rows[i : i + chunk] @ signs.T / n, observed.reshape(-1)[i : i + chunk])
+                for i in range(0, len(rows), chunk)
+            ]
+        )
+        if len(rows)
+        else np.array([])
+    )
     return p.reshape(observed.shape)
 
 
@@ -99,7 +108,7 @@ def permutation_p(x, y) -> np.ndarray:
     observed = x.mean(axis=-1) - y.mean(axis=-1)
     if math.comb(n + m, n) > EXACT_PATTERNS:
         total = n + m
-        return _normal_p(observed, pooled.var(axis=-1) * total ** 2 / (n * m * (total - 1)))
+        return _normal_p(observed, pooled.var(axis=-1) * total**2 / (n * m * (total - 1)))
     weights = _splits(n, m)
     rows = pooled.reshape(-1, n + m)
     return _two_sided(rows @ weights.T, observed.reshape(-1)).reshape(observed.shape)
@@ -127,26 +136,43 @@ def compare(x: pd.Series, y: pd.Series, ci: float = CI) -> dict:
     if shared:
         xs, ys = x.loc[shared].to_numpy(float), y.loc[shared].to_numpy(float)
         d = xs - ys
-        low, high = t_interval(d, ci)
+        low, high = map(float, t_interval(d, ci))
         exact = 2 ** len(d) <= EXACT_PATTERNS
-        row = {"test": PAIRED if exact else f"{PAIRED} (normal approx.)", "seeds": " ".join(map(str, shared)),
-               "n": len(d), "n_against": len(d), "difference": float(d.mean()), "difference_low": float(low),
-               "difference_high": float(high), "difference_sd": float(d.std(ddof=1)) if len(d) > 1 else math.nan,
-               "p": float(sign_flip_p(d)) if len(d) > 1 else math.nan,
-               "p_floor": sign_flip_floor(len(d)) if exact else math.nan}
+        row = {
+            "test": PAIRED if exact else f"{PAIRED} (normal approx.)",
+            "seeds": " ".join(map(str, shared)),
+            "n": len(d),
+            "n_against": len(d),
+            "difference": float(d.mean()),
+            "difference_low": float(low),
+            "difference_high": float(high),
+            "difference_sd": float(d.std(ddof=1)) if len(d) > 1 else math.nan,
+            "p": float(sign_flip_p(d)) if len(d) > 1 else math.nan,
+            "p_floor": sign_flip_floor(len(d)) if exact else math.nan,
+        }
     else:
         xs, ys = x.sort_index().to_numpy(float), y.sort_index().to_numpy(float)
         low, high = welch_interval(xs, ys, ci)
         exact = math.comb(len(xs) + len(ys), len(xs)) <= EXACT_PATTERNS
         usable = len(xs) > 0 and len(ys) > 0 and len(xs) + len(ys) > 2
-        row = {"test": UNPAIRED if exact else f"{UNPAIRED} (normal approx.)",
-               "seeds": f"{_seeds(x)} against {_seeds(y)}", "n": len(xs), "n_against": len(ys),
-               "difference": float(xs.mean() - ys.mean()) if usable else math.nan,
-               "difference_low": float(low), "difference_high": float(high), "difference_sd": math.nan,
-               "p": float(permutation_p(xs, ys)) if usable else math.nan,
-               "p_floor": permutation_floor(len(xs), len(ys)) if usable and exact else math.nan}
-    row.update(mean=float(np.mean(xs)) if len(xs) else math.nan, sd=_sd(xs),
-               mean_against=float(np.mean(ys)) if len(ys) else math.nan, sd_against=_sd(ys))
+        row = {
+            "test": UNPAIRED if exact else f"{UNPAIRED} (normal approx.)",
+            "seeds": f"{_seeds(x)} against {_seeds(y)}",
+            "n": len(xs),
+            "n_against": len(ys),
+            "difference": float(xs.mean() - ys.mean()) if usable else math.nan,
+            "difference_low": float(low),
+            "difference_high": float(high),
+            "difference_sd": math.nan,
+            "p": float(permutation_p(xs, ys)) if usable else math.nan,
+            "p_floor": permutation_floor(len(xs), len(ys)) if usable and exact else math.nan,
+        }
+    row.update(
+        mean=float(np.mean(xs)) if len(xs) else math.nan,
+        sd=_sd(xs),
+        mean_against=float(np.mean(ys)) if len(ys) else math.nan,
+        sd_against=_sd(ys),
+    )
     return row
 
 

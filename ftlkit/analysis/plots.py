@@ -111,7 +111,7 @@ def plot_learning_curves(
                 for _, run in runs.groupby("run", sort=True):
                     ax.plot(run["step"], run["return"], color=color, linestyle=linestyle, linewidth=0.6, alpha=0.5)
         _label_panel(ax, target)
-    for ax in axes.flat[len(targets):]:
+    for ax in axes.flat[len(targets) :]:
         fig.delaxes(ax)
     fig.tight_layout()
     return fig
@@ -126,8 +126,9 @@ def plot_source_curves(evals: pd.DataFrame) -> Figure:
     if sources.empty:
         raise ConfigError("evals holds no source runs to plot")
     tasks = list(dict.fromkeys(sources.sort_values("task")["task"]))
-    fig, axes = plt.subplots(1, len(tasks), figsize=(max(CURVES_WIDTH, PANEL_WIDTH * len(tasks)), PANEL_HEIGHT),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(tasks), figsize=(max(CURVES_WIDTH, PANEL_WIDTH * len(tasks)), PANEL_HEIGHT), squeeze=False
+    )
     for ax, task in zip(axes.flat, tasks):
         for run, curve in sources[sources["task"] == task].groupby("run", sort=True):
             ax.plot(curve["step"], curve["return"], label=Path(run).name)  # the folder's name, not the machine's path
@@ -147,7 +148,8 @@ def plot_policy_evaluation(curves: pd.DataFrame, final: pd.DataFrame) -> Figure:
     import matplotlib.pyplot as plt
 
     missing = {"run", "task", "step", "return"} - set(curves.columns) | (
-        {"run", "task", "policy", "return"} - set(final.columns))
+        {"run", "task", "policy", "return"} - set(final.columns)
+    )
     if missing:
         raise ConfigError(f"curves and final need the columns {sorted(missing)}")
     tasks = ordered_targets(final["task"])
@@ -162,8 +164,15 @@ def plot_policy_evaluation(curves: pd.DataFrame, final: pd.DataFrame) -> Figure:
             ours = final[(final["run"] == run) & (final["task"] == task) & (final["policy"] == "dreamer")]["return"]
             color = f"C{k}"
             ax.plot(curve.index, curve.to_numpy(), "o-", color=color, markersize=3, label=f"{run} (evaluations)")
-            ax.errorbar([end * (1.03 + 0.03 * k)], [ours.mean()], [ours.std()], fmt="s", color=color, capsize=3,
-                        label=f"final policy ({len(ours)} episodes, ±1 std)" if k == 0 else None)
+            ax.errorbar(
+                [end * (1.03 + 0.03 * k)],
+                [ours.mean()],
+                [ours.std()],
+                fmt="s",
+                color=color,
+                capsize=3,
+                label=f"final policy ({len(ours)} episodes, ±1 std)" if k == 0 else None,
+            )
         rand = final[(final["task"] == task) & (final["policy"] == "random")]["return"]
         ax.axhline(rand.mean(), color="red", label=f"random policy ({rand.mean():.0f} ± {rand.std():.0f})")
         ax.axhspan(rand.mean() - rand.std(), rand.mean() + rand.std(), color="red", alpha=0.2, linewidth=0)
@@ -184,8 +193,9 @@ def plot_performance_profile(profile: pd.DataFrame) -> Figure:
         first = curve.iloc[0]
         color, linestyle = _curve_style(first["kind"], first["omega"], first["n_sources"], omegas)
         ax.plot(curve["tau"], curve["fraction"], color=color, linestyle=linestyle, label=label)
-        ax.fill_between(curve["tau"], curve["fraction_low"], curve["fraction_high"], color=color, alpha=0.2,
-                        linewidth=0)
+        ax.fill_between(
+            curve["tau"], curve["fraction_low"], curve["fraction_high"], color=color, alpha=0.2, linewidth=0
+        )
     ax.set_xlabel("final return against the baseline's mean b: 1 + (final - b) / |b| (τ)")
     ax.set_ylabel("fraction of runs with score > τ")
     ax.set_ylim(-0.02, 1.02)

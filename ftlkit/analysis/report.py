@@ -38,8 +38,12 @@ def _has_transfer(numeric: pd.DataFrame) -> bool:
 
 
 def report_tables(
-    evals: pd.DataFrame, omega: float = paper.HEADLINE_OMEGA, window: float = paper.FINAL_WINDOW,
-    statistic: str = "mean", n_boot: int = 10_000, seed: int = 0,
+    evals: pd.DataFrame,
+    omega: float = paper.HEADLINE_OMEGA,
+    window: float = paper.FINAL_WINDOW,
+    statistic: str = "mean",
+    n_boot: int = 10_000,
+    seed: int = 0,
 ) -> dict[str, pd.DataFrame]:
     """Every table of the study report, numeric, by name (the report writes each to tables/<name>.csv).
 
@@ -69,7 +73,8 @@ def report_tables(
     tables = {name: table for name, table in tables.items() if _has_transfer(table)}
     if targets:
         tables["transfer_metrics"] = transfer_metrics_table(
-            evals, window=window, n_boot=n_boot, seed=seed, statistic=statistic)
+            evals, window=window, n_boot=n_boot, seed=seed, statistic=statistic
+        )
         tables["comparisons"] = comparisons_table(evals, window=window)
         tables["aggregate_metrics"] = aggregate_metrics(evals, window, n_boot, seed)
         tables["performance_profile"] = performance_profile(evals, window, n_boot=n_boot, seed=seed)
@@ -112,7 +117,7 @@ def table_title(name: str) -> str:
         ours = table_title(name.removeprefix("paper_"))
         return f"The paper beside ours: {ours[0].lower()}{ours[1:]}"
     if name.startswith("sweep_"):
-        (target, metric), = sweep_tables({name: None}).values()
+        ((target, metric),) = sweep_tables({name: None}).values()
         return f"{TASK_TITLES.get(target, target)}: {metric} return against ω"
     metric, _, omega = name.partition("_omega")
     if metric in METRICS and omega:
@@ -152,22 +157,28 @@ def scale_note(runs: pd.DataFrame, evals: pd.DataFrame | None = None) -> str:
     per_condition = targets.groupby(RUN_CONDITION_COLUMNS, dropna=False)["seed"].nunique()
     fewest, most = (int(per_condition.min()), int(per_condition.max())) if len(per_condition) else (0, 0)
     counted = f"{most} seed{'s' if most != 1 else ''}" if fewest == most else f"{fewest} to {most} seeds a condition"
-    note = (f"Profile {profiles}: target runs of {budgets} environment steps (the paper: {paper.TARGET_STEPS:,}), "
-            f"{counted} ({', '.join(map(str, seeds))}; the paper: {paper.SEEDS})")
+    note = (
+        f"Profile {profiles}: target runs of {budgets} environment steps (the paper: {paper.TARGET_STEPS:,}), "
+        f"{counted} ({', '.join(map(str, seeds))}; the paper: {paper.SEEDS})"
+    )
     if len(sources):
         note += f", source runs of {', '.join(f'{b:,}' for b in sorted(set(sources['steps'])))} steps"
     episodes = sorted(set(evals["episodes"])) if evals is not None else [paper.EVAL_EPISODES]
     if episodes != [paper.EVAL_EPISODES]:
-        note += (f". Each evaluation averages {' or '.join(map(str, episodes))} episodes, where the paper's protocol "
-                 f"has {paper.EVAL_EPISODES}: a departure from the paper that cuts the variance of single episodes")
+        note += (
+            f". Each evaluation averages {' or '.join(map(str, episodes))} episodes, where the paper's protocol "
+            f"has {paper.EVAL_EPISODES}: a departure from the paper that cuts the variance of single episodes"
+        )
     if set(targets["steps"]) != {paper.TARGET_STEPS} or fewest < paper.SEEDS:
         return note + ". This is not the paper's scale: its numbers do not compare with the paper's."
     return note + "."
 
 
-def format_intervals(table: pd.DataFrame, metrics: Sequence[str], keep: Sequence[str] = ("target", "label", "n_seeds"),
-                     decimals: int = 1) -> pd.DataFrame:
+def format_intervals(
+    table: pd.DataFrame, metrics: Sequence[str], keep: Sequence[str] = ("target", "label", "n_seeds"), decimals: int = 1
+) -> pd.DataFrame:
     """Columns `keep`, then each metric as 'value [low, high]' strings ('' where the value is NaN)."""
+
     def cell(value: float, low: float, high: float) -> str:
         if pd.isna(value):
             return ""
@@ -196,10 +207,12 @@ def _condition_name(row: pd.Series, several_sources: bool) -> str:
 def _seed_span(seeds: str) -> str:
     """Seeds as a finding writes them: a run of 3 or more consecutive seeds as '0-4' ('3 4 5 against 0 1 2':
     '3-5 against 0-2')."""
+
     def span(part: str) -> str:
         numbers = [int(n) for n in part.split()]
         consecutive = len(numbers) > 2 and numbers == list(range(numbers[0], numbers[-1] + 1))
         return f"{numbers[0]}-{numbers[-1]}" if consecutive else part
+
     return " against ".join(span(part) for part in str(seeds).split(" against "))
 
 
@@ -209,8 +222,12 @@ def _markdown(head: list[str], rows: list[list[str]]) -> str:
 
 
 # The finding's per-condition columns (finding_table): a transfer_metrics column and its heading.
-FINDING_COLUMNS = {"jumpstart": "jumpstart", "auc": "AUC", "final": "final",
-                   "time_to_threshold": "steps to baseline's final (seeds reaching it)"}
+FINDING_COLUMNS = {
+    "jumpstart": "jumpstart",
+    "auc": "AUC",
+    "final": "final",
+    "time_to_threshold": "steps to baseline's final (seeds reaching it)",
+}
 
 
 def finding_table(metrics: pd.DataFrame) -> str:
@@ -223,8 +240,12 @@ def finding_table(metrics: pd.DataFrame) -> str:
     several_sources = metrics.loc[metrics["kind"] == "transfer", "n_sources"].nunique() > 1
     several = metrics["target"].nunique() > 1
     head = (["target"] if several else []) + ["condition", "seeds", *FINDING_COLUMNS.values()]
-    rows = [([row["target"]] if several else []) + [_condition_name(row, several_sources), str(int(row["n_seeds"]))]
-            + list(formatted) for (_, row), (_, formatted) in zip(metrics.iterrows(), cells.iterrows())]
+    rows = [
+        ([row["target"]] if several else [])
+        + [_condition_name(row, several_sources), str(int(row["n_seeds"]))]
+        + list(formatted)
+        for (_, row), (_, formatted) in zip(metrics.iterrows(), cells.iterrows())
+    ]
     return _markdown(head, rows)
 
 
@@ -236,21 +257,33 @@ def comparison_finding(comparisons: pd.DataFrame) -> str:
     several_sources = comparisons["n_sources"].nunique() > 1
     several = comparisons["target"].nunique() > 1
     unpaired = not comparisons["test"].str.startswith(PAIRED).all()  # else every row is paired: no test column
-    head = (["target"] if several else []) + ["condition", "against"] + (["test"] if unpaired else []) + [
-        "seeds", "least p"]
+    head = (
+        (["target"] if several else [])
+        + ["condition", "against"]
+        + (["test"] if unpaired else [])
+        + ["seeds", "least p"]
+    )
     for metric in metrics:
         head += [f"Δ {FINDING_COLUMNS[metric]}", "p (Holm)"]
     rows = []
     for _, group in comparisons.groupby(["target", "label", "against"], sort=False):
         first = group.iloc[0]
         row = ([first["target"]] if several else []) + [_condition_name(first, several_sources), str(first["against"])]
-        row += ([first["test"].split(" ")[0]] if unpaired else []) + [_seed_span(first["seeds"]),
-                                                                       format_p(first["p_floor"])]
+        row += ([first["test"].split(" ")[0]] if unpaired else []) + [
+            _seed_span(first["seeds"]),
+            format_p(first["p_floor"]),
+        ]
         for metric in metrics:
             c = group[group["metric"] == metric].iloc[0]
-            row += [format_intervals(group[group["metric"] == metric].rename(columns=lambda n: n.replace(
-                        "difference", "d")), ["d"], keep=(), decimals=0)["d"].iloc[0],
-                    f"{format_p(c['p'])} ({format_p(c['p_holm'])})"]
+            row += [
+                format_intervals(
+                    group[group["metric"] == metric].rename(columns=lambda n: n.replace("difference", "d")),
+                    ["d"],
+                    keep=(),
+                    decimals=0,
+                )["d"].iloc[0],
+                f"{format_p(c['p'])} ({format_p(c['p_holm'])})",
+            ]
         rows.append(row)
     return _markdown(head, rows)
 
@@ -263,23 +296,32 @@ def read_finding(root: str | os.PathLike) -> tuple[pd.DataFrame, pd.DataFrame, l
     if not root.is_dir():
         raise ConfigError(f"root: {root} is not a folder")
     if load_runs(root).empty:
-        raise ConfigError(f"root: {root} holds no complete run folder (params.yaml, eval.csv and done): "
-                          "it is not a study")
+        raise ConfigError(
+            f"root: {root} holds no complete run folder (params.yaml, eval.csv and done): it is not a study"
+        )
     paths = [root / "tables" / f"{name}.csv" for name in ("transfer_metrics", "comparisons")]
     for path in paths:
         if not path.is_file():
-            raise ConfigError(f"root: {root} has no tables/{path.name}; render its report first "
-                              f"(python -m ftlkit report --profile PROFILE --root {root})")
+            raise ConfigError(
+                f"root: {root} has no tables/{path.name}; render its report first "
+                f"(python -m ftlkit report --profile PROFILE --root {root})"
+            )
     metrics, comparisons = (pd.read_csv(path) for path in paths)
     if comparisons.empty:
-        raise ConfigError(f"root: {root} has no comparison: it needs transfer runs and a baseline or an omega 0 "
-                          "transfer to compare them with")
+        raise ConfigError(
+            f"root: {root} has no comparison: it needs transfer runs and a baseline or an omega 0 "
+            "transfer to compare them with"
+        )
     if metrics["n_seeds"].max() < 2:
-        raise ConfigError(f"root: {root}: every condition has 1 seed; a comparison needs 2 or more of each "
-                          "(the grid section's seeds)")
+        raise ConfigError(
+            f"root: {root}: every condition has 1 seed; a comparison needs 2 or more of each (the grid section's seeds)"
+        )
     unpaired = comparisons[~comparisons["test"].str.startswith(PAIRED)].drop_duplicates(["target", "label", "against"])
-    notes = [f"{row['label']} against {row['against']} ({row['target']}) shares no seed ({row['seeds']}): "
-             f"compared unpaired ({row['test']} test)" for _, row in unpaired.iterrows()]
+    notes = [
+        f"{row['label']} against {row['against']} ({row['target']}) shares no seed ({row['seeds']}): "
+        f"compared unpaired ({row['test']} test)"
+        for _, row in unpaired.iterrows()
+    ]
     return metrics, comparisons, notes
 
 
@@ -289,6 +331,7 @@ P_COLUMNS = ("p", "p_floor", "p_holm")  # p values, shown by format_p
 def style_table(table: pd.DataFrame, decimals: int = 1):
     """A table for display: numbers rounded to `decimals` (whole-number columns without decimals, omegas as the
     paper writes them, p values by format_p, no '-0'), missing values blank, no index. Returns a pandas Styler."""
+
     def number_format(column: str):
         if column.startswith("omega"):
             return omega_label

@@ -22,8 +22,21 @@ from ftlkit.errors import ConfigError
 from ftlkit.transfer.plans import DEFAULT_PLAN
 
 TABLE_COLUMNS = [
-    "target", "kind", "plan", "omega", "omega_dynamics", "n_sources", "column", "metric",
-    "mean", "std", "pooled_std", "n_seeds", "steps", "profile", "source_tasks",
+    "target",
+    "kind",
+    "plan",
+    "omega",
+    "omega_dynamics",
+    "n_sources",
+    "column",
+    "metric",
+    "mean",
+    "std",
+    "pooled_std",
+    "n_seeds",
+    "steps",
+    "profile",
+    "source_tasks",
 ]
 
 
@@ -38,15 +51,17 @@ def condition_summary(evals: pd.DataFrame, metric: str = "overall", window: floa
         if repeated:
             raise ConfigError(f"evals holds several runs with seed(s) {repeated} for {condition}; filter it first")
         pooled = rows_in[rows_in["run"].isin(group["run"]) & (rows_in["task"] == condition["task"])]["return"]
-        out.append({
-            **condition,
-            "label": row_label(condition),
-            "metric": metric,
-            "mean": group["value"].mean(),
-            "std": group["value"].std(ddof=1),
-            "pooled_std": float(np.std(pooled.to_numpy(float))),  # ddof=0, as np.std in the authors' script
-            "n_seeds": len(group),
-        })
+        out.append(
+            {
+                **condition,
+                "label": row_label(condition),
+                "metric": metric,
+                "mean": group["value"].mean(),
+                "std": group["value"].std(ddof=1),
+                "pooled_std": float(np.std(pooled.to_numpy(float))),  # ddof=0, as np.std in the authors' script
+                "n_seeds": len(group),
+            }
+        )
     return sort_conditions(pd.DataFrame(out))
 
 
@@ -70,7 +85,11 @@ def _table_cells(summary: pd.DataFrame, unique: list[str]) -> pd.DataFrame:
 
 
 def paper_table_numeric(
-    evals: pd.DataFrame, omega: float, metric: str = "overall", window: float = paper.FINAL_WINDOW, plan: str = DEFAULT_PLAN
+    evals: pd.DataFrame,
+    omega: float,
+    metric: str = "overall",
+    window: float = paper.FINAL_WINDOW,
+    plan: str = DEFAULT_PLAN,
 ) -> pd.DataFrame:
     """Long table behind the paper's omega tables: one row per (target, column) with mean, std, pooled_std, n_seeds.
 
@@ -92,7 +111,11 @@ def paper_table_numeric(
 
 
 def omega_table_numeric(
-    evals: pd.DataFrame, target: str, metric: str = "overall", window: float = paper.FINAL_WINDOW, plan: str = DEFAULT_PLAN
+    evals: pd.DataFrame,
+    target: str,
+    metric: str = "overall",
+    window: float = paper.FINAL_WINDOW,
+    plan: str = DEFAULT_PLAN,
 ) -> pd.DataFrame:
     """Long table behind an omega-sweep table: one row per (omega, column) of a target's plan, baseline omega NaN."""
     if target not in set(evals["target"]):
@@ -117,9 +140,7 @@ def format_cell(mean: float, std: float, decimals: int = 0) -> str:
     return f"{format_number(mean, decimals, commas=False)} ± {format_number(std, decimals, commas=False)}"
 
 
-def format_table(
-    numeric: pd.DataFrame, rows: str = "target", std: str = "std", decimals: int = 0
-) -> pd.DataFrame:
+def format_table(numeric: pd.DataFrame, rows: str = "target", std: str = "std", decimals: int = 0) -> pd.DataFrame:
     """Wide table of 'mean ± std' strings from a long table (ours or paper_reference).
 
     rows='target': targets (paper order) x '2 Tasks', '3 Tasks', '4 Tasks', 'Baseline'.
@@ -164,6 +185,7 @@ def source_table(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW) -> pd.
     best = per_run_metric(sources, "best", lambda curve: float(curve["return"].max()))
     final = final_performance(sources, window)
     table = first.merge(final[["run", "task", "final"]], on=["run", "task"]).merge(
-        best[["run", "task", "best"]], on=["run", "task"])
+        best[["run", "task", "best"]], on=["run", "task"]
+    )
     table["run"] = table["run"].map(lambda run: Path(run).name)  # the folder's name: no machine path in a table
     return table[SOURCE_COLUMNS].sort_values(["run", "task"]).reset_index(drop=True)

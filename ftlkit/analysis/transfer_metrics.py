@@ -33,8 +33,25 @@ COMPARED = {"jumpstart": "jumpstart_return", "auc": "auc", "final": "final"}  # 
 # Holm's families: per target, the outcomes (AUC and final) together, the jumpstart (the step-0 policy) apart.
 FAMILIES = {"jumpstart": "jumpstart", "auc": "outcome", "final": "outcome"}
 COMPARISON_COLUMNS = [
-    "label", "against", "metric", "test", "seeds", "n", "n_against", "mean", "sd", "mean_against", "sd_against",
-    "difference", "difference_low", "difference_high", "difference_sd", "interval", "p", "p_floor", "family",
+    "label",
+    "against",
+    "metric",
+    "test",
+    "seeds",
+    "n",
+    "n_against",
+    "mean",
+    "sd",
+    "mean_against",
+    "sd_against",
+    "difference",
+    "difference_low",
+    "difference_high",
+    "difference_sd",
+    "interval",
+    "p",
+    "p_floor",
+    "family",
     "p_holm",
 ]
 OMEGA0 = "ω 0"  # what a transfer is compared against, beside the baseline
@@ -52,8 +69,10 @@ def per_run_metrics(evals: pd.DataFrame, first_k: int = 1, window: float = paper
 
 def _conditions(per_run: pd.DataFrame) -> list[tuple[dict, pd.DataFrame]]:
     """(condition, its runs) for every condition of per_run, in the paper's order."""
-    groups = [(dict(zip(CONDITION_COLUMNS, key)), group)
-              for key, group in per_run.groupby(CONDITION_COLUMNS, dropna=False, sort=False)]
+    groups = [
+        (dict(zip(CONDITION_COLUMNS, key)), group)
+        for key, group in per_run.groupby(CONDITION_COLUMNS, dropna=False, sort=False)
+    ]
     order = sort_conditions(pd.DataFrame([c for c, _ in groups]).assign(_i=range(len(groups))))["_i"]
     return [groups[i] for i in order]
 
@@ -87,8 +106,9 @@ def _references(per_run: pd.DataFrame, condition: dict) -> dict[str, pd.DataFram
     return {name: runs for name, runs in references.items() if len(runs)}
 
 
-def comparisons_table(evals: pd.DataFrame, first_k: int = 1, window: float = paper.FINAL_WINDOW,
-                      per_run: pd.DataFrame | None = None) -> pd.DataFrame:
+def comparisons_table(
+    evals: pd.DataFrame, first_k: int = 1, window: float = paper.FINAL_WINDOW, per_run: pd.DataFrame | None = None
+) -> pd.DataFrame:
     """Each transfer condition against the baseline and against omega = 0, on jumpstart, AUC and final
     (COMPARED), one row per (condition, reference, metric) with the condition's columns and COMPARISON_COLUMNS:
 
@@ -107,8 +127,16 @@ def comparisons_table(evals: pd.DataFrame, first_k: int = 1, window: float = pap
         for against, reference in _references(per_run, condition).items():
             for metric, column in COMPARED.items():
                 result = compare(_by_seed(group, column), _by_seed(reference, column))
-                rows.append({**condition, "label": row_label(condition), "against": against, "metric": metric,
-                             **result, "interval": _INTERVALS[result["test"].split(" (")[0]]})
+                rows.append(
+                    {
+                        **condition,
+                        "label": row_label(condition),
+                        "against": against,
+                        "metric": metric,
+                        **result,
+                        "interval": _INTERVALS[result["test"].split(" (")[0]],
+                    }
+                )
     table = pd.DataFrame(rows, columns=CONDITION_COLUMNS + COMPARISON_COLUMNS)
     for _, family in table.groupby([table["target"], table["metric"].map(FAMILIES)], sort=False):
         table.loc[family.index, "family"] = int(family["p"].notna().sum())
@@ -178,16 +206,22 @@ def transfer_metrics_table(
     per_run = per_run.assign(first_step=[first.get(key, math.nan) for key in zip(per_run["run"], per_run["task"])])
     rows = []
     for condition, group in _conditions(per_run):
-        row = {**condition, "label": row_label(condition), "n_seeds": len(group),
-               "seeds": " ".join(map(str, sorted(group["seed"]))),
-               "interval": T_METHOD if statistic == "mean" else BOOTSTRAP_METHOD}
+        row = {
+            **condition,
+            "label": row_label(condition),
+            "n_seeds": len(group),
+            "seeds": " ".join(map(str, sorted(group["seed"]))),
+            "interval": T_METHOD if statistic == "mean" else BOOTSTRAP_METHOD,
+        }
         for metric in COMPARED:
             values = group[metric].to_numpy(float)
             row[metric] = float(stat(values))
             low, high = t_interval(values) if statistic == "mean" else interval([values], stat, n_boot, seed)
             row[f"{metric}_low"], row[f"{metric}_high"] = float(low), float(high)
-        own = comparisons[(comparisons["label"] == row["label"])
-                          & np.logical_and.reduce([matches(comparisons[c], condition[c]) for c in CONDITION_COLUMNS])]
+        own = comparisons[
+            (comparisons["label"] == row["label"])
+            & np.logical_and.reduce([matches(comparisons[c], condition[c]) for c in CONDITION_COLUMNS])
+        ]
         row["transfer_gain"] = _transfer_gain(own, _matching(per_run, condition, "baseline"))
         budget = group["steps"].to_numpy(float)
         times = restricted_mean_time(group["first_step"].to_numpy(float), budget)
@@ -195,7 +229,10 @@ def transfer_metrics_table(
         row["reached"] = int(group["first_step"].notna().sum())
         row["time_to_threshold"] = float(times.mean())
         low, high = t_interval(times)  # within [0, budget], where every censored time lies
-        row["time_to_threshold_low"], row["time_to_threshold_high"] = float(max(low, 0)), float(min(high, budget.max()))
+        row["time_to_threshold_low"], row["time_to_threshold_high"] = (
+            float(max(float(low), 0)),
+            float(min(float(high), budget.max())),
+        )
         row["time_to_threshold_median"] = median_time(group["first_step"].to_numpy(float), budget)
         below = own[(own["against"] == "baseline") & (own["p_holm"] < ALPHA) & (own["difference"] < 0)]
         row["negative_transfer"] = ", ".join(below["metric"])
@@ -225,10 +262,21 @@ def normalised_final(per_run: pd.DataFrame) -> pd.DataFrame:
 
 def _groups(per_run: pd.DataFrame) -> list[tuple[dict, pd.DataFrame]]:
     """(condition across targets, its runs), baseline last."""
-    groups = [(dict(zip(GROUP_COLUMNS, key)), group)
-              for key, group in per_run.groupby(GROUP_COLUMNS, dropna=False, sort=False)]
-    return sorted(groups, key=lambda g: (KIND_ORDER[g[0]["kind"]], str(g[0]["plan"]), g[0]["omega"],
-                                         g[0]["n_sources"], g[0]["steps"], str(g[0]["profile"])))
+    groups = [
+        (dict(zip(GROUP_COLUMNS, key)), group)
+        for key, group in per_run.groupby(GROUP_COLUMNS, dropna=False, sort=False)
+    ]
+    return sorted(
+        groups,
+        key=lambda g: (
+            KIND_ORDER[g[0]["kind"]],
+            str(g[0]["plan"]),
+            g[0]["omega"],
+            g[0]["n_sources"],
+            g[0]["steps"],
+            str(g[0]["profile"]),
+        ),
+    )
 
 
 def _task_samples(group: pd.DataFrame, column: str) -> list[np.ndarray]:
@@ -236,8 +284,9 @@ def _task_samples(group: pd.DataFrame, column: str) -> list[np.ndarray]:
     return [g[column].dropna().to_numpy(float) for _, g in sorted(group.groupby("task")) if g[column].notna().any()]
 
 
-def aggregate_metrics(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW, n_boot: int = 10_000,
-                      seed: int = 0) -> pd.DataFrame:
+def aggregate_metrics(
+    evals: pd.DataFrame, window: float = paper.FINAL_WINDOW, n_boot: int = 10_000, seed: int = 0
+) -> pd.DataFrame:
     """Per condition across its targets (rliable's aggregates, stratified bootstrap over each target's runs;
     `interval` names it: at 3 to 5 runs a target it covers less than its 95%, tests/analysis/test_analysis_coverage):
 
@@ -249,46 +298,70 @@ def aggregate_metrics(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW, n
     per_run = normalised_final(per_run_metrics(evals, window=window))
     rows = []
     for condition, group in _groups(per_run):
-        row = {**condition, "label": row_label(condition), "n_runs": len(group),
-               "targets": "+".join(ordered_targets(group["target"])), "interval": STRATIFIED_METHOD}
+        row = {
+            **condition,
+            "label": row_label(condition),
+            "n_runs": len(group),
+            "targets": "+".join(ordered_targets(group["target"])),
+            "interval": STRATIFIED_METHOD,
+        }
         scores = _task_samples(group, "score")
         row["score_targets"] = "+".join(ordered_targets(group.loc[group["score"].notna(), "target"]))
         row["iqm_score"] = float(pooled_iqm(*scores)) if scores else math.nan
         row["iqm_score_low"], row["iqm_score_high"] = (
-            map(float, interval(scores, pooled_iqm, n_boot, seed)) if scores else (math.nan, math.nan))
+            map(float, interval(scores, pooled_iqm, n_boot, seed)) if scores else (math.nan, math.nan)
+        )
         for name, omega in (("poi_baseline", None), ("poi_omega0", 0.0)):
             pairs = []
             if condition["kind"] == "transfer" and not (omega == 0 and condition["omega"] == 0):
-                for (_, task_runs) in sorted(group.groupby(_MATCH_COLUMNS, dropna=False), key=lambda g: str(g[0])):
+                for _, task_runs in sorted(group.groupby(_MATCH_COLUMNS, dropna=False), key=lambda g: str(g[0])):
                     reference = dict(zip(_MATCH_COLUMNS, task_runs[_MATCH_COLUMNS].iloc[0]))
                     other = _matching(per_run, reference, "baseline" if omega is None else "transfer", omega)
                     if len(other):
                         pairs += [task_runs["final"].to_numpy(float), other["final"].to_numpy(float)]
             row[name] = float(mean_poi(*pairs)) if pairs else math.nan
             row[f"{name}_low"], row[f"{name}_high"] = (
-                map(float, interval(pairs, mean_poi, n_boot, seed)) if pairs else (math.nan, math.nan))
+                map(float, interval(pairs, mean_poi, n_boot, seed)) if pairs else (math.nan, math.nan)
+            )
         rows.append(row)
     return pd.DataFrame(rows)
 
 
-def performance_profile(evals: pd.DataFrame, window: float = paper.FINAL_WINDOW, taus: Sequence[float] | None = None,
-                        n_boot: int = 10_000, seed: int = 0) -> pd.DataFrame:
+def performance_profile(
+    evals: pd.DataFrame,
+    window: float = paper.FINAL_WINDOW,
+    taus: Sequence[float] | None = None,
+    n_boot: int = 10_000,
+    seed: int = 0,
+) -> pd.DataFrame:
     """Per condition across targets and per tau: the fraction of runs whose baseline-normalised final return
     exceeds tau (a performance profile, Agarwal et al. 2021), with its stratified bootstrap interval."""
     per_run = normalised_final(per_run_metrics(evals, window=window))
     scores = per_run["score"].dropna()
-    if taus is None:
-        taus = np.linspace(min(0.0, scores.min()), max(2.0, scores.max()), 41) if len(scores) else np.array([])
-    taus = np.asarray(taus, dtype=float)
+    if taus is not None:
+        grid = np.asarray(taus, dtype=float)
+    else:
+        grid = np.linspace(min(0.0, scores.min()), max(2.0, scores.max()), 41) if len(scores) else np.array([])
     rows = []
     for condition, group in _groups(per_run):
         samples = _task_samples(group, "score")
-        if not samples or not len(taus):
+        if not samples or not len(grid):
             continue
-        statistic = fraction_above(taus)
+        statistic = fraction_above(grid)
         low, high = interval(samples, statistic, n_boot, seed)
         label = row_label(condition)
-        rows += [{**condition, "label": label, "tau": tau, "fraction": frac, "fraction_low": lo, "fraction_high": hi,
-                  "interval": STRATIFIED_METHOD} for tau, frac, lo, hi in zip(taus, statistic(*samples), low, high)]
-    return pd.DataFrame(rows, columns=GROUP_COLUMNS + ["label", "tau", "fraction", "fraction_low", "fraction_high",
-                                                       "interval"])
+        rows += [
+            {
+                **condition,
+                "label": label,
+                "tau": tau,
+                "fraction": frac,
+                "fraction_low": lo,
+                "fraction_high": hi,
+                "interval": STRATIFIED_METHOD,
+            }
+            for tau, frac, lo, hi in zip(grid, statistic(*samples), low, high)
+        ]
+    return pd.DataFrame(
+        rows, columns=GROUP_COLUMNS + ["label", "tau", "fraction", "fraction_low", "fraction_high", "interval"]
+    )

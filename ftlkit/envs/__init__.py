@@ -14,6 +14,7 @@ pad_state_to, render_mode="rgb_array". The time limit is the env's own, counted 
 (not decisions), so the ids register no TimeLimit wrapper. Registering imports no pybullet: gymnasium.make
 imports ftlkit.envs.tasks.
 """
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -22,7 +23,6 @@ from ftlkit.envs.registry import TASKS
 
 ENTRY_POINT = "ftlkit.envs.tasks:Task"
 ENV_IDS: dict[str, str] = {task: info.env_id for task, info in TASKS.items()}  # short name -> gymnasium id
-
 
 
 def register() -> None:

@@ -6,6 +6,7 @@ ftlkit trains on it), and ``bullet_id``, the pybullet-envs-gymnasium environment
 Light on purpose (no pybullet, no torch): config validation, the study runner and the notebooks'
 parameter checks use it; ftlkit.envs.tasks builds the environments.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -39,15 +40,22 @@ class TaskInfo:
 
 
 TASKS: dict[str, TaskInfo] = {
-    "halfcheetah": TaskInfo("ftlkit/HalfCheetah-v0", "HalfCheetahBulletEnv-v0", 6, 26,
-                            Camera("torso", 1.6, -10.0, -0.2)),
+    "halfcheetah": TaskInfo(
+        "ftlkit/HalfCheetah-v0", "HalfCheetahBulletEnv-v0", 6, 26, Camera("torso", 1.6, -10.0, -0.2)
+    ),
     "hopper": TaskInfo("ftlkit/Hopper-v0", "HopperBulletEnv-v0", 3, 15, Camera("torso", 1.9, -10.0, -0.55)),
     "walker2d": TaskInfo("ftlkit/Walker2D-v0", "Walker2DBulletEnv-v0", 6, 22, Camera("torso", 1.9, -10.0, -0.55)),
     "ant": TaskInfo("ftlkit/Ant-v0", "AntBulletEnv-v0", 8, 28, Camera("torso", 2.6, -25.0, -0.2)),
-    "invertedpendulum": TaskInfo("ftlkit/InvertedPendulum-v0", "InvertedPendulumSwingupBulletEnv-v0", 1, 5,
-                                 Camera("cart", 1.9, follow_x=False)),
-    "inverteddoublependulum": TaskInfo("ftlkit/InvertedDoublePendulum-v0", "InvertedDoublePendulumBulletEnv-v0", 1, 9,
-                                       Camera("cart", 2.6, follow_x=False)),
+    "invertedpendulum": TaskInfo(
+        "ftlkit/InvertedPendulum-v0", "InvertedPendulumSwingupBulletEnv-v0", 1, 5, Camera("cart", 1.9, follow_x=False)
+    ),
+    "inverteddoublependulum": TaskInfo(
+        "ftlkit/InvertedDoublePendulum-v0",
+        "InvertedDoublePendulumBulletEnv-v0",
+        1,
+        9,
+        Camera("cart", 2.6, follow_x=False),
+    ),
 }
 TASK_NAMES: tuple[str, ...] = tuple(TASKS)
 

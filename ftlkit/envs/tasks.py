@@ -76,13 +76,13 @@ def _quiet_c_output() -> Iterator[None]:
 with _quiet_c_output():
     import pybullet
     import pybullet_envs_gymnasium  # noqa: F401  (registers the Bullet envs with gymnasium)
-from pybullet_envs_gymnasium.env_bases import MJCFBaseBulletEnv
-from pybullet_envs_gymnasium.gym_pendulum_envs import InvertedDoublePendulumBulletEnv
-from pybullet_envs_gymnasium.robot_locomotors import WalkerBase
-from pybullet_envs_gymnasium.robot_pendula import InvertedDoublePendulum
+from pybullet_envs_gymnasium.env_bases import MJCFBaseBulletEnv  # noqa: E402 (after pybullet's import in _quiet_c_output)
+from pybullet_envs_gymnasium.gym_pendulum_envs import InvertedDoublePendulumBulletEnv  # noqa: E402 (after pybullet's import in _quiet_c_output)
+from pybullet_envs_gymnasium.robot_locomotors import WalkerBase  # noqa: E402 (after pybullet's import in _quiet_c_output)
+from pybullet_envs_gymnasium.robot_pendula import InvertedDoublePendulum  # noqa: E402 (after pybullet's import in _quiet_c_output)
 
-from ftlkit.envs.registry import ACTION_REPEAT, IMAGE_SIZE, OBS, OBS_KINDS, TASK_NAMES, TASKS, TIME_LIMIT, check_name
-from ftlkit.errors import ConfigError
+from ftlkit.envs.registry import ACTION_REPEAT, IMAGE_SIZE, OBS, OBS_KINDS, TASK_NAMES, TASKS, TIME_LIMIT, check_name  # noqa: E402 (after pybullet's import in _quiet_c_output)
+from ftlkit.errors import ConfigError  # noqa: E402 (after pybullet's import in _quiet_c_output)
 
 # ---------------------------------------------------------------- double-pendulum swing-up
 
@@ -147,8 +147,16 @@ def _check_positive(name: str, value: int) -> None:
         raise ConfigError(f"{name}: must be a positive integer, got {value!r}")
 
 
-def _check_arguments(task: str, obs: str, image_size: int, action_repeat: int, time_limit: int,
-                     pad_action_to: int | None, pad_state_to: int | None, render_mode: str | None) -> None:
+def _check_arguments(
+    task: str,
+    obs: str,
+    image_size: int,
+    action_repeat: int,
+    time_limit: int,
+    pad_action_to: int | None,
+    pad_state_to: int | None,
+    render_mode: str | None,
+) -> None:
     """A ConfigError naming the first bad argument, before any env is built."""
     check_name(task, "task")
     if obs not in OBS_KINDS:
@@ -178,10 +186,18 @@ class Task(gym.Env):
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 1 / (ENV_STEP_SECONDS * ACTION_REPEAT)}
 
-    def __init__(self, task: str, *, obs: str = OBS, image_size: int = IMAGE_SIZE,
-                 action_repeat: int = ACTION_REPEAT, time_limit: int = TIME_LIMIT,
-                 pad_action_to: int | None = None, pad_state_to: int | None = None,
-                 render_mode: str | None = None):
+    def __init__(
+        self,
+        task: str,
+        *,
+        obs: str = OBS,
+        image_size: int = IMAGE_SIZE,
+        action_repeat: int = ACTION_REPEAT,
+        time_limit: int = TIME_LIMIT,
+        pad_action_to: int | None = None,
+        pad_state_to: int | None = None,
+        render_mode: str | None = None,
+    ):
         _check_arguments(task, obs, image_size, action_repeat, time_limit, pad_action_to, pad_state_to, render_mode)
         info = TASKS[task]
         self.name = task
@@ -196,8 +212,11 @@ class Task(gym.Env):
         self.state_size = info.state_dim if pad_state_to is None else pad_state_to
         self.obs_shape = (image_size, image_size, 3) if obs == "pixels" else (self.state_size,)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.action_size,), np.float32)
-        self.observation_space = (gym.spaces.Box(0, 255, self.obs_shape, np.uint8) if obs == "pixels"
-                                  else gym.spaces.Box(-np.inf, np.inf, self.obs_shape, np.float32))
+        self.observation_space = (
+            gym.spaces.Box(0, 255, self.obs_shape, np.uint8)
+            if obs == "pixels"
+            else gym.spaces.Box(-np.inf, np.inf, self.obs_shape, np.float32)
+        )
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": 1 / (ENV_STEP_SECONDS * action_repeat)}
         self._proj = pybullet.computeProjectionMatrixFOV(fov=60, aspect=1.0, nearVal=0.05, farVal=100.0)
@@ -273,12 +292,17 @@ class Task(gym.Env):
         x, y, z = self.env.robot.parts[cam.part].current_position()
         x = x if cam.follow_x else 0.0
         view = pybullet.computeViewMatrixFromYawPitchRoll(
-            cameraTargetPosition=[x, y, z + cam.dz], distance=cam.distance,
-            yaw=0.0, pitch=cam.pitch, roll=0.0, upAxisIndex=2)
+            cameraTargetPosition=[x, y, z + cam.dz],
+            distance=cam.distance,
+            yaw=0.0,
+            pitch=cam.pitch,
+            roll=0.0,
+            upAxisIndex=2,
+        )
         size = size or self.image_size
         _, _, rgba, _, _ = self.env._p.getCameraImage(
-            size, size, view, self._proj, renderer=pybullet.ER_TINY_RENDERER,
-            flags=pybullet.ER_NO_SEGMENTATION_MASK)
+            size, size, view, self._proj, renderer=pybullet.ER_TINY_RENDERER, flags=pybullet.ER_NO_SEGMENTATION_MASK
+        )
         return np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[:, :, :3]
 
     def close(self) -> None:

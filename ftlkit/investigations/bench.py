@@ -1,4 +1,5 @@
-"""The benchmark: `python -m ftlkit.investigations.bench [--profile paper|cpu|smoke] [--real-run STEPS] [--ops] [--isa avx2] [--page-faults] [--json FILE]`.
+"""The benchmark: `python -m ftlkit.investigations.bench [--profile paper|cpu|smoke] [--real-run STEPS] [--ops]
+[--isa avx2] [--page-faults] [--json FILE]`.
 
 Measures, in one run on one device: environment throughput (serial and in worker processes),
 one full training update at the profile's sizes and precision (seconds, FLOPs counted from the
@@ -10,6 +11,7 @@ With --ops, only one update, part by part and operator by operator (ftlkit.inves
 With --page-faults, only the page faults of repeated forward and backward rounds with and without
 glibc keeping freed memory (`malloc_keep`).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,6 +26,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -51,9 +54,18 @@ REPLAY_EPISODES = 4  # the timed updates' replay
 
 # Operators that make the host wait for the device: a value read back, or an output shape
 # that depends on the data (boolean masks and the like).
-SYNC_OPS = {"aten::_local_scalar_dense", "aten::nonzero", "aten::masked_select", "aten::is_nonzero",
-            "aten::equal", "aten::allclose", "aten::unique_consecutive", "aten::_unique2", "aten::unique_dim",
-            "aten::repeat_interleave"}
+SYNC_OPS = {
+    "aten::_local_scalar_dense",
+    "aten::nonzero",
+    "aten::masked_select",
+    "aten::is_nonzero",
+    "aten::equal",
+    "aten::allclose",
+    "aten::unique_consecutive",
+    "aten::_unique2",
+    "aten::unique_dim",
+    "aten::repeat_interleave",
+}
 # Allocations without a kernel.
 NO_KERNEL_OPS = {"aten::empty", "aten::empty_strided", "aten::empty_like"}
 # Readbacks that never reach the dispatcher.
@@ -93,6 +105,7 @@ class DispatchCounter(TorchDispatchMode):
         def wrapper(tensor, *args, **kwargs):
             self.syncs.append(f"Tensor.{method}")
             return real(tensor, *args, **kwargs)
+
         return wrapper
 
 
@@ -126,10 +139,21 @@ def random_episodes(cfg: Config, count: int) -> list[Episode]:
     obs_shape, action_size = agent_shapes(cfg)
     rng = np.random.default_rng(0)
     n = cfg.time_limit // cfg.action_repeat + 1
-    obs = (rng.integers(0, 255, (n, *obs_shape), dtype=np.uint8) if cfg.obs == "pixels"
-           else rng.standard_normal((n, *obs_shape)).astype(np.float32))
-    return [Episode(cfg.tasks[0], obs, rng.uniform(-1, 1, (n, action_size)).astype(np.float32),
-                    rng.standard_normal(n).astype(np.float32), cfg.time_limit) for _ in range(count)]
+    obs = (
+        rng.integers(0, 255, (n, *obs_shape), dtype=np.uint8)
+        if cfg.obs == "pixels"
+        else rng.standard_normal((n, *obs_shape)).astype(np.float32)
+    )
+    return [
+        Episode(
+            cfg.tasks[0],
+            obs,
+            rng.uniform(-1, 1, (n, action_size)).astype(np.float32),
+            rng.standard_normal(n).astype(np.float32),
+            cfg.time_limit,
+        )
+        for _ in range(count)
+    ]
 
 
 def _sync(device: torch.device) -> None:
@@ -161,7 +185,7 @@ def timed_updates(agent, next_batch, warmup: int, repeats: int) -> list[float]:
     return times
 
 
-def update_timing(cfg: Config, repeats: int = 5, warmup: int = 2) -> dict[str, float]:
+def update_timing(cfg: Config, repeats: int = 5, warmup: int = 2) -> dict[str, Any]:
     """Median seconds of one full update (after warm-up), its batch sampled from a replay and
     prefetched as in training, and the FLOPs it performs; the policy step's seconds."""
     torch.manual_seed(0)
@@ -172,9 +196,14 @@ def update_timing(cfg: Config, repeats: int = 5, warmup: int = 2) -> dict[str, f
         times = timed_updates(agent, lambda: next(batches), warmup, repeats)
         counts = dispatch_counts(cfg, next(batches))
         list(batches)  # joins the prefetch thread
-    return {"update_s": statistics.median(times), "update_s_all": times,
-            "policy_s_per_step": policy_timing(agent, len(cfg.tasks) * cfg.envs_per_task), **counts,
-            "device": str(agent.device), "dtype": str(agent.dtype).replace("torch.", "")}
+    return {
+        "update_s": statistics.median(times),
+        "update_s_all": times,
+        "policy_s_per_step": policy_timing(agent, len(cfg.tasks) * cfg.envs_per_task),
+        **counts,
+        "device": str(agent.device),
+        "dtype": str(agent.dtype).replace("torch.", ""),
+    }
 
 
 def dispatch_counts(cfg: Config, batch) -> dict[str, int | float]:
@@ -195,9 +224,12 @@ def dispatch_counts(cfg: Config, batch) -> dict[str, int | float]:
     policy.act(obs, active)
     with DispatchCounter() as decision:
         policy.act(obs, active)
-    return {"flops_per_update": float(flops.get_total_flops()), "kernels_per_update": update.kernels,
-            "host_syncs_per_update": len(update.syncs),
-            "kernels_per_decision": decision.kernels}
+    return {
+        "flops_per_update": float(flops.get_total_flops()),
+        "kernels_per_update": update.kernels,
+        "host_syncs_per_update": len(update.syncs),
+        "kernels_per_decision": decision.kernels,
+    }
 
 
 def zero_obs(agent, n_envs: int) -> np.ndarray:
@@ -224,6 +256,7 @@ def matmul_peak(dtype: torch.dtype, device: torch.device, n_max: int = 2048, sec
     The size doubles from 256 up to n_max while one product takes under a tenth of `seconds`,
     then products repeat for about `seconds`: a precision the hardware only emulates (bf16 on a
     CPU without AMX or AVX-512-BF16) is measured on a smaller matrix and still ends in seconds."""
+
     def product_s(n: int) -> tuple[torch.Tensor, torch.Tensor, float]:
         a = torch.randn(n, n, device=device, dtype=dtype)
         b = torch.randn(n, n, device=device, dtype=dtype)
@@ -244,17 +277,23 @@ def matmul_peak(dtype: torch.dtype, device: torch.device, n_max: int = 2048, sec
         a @ b
         _sync(device)
         repeats += 1
-    return 2 * n ** 3 * repeats / (time.perf_counter() - start)
+    return 2 * n**3 * repeats / (time.perf_counter() - start)
 
 
 def peak_memory_mb(device: torch.device) -> float:
     if device.type == "cuda":
-        return torch.cuda.max_memory_allocated(device) / 2 ** 20
+        return torch.cuda.max_memory_allocated(device) / 2**20
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
 
 
-def projected_hours(cfg: Config, update_s: float, decisions_per_s: float, policy_s: float,
-                    episode_steps: dict[str, float] | None = None, steps: int = 1_000_000) -> float:
+def projected_hours(
+    cfg: Config,
+    update_s: float,
+    decisions_per_s: float,
+    policy_s: float,
+    episode_steps: dict[str, float] | None = None,
+    steps: int = 1_000_000,
+) -> float:
     """Hours for `steps` environment steps at the run's schedule (Schedule): its updates, and
     its decisions in training and evaluation (the prefill's at random, without the policy)."""
     plan = Schedule(cfg, episode_steps, steps)
@@ -293,24 +332,37 @@ def real_run(cfg: Config, decisions: int) -> dict[str, float]:
     seconds, steps = log["wall_s"].iloc[-1] - log["wall_s"].iloc[0], log["step"].iloc[-1] - log["step"].iloc[0]
     update_s = float(log["update_s"].iloc[1:].median())  # the first round includes warm-up
     agent = build_agent(cfg)
-    projected = projected_hours(cfg, update_s, throughput(task_specs(cfg), decisions, parallel=False),
-                                policy_timing(agent, 1))
-    return {"real_run_task": cfg.tasks[0], "real_run_steps": int(steps), "real_run_update_s": update_s,
-            "real_run_hours_per_1e6_steps": seconds / steps * 1e6 / 3600, "real_run_projected_hours": projected}
+    projected = projected_hours(
+        cfg, update_s, throughput(task_specs(cfg), decisions, parallel=False), policy_timing(agent, 1)
+    )
+    return {
+        "real_run_task": cfg.tasks[0],
+        "real_run_steps": int(steps),
+        "real_run_update_s": update_s,
+        "real_run_hours_per_1e6_steps": seconds / steps * 1e6 / 3600,
+        "real_run_projected_hours": projected,
+    }
 
 
 def machine(profile: str, tasks: list[str], cfg: Config) -> dict:
     """The process's settings for cfg (ftlkit.cpu.configure) and what it runs on: the CPU, the
     instruction set torch's own kernels use, and the limit set by --isa (None: the CPU as it is)."""
-    return {"profile": profile, "tasks": tasks, **cpu.configure(cfg.threads, cfg.malloc_keep, resolve_device(cfg.device)),
-            "cpu": cpu_model(), "cpu_kernels": torch.backends.cpu.get_cpu_capability(), "isa_limit": cpu.isa_limit(),
-            "torch": torch.__version__}
+    return {
+        "profile": profile,
+        "tasks": tasks,
+        **cpu.configure(cfg.threads, cfg.malloc_keep, resolve_device(cfg.device)),
+        "cpu": cpu_model(),
+        "cpu_kernels": torch.backends.cpu.get_cpu_capability(),
+        "isa_limit": cpu.isa_limit(),
+        "torch": torch.__version__,
+    }
 
 
 def ops_run(profile: str, tasks: list[str], overrides: dict, repeats: int = 3, warmup: int = 2) -> dict:
     """--ops: one eager update by part and operator (ftlkit.investigations.opsprofile) beside the median seconds
     of `repeats` uninstrumented ones, and on a CPU the oneDNN kernels that ran."""
     from ftlkit.investigations import opsprofile
+
     cfg = make_config(profile, {"tasks": tasks, **overrides})
     result = machine(profile, tasks, cfg)
     torch.manual_seed(0)
@@ -321,20 +373,26 @@ def ops_run(profile: str, tasks: list[str], overrides: dict, repeats: int = 3, w
         times = timed_updates(agent, lambda: next(batches), warmup, repeats)
         profile_ = opsprofile.profile_update(agent, next(batches))
         kernels = opsprofile.onednn_kernels(agent, next(batches)) if agent.device.type == "cpu" else None
-    return {**result, "update_s": statistics.median(times), "parts": opsprofile.part_table(profile_),
-            "operators": opsprofile.operator_table(profile_),
-            "onednn": None if kernels is None else [[*k, n] for k, n in sorted(kernels.items())],
-            "precision": str(agent.dtype).replace("torch.", ""), "device": str(agent.device)}
+    return {
+        **result,
+        "update_s": statistics.median(times),
+        "parts": opsprofile.part_table(profile_),
+        "operators": opsprofile.operator_table(profile_),
+        "onednn": None if kernels is None else [[*k, n] for k, n in sorted(kernels.items())],
+        "precision": str(agent.dtype).replace("torch.", ""),
+        "device": str(agent.device),
+    }
 
 
-def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides: dict,
-        real_run_steps: int = 0) -> dict:
+def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides: dict, real_run_steps: int = 0) -> dict:
     cfg = make_config(profile, {"tasks": tasks, **overrides})
     run_cfg = None
     if real_run_steps:
         if real_run_steps < 2 * cfg.train_every:
-            raise ConfigError(f"real-run: at least 2 x train_every = {2 * cfg.train_every} environment steps "
-                              f"(two training rounds to time between); got {real_run_steps}")
+            raise ConfigError(
+                f"real-run: at least 2 x train_every = {2 * cfg.train_every} environment steps "
+                f"(two training rounds to time between); got {real_run_steps}"
+            )
         run_cfg = make_config(profile, {**overrides, "tasks": [REAL_RUN_TASK], "steps": cfg.prefill + real_run_steps})
     result = machine(profile, tasks, cfg)
     result.update(env_rates(cfg, decisions))
@@ -351,11 +409,13 @@ def run(profile: str, tasks: list[str], decisions: int, repeats: int, overrides:
     peak = result["peak_flops_bf16"] if result["precision"] in ("bfloat16", "float16") else result["peak_flops_fp32"]
     result["utilization"] = result["achieved_flops"] / peak
     result["peak_memory_mb"] = peak_memory_mb(device)
-    result["hours_per_1e6_steps"] = projected_hours(cfg, result["update_s"], result["decisions_per_s_parallel"],
-                                                    result["policy_s_per_step"])
+    result["hours_per_1e6_steps"] = projected_hours(
+        cfg, result["update_s"], result["decisions_per_s_parallel"], result["policy_s_per_step"]
+    )
     single = dataclasses.replace(cfg, tasks=tasks[:1], envs_per_task=1)  # a target or baseline run
     result["hours_per_1e6_steps_single_task"] = projected_hours(
-        single, result["update_s"], result[f"decisions_per_s_{tasks[0]}"], result["policy_s_per_step"])
+        single, result["update_s"], result[f"decisions_per_s_{tasks[0]}"], result["policy_s_per_step"]
+    )
     if run_cfg is not None:
         result.update(real_run(run_cfg, decisions))
     return result
@@ -367,9 +427,13 @@ def report(result: dict) -> str:
         f"device {result['device']}, precision {result['precision']}, threads {result['threads']}, "
         f"malloc {'keeps freed memory' if result['malloc_keep'] else 'as the system has it'}, "
         f"profile {result['profile']}, tasks {'+'.join(result['tasks'])}",
-        *[f"  env {k.removeprefix('decisions_per_s_')}: {v:.0f} decisions/s" for k, v in result.items()
-          if k.startswith("decisions_per_s_") and k not in ("decisions_per_s_serial", "decisions_per_s_parallel")],
-        f"  collection: serial {result['decisions_per_s_serial']:.0f}, parallel {result['decisions_per_s_parallel']:.0f}"
+        *[
+            f"  env {k.removeprefix('decisions_per_s_')}: {v:.0f} decisions/s"
+            for k, v in result.items()
+            if k.startswith("decisions_per_s_") and k not in ("decisions_per_s_serial", "decisions_per_s_parallel")
+        ],
+        f"  collection: serial {result['decisions_per_s_serial']:.0f}, "
+        f"parallel {result['decisions_per_s_parallel']:.0f}"
         f" decisions/s ({result['parallel_speedup']:.2f}x)",
         f"  update: {result['update_s']:.3f} s (median of {len(result['update_s_all'])}), "
         f"{result['flops_per_update'] / g:.1f} GFLOP, {result['achieved_flops'] / g:.1f} GFLOP/s",
@@ -379,13 +443,16 @@ def report(result: dict) -> str:
         f"  dispatched (eager): {result['kernels_per_update']} operators per update, "
         f"{result['kernels_per_decision']} per decision; {result['host_syncs_per_update']} host syncs per update",
         f"  projected: {result['hours_per_1e6_steps']:.2f} hours per 1e6 environment steps "
-        f"({'+'.join(result['tasks'])}; {result['hours_per_1e6_steps_single_task']:.2f} for {result['tasks'][0]} alone)",
+        f"({'+'.join(result['tasks'])}; {result['hours_per_1e6_steps_single_task']:.2f} "
+        f"for {result['tasks'][0]} alone)",
     ]
     if "real_run_task" in result:
-        lines.append(f"  real run ({result['real_run_task']}, {result['real_run_steps']} steps after prefill): "
-                     f"{result['real_run_hours_per_1e6_steps']:.2f} hours per 1e6 environment steps "
-                     f"(projected for it: {result['real_run_projected_hours']:.2f}; "
-                     f"{result['real_run_update_s']:.3f} s per update)")
+        lines.append(
+            f"  real run ({result['real_run_task']}, {result['real_run_steps']} steps after prefill): "
+            f"{result['real_run_hours_per_1e6_steps']:.2f} hours per 1e6 environment steps "
+            f"(projected for it: {result['real_run_projected_hours']:.2f}; "
+            f"{result['real_run_update_s']:.3f} s per update)"
+        )
     return "\n".join(lines)
 
 
@@ -412,31 +479,48 @@ def page_faults() -> dict[str, list[int]]:
     """The minor page faults of each of the probe's rounds, by glibc's mode: default and keep."""
     result = {}
     for mode in ("default", "keep"):
-        out = subprocess.run([sys.executable, "-c", PAGE_FAULT_PROBE, mode], capture_output=True, text=True,
-                             check=True).stdout
+        out = subprocess.run(
+            [sys.executable, "-c", PAGE_FAULT_PROBE, mode], capture_output=True, text=True, check=True
+        ).stdout
         result[mode] = json.loads(out.strip().splitlines()[-1])["faults"]
     return result
 
 
 def main(argv: list[str] | None = None) -> None:
     from ftlkit.config import parse_set
+
     parser = argparse.ArgumentParser(prog="python -m ftlkit.investigations.bench", description=__doc__)
     parser.add_argument("--profile", default="paper", help="paper | cpu | smoke or a YAML path")
     parser.add_argument("--tasks", default=",".join(BENCH_TASKS), help="the task set to collect from")
     parser.add_argument("--decisions", type=int, default=2000, help="decisions per env-throughput measurement")
     parser.add_argument("--repeats", type=int, default=5, help="timed updates (median reported)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
-    parser.add_argument("--real-run", type=int, default=0, metavar="STEPS",
-                        help=f"also train {REAL_RUN_TASK} for STEPS environment steps after prefill and "
-                             "time it (at least 2 x train_every)")
+    parser.add_argument(
+        "--real-run",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help=f"also train {REAL_RUN_TASK} for STEPS environment steps after prefill and "
+        "time it (at least 2 x train_every)",
+    )
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
-    parser.add_argument("--ops", action="store_true",
-                        help="only time one update by part and operator (and list its oneDNN kernels on a CPU)")
-    parser.add_argument("--isa", choices=sorted(cpu.ISA_LIMITS), default=None,
-                        help="run as on a CPU with only this instruction set: torch's kernels, oneDNN and MKL "
-                             "limited to it (precision auto then takes float32 where it has no bf16)")
-    parser.add_argument("--page-faults", action="store_true",
-                        help="only count the page faults of six forward and backward rounds, with and without malloc_keep")
+    parser.add_argument(
+        "--ops",
+        action="store_true",
+        help="only time one update by part and operator (and list its oneDNN kernels on a CPU)",
+    )
+    parser.add_argument(
+        "--isa",
+        choices=sorted(cpu.ISA_LIMITS),
+        default=None,
+        help="run as on a CPU with only this instruction set: torch's kernels, oneDNN and MKL "
+        "limited to it (precision auto then takes float32 where it has no bf16)",
+    )
+    parser.add_argument(
+        "--page-faults",
+        action="store_true",
+        help="only count the page faults of six forward and backward rounds, with and without malloc_keep",
+    )
     args = parser.parse_args(argv)
     if args.page_faults:
         for mode, faults in page_faults().items():
@@ -450,13 +534,15 @@ def main(argv: list[str] | None = None) -> None:
         if args.ops:
             result = ops_run(args.profile, args.tasks.split(","), parse_set(args.set))
         else:
-            result = run(args.profile, args.tasks.split(","), args.decisions, args.repeats, parse_set(args.set),
-                         args.real_run)
+            result = run(
+                args.profile, args.tasks.split(","), args.decisions, args.repeats, parse_set(args.set), args.real_run
+            )
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
     if args.ops:
         from ftlkit.investigations import opsprofile
+
         print(opsprofile.report(result))
     else:
         print(report(result))

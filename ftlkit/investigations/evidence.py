@@ -11,6 +11,7 @@ final returns, paper_results.csv): on the pendulum the hanging plateau (about -8
     python -m ftlkit evidence run [--seeds 0] [--workers 2]     # resumable; publishes each run
     python -m ftlkit evidence summary                           # results/evidence/verdict.csv, training.png
 """
+
 from __future__ import annotations
 
 import sys
@@ -23,8 +24,8 @@ from ftlkit.training.run_files import EVAL_FILE, FINAL_EVAL_FILE, SESSIONS_FILE,
 
 TASKS = ("invertedpendulum", "halfcheetah")
 PROFILE = "cpu"
-EPISODES = 10   # final episodes of each policy
-MARGIN = 0.25   # the share of the gap from random to the paper's final baseline return that counts as learning
+EPISODES = 10  # final episodes of each policy
+MARGIN = 0.25  # the share of the gap from random to the paper's final baseline return that counts as learning
 OUT, RESULTS = Path("outputs/evidence"), Path("results/evidence")
 VERDICT_FILE = "verdict.csv"
 TRAINING_FIGURE = "training.png"  # each run's returns, actions and policy statistics against steps
@@ -38,11 +39,33 @@ def run_name(task: str, seed: int) -> str:
 def jobs(seeds: list[int], steps: int | None = None) -> list[Job]:
     """Per task and seed: train the baseline (one thread), then its final evaluation (final.csv)."""
     extra = () if steps is None else ("--set", f"steps={steps}")
-    return [Job(run_name(task, seed), (
-        (sys.executable, "-m", "ftlkit", "train", "--params", PROFILE, "--tasks", task, "--seed", str(seed),
-         "--no-progress", "--set", "threads=1", *extra, "--out"),
-        (sys.executable, "-m", "ftlkit.investigations.evidence", "final"),
-    )) for seed in seeds for task in TASKS]
+    return [
+        Job(
+            run_name(task, seed),
+            (
+                (
+                    sys.executable,
+                    "-m",
+                    "ftlkit",
+                    "train",
+                    "--params",
+                    PROFILE,
+                    "--tasks",
+                    task,
+                    "--seed",
+                    str(seed),
+                    "--no-progress",
+                    "--set",
+                    "threads=1",
+                    *extra,
+                    "--out",
+                ),
+                (sys.executable, "-m", "ftlkit.investigations.evidence", "final"),
+            ),
+        )
+        for seed in seeds
+        for task in TASKS
+    ]
 
 
 def write_final(run_dir: str | Path) -> Path:
@@ -70,8 +93,10 @@ def published_threshold(task: str, results: str | Path = RESULTS) -> float:
     table = verdict(results)
     rows = table[table.task == task]
     if rows.empty:
-        raise ConfigError(f"results: the learning check in {project_path(results)} has no run of {task!r}; "
-                          f"run `python -m ftlkit evidence run` first")
+        raise ConfigError(
+            f"results: the learning check in {project_path(results)} has no run of {task!r}; "
+            f"run `python -m ftlkit evidence run` first"
+        )
     return float(rows.threshold.mean())
 
 
@@ -95,13 +120,26 @@ def verdict(results: str | Path = RESULTS):
         random, dreamer = stats.loc["random"], stats.loc["dreamer"]
         paper = paper_final_baseline(task)
         threshold = random["mean"] + MARGIN * (paper - random["mean"])
-        rows.append({"run": run.name, "task": task, "final_mean": dreamer["mean"], "final_std": dreamer["std"],
-                     "random_mean": random["mean"], "random_std": random["std"], "paper_final": paper,
-                     "threshold": threshold, "learned": bool(dreamer["mean"] >= threshold),
-                     "code": session.code, "cpu": session.cpu, "precision": session.precision})
+        rows.append(
+            {
+                "run": run.name,
+                "task": task,
+                "final_mean": dreamer["mean"],
+                "final_std": dreamer["std"],
+                "random_mean": random["mean"],
+                "random_std": random["std"],
+                "paper_final": paper,
+                "threshold": threshold,
+                "learned": bool(dreamer["mean"] >= threshold),
+                "code": session.code,
+                "cpu": session.cpu,
+                "precision": session.precision,
+            }
+        )
     if not rows:
-        raise ConfigError(f"results: no run with a {FINAL_EVAL_FILE} in {folder}; "
-                          f"run `python -m ftlkit evidence run` first")
+        raise ConfigError(
+            f"results: no run with a {FINAL_EVAL_FILE} in {folder}; run `python -m ftlkit evidence run` first"
+        )
     return pd.DataFrame(rows)
 
 
@@ -147,8 +185,11 @@ def write_summary(results: str | Path = RESULTS, folder: str | Path | None = Non
 
 def add_arguments(p) -> None:
     """The options of `python -m ftlkit evidence`."""
-    p.add_argument("action", choices=("run", "summary"), help="run: train, evaluate and publish the baselines; "
-                                                                "summary: the verdict (verdict.csv) and training.png")
+    p.add_argument(
+        "action",
+        choices=("run", "summary"),
+        help="run: train, evaluate and publish the baselines; summary: the verdict (verdict.csv) and training.png",
+    )
     p.add_argument("--seeds", default="0", help="comma-separated seeds (run)")
     p.add_argument("--workers", type=int, default=2, help="runs at a time, one thread each (run)")
     p.add_argument("--out", default=str(OUT), help="where the runs train")

@@ -1,11 +1,13 @@
 """A set of independent command-line runs, a few at a time, each published as it completes: the
-runner of the evidence experiments (ftlkit.investigations.plateau, ftlkit.investigations.evidence). A study with dependencies,
+runner of the evidence experiments (ftlkit.investigations.plateau, ftlkit.investigations.evidence). A study with
+dependencies,
 notebooks and Ray is ftlkit.study's job.
 
 Each job is one or more commands run in turn into the job's folder (their output appended to its
 log.txt); a job whose commands all succeed is published (ftlkit.study.publish.publish_run) into the
 results folder under the same name. A job already published there is skipped.
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -20,12 +22,13 @@ from ftlkit.training.run_files import LOG_FILE, RunStatus, tally
 
 @dataclass(frozen=True)
 class Job:
-    name: str                        # the run folder's name, in the output and the results folder
+    name: str  # the run folder's name, in the output and the results folder
     commands: tuple[tuple[str, ...], ...]  # run in turn; each gets the folder as its last argument
 
 
-def run_jobs(jobs: list[Job], out: Path, results: Path, workers: int,
-             on_published: Callable[[Path], None] | None = None) -> dict[str, RunStatus]:
+def run_jobs(
+    jobs: list[Job], out: Path, results: Path, workers: int, on_published: Callable[[Path], None] | None = None
+) -> dict[str, RunStatus]:
     """Run the jobs not yet published, `workers` at a time; each job's status: skipped, done or failed."""
     from ftlkit.study.publish import is_published, publish_run
 

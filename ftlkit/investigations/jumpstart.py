@@ -1,6 +1,7 @@
 """The jumpstart taken apart: a transfer's agent at step 0 beside the fresh agent that the plan was applied
 to (the run's own seeded initialisation), each for the same episodes of the target with its policy's mode.
-Per agent: the return, the size of its actions (mean |a|, the share with |a| > SATURATED, the threshold of training's policy_saturated) and, on pybullet's
+Per agent: the return, the size of its actions (mean |a|, the share with |a| > SATURATED, the threshold of
+training's policy_saturated) and, on pybullet's
 walkers (hopper, walker2d, halfcheetah, ant), the return split into the environment's reward terms.
 Then which part of the step-0 agent sets its actions' size (actor_gain): each agent's world-model features
 of the same observations, fed to each agent's actor.
@@ -9,6 +10,7 @@ of the same observations, fed to each agent's actor.
 
 Works on a published transfer: its step-0 weights are rebuilt from the source's weights (video.step0_weights).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -56,6 +58,8 @@ def step0_agents(run) -> dict:
 
     agents = {}
     for name, weights in zip(AGENTS, (fresh_weights(run), step0_weights(run))):
+        if weights is None:
+            raise ConfigError(f"run: {run.path} is not a transfer: it has no step-0 weights")
         agents[name] = build_agent(run.config())
         agents[name].load_state_dict(weights)
     return agents
@@ -100,13 +104,14 @@ def play(agent, task, seed: int, reset_seed: int, sums: np.ndarray | None) -> di
             done = terminated or truncated
             actions.append(np.clip(action[: task.true_action_size], -1.0, 1.0))
             ret += reward
-    size = np.abs(np.stack(actions))                                                   # [T, true actions]
+    size = np.abs(np.stack(actions))  # [T, true actions]
     row = {"return": ret, "mean_abs_action": size.mean(), "saturated": (size > SATURATED).mean()}
     return row if sums is None else {**row, **dict(zip(REWARD_TERMS, sums.tolist()))}
 
 
-def breakdown(run_dir: str | Path, episodes: int = EPISODES, seed: int | None = None,
-              agents: dict | None = None) -> list[dict]:
+def breakdown(
+    run_dir: str | Path, episodes: int = EPISODES, seed: int | None = None, agents: dict | None = None
+) -> list[dict]:
     """One row per agent (AGENTS) and episode: play's figures (no reward terms where the task has none).
     Both agents play the same resets, those of evaluate_run's (seed None: FINAL_EVAL_SEED). agents: the run's
     step0_agents, if already built."""
@@ -129,8 +134,9 @@ def breakdown(run_dir: str | Path, episodes: int = EPISODES, seed: int | None = 
     return rows
 
 
-def actor_gain(run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = None,
-               agents: dict | None = None) -> list[dict]:
+def actor_gain(
+    run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = None, agents: dict | None = None
+) -> list[dict]:
     """The 2 x 2 of world model and actor: one episode's first `steps` observations under uniform random
     actions, filtered by each agent's encoder and RSSM into features, fed to each agent's actor. One row per
     (features, actor): the RMS of the actor's last hidden layer, the mean |pre-tanh mean| (the Normal's, after
@@ -157,26 +163,32 @@ def actor_gain(run_dir: str | Path, steps: int = GAIN_STEPS, seed: int | None = 
             obs.append(frame)
     finally:
         task.close()
-    obs, actions = torch.as_tensor(np.stack(obs)), torch.as_tensor(np.stack(actions))  # [T, ...], [T, A]
+    frames, moves = torch.as_tensor(np.stack(obs)), torch.as_tensor(np.stack(actions))  # [T, ...], [T, A]
     rows = []
     with torch.no_grad():
         features = {}
         for name, agent in agents.items():
             torch.manual_seed(seed)  # the posterior's samples: the same draws for each world model
             state, feats = agent.rssm.initial(1), []
-            for o, a in zip(obs, actions):
+            for o, a in zip(frames, moves):
                 state = agent.rssm.post_step(state, a[None], agent.encoder(preprocess(o[None])))
                 feats.append(state.feat)
-            features[name] = torch.cat(feats)                                          # [T, S + D]
+            features[name] = torch.cat(feats)  # [T, S + D]
         for world_model in AGENTS:
             for actor_of in AGENTS:
                 actor = agents[actor_of].actor
-                hidden = actor.hidden(features[world_model])                            # [T, units]
+                hidden = actor.hidden(features[world_model])  # [T, units]
                 mean = actor.gaussian(actor.out(hidden))[0][:, : task.true_action_size]  # [T, true actions]
-                mode = torch.tanh(mean)                                                 # actor.mode's action
-                rows.append({"features": world_model, "actor": actor_of,
-                             "hidden_rms": hidden.pow(2).mean().sqrt().item(),
-                             "pre_tanh_mean": mean.abs().mean().item(), "mean_abs_mode": mode.abs().mean().item()})
+                mode = torch.tanh(mean)  # actor.mode's action
+                rows.append(
+                    {
+                        "features": world_model,
+                        "actor": actor_of,
+                        "hidden_rms": hidden.pow(2).mean().sqrt().item(),
+                        "pre_tanh_mean": mean.abs().mean().item(),
+                        "mean_abs_mode": mode.abs().mean().item(),
+                    }
+                )
     return rows
 
 

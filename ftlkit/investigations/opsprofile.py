@@ -7,6 +7,7 @@ loop, ...), backward operators to the part whose forward operator made the autog
 runs them. With `onednn`, it also lists the oneDNN implementation of every convolution and matmul
 (forward and backward), from oneDNN's verbose log, so a kernel that misses AMX or AVX-512 shows.
 """
+
 from __future__ import annotations
 
 import bisect
@@ -17,6 +18,7 @@ import tempfile
 import time
 from collections import Counter, defaultdict
 from collections.abc import Callable
+from typing import Any
 
 import torch
 from torch.overrides import TorchFunctionMode
@@ -29,8 +31,19 @@ from ftlkit.model import dreamer, fast, losses
 
 # The update's parts along the pipeline; the GRU cell's share of both RSSM loops is its own
 # part; "other" is what no part's code dispatched.
-PARTS = ("encoder", "observe (RSSM)", "decoder", "heads (reward, value)", "imagination (RSSM)", "actor",
-         "GRU cell (float32)", "losses", "gradients (unscale, clip)", "optimiser", "other")
+PARTS = (
+    "encoder",
+    "observe (RSSM)",
+    "decoder",
+    "heads (reward, value)",
+    "imagination (RSSM)",
+    "actor",
+    "GRU cell (float32)",
+    "losses",
+    "gradients (unscale, clip)",
+    "optimiser",
+    "other",
+)
 
 
 class PartProfile(TorchDispatchMode):
@@ -41,7 +54,7 @@ class PartProfile(TorchDispatchMode):
         super().__init__()
         self.cuda = device.type == "cuda"
         self.stack = ["other"]
-        self.seqs: list[int] = []    # autograd sequence numbers of forward outputs, ascending
+        self.seqs: list[int] = []  # autograd sequence numbers of forward outputs, ascending
         self.seq_parts: list[str] = []
         self.seconds: dict[tuple[str, str, str], float] = defaultdict(float)
         self.flops: dict[tuple[str, str, str], float] = defaultdict(float)
@@ -59,6 +72,7 @@ class PartProfile(TorchDispatchMode):
                 return real(*args, **kwargs)
             finally:
                 self.stack.pop()
+
         self._restore.append((owner, name, vars(owner)[name] if static else real))
         setattr(owner, name, staticmethod(tracked) if static else tracked)
 
@@ -71,8 +85,11 @@ class PartProfile(TorchDispatchMode):
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
         node = torch._C._current_autograd_node()
-        key = (self.node_part(node._sequence_nr()) if node is not None else self.stack[-1],
-               "backward" if node is not None else "forward", func._schema.name)
+        key = (
+            self.node_part(node._sequence_nr()) if node is not None else self.stack[-1],
+            "backward" if node is not None else "forward",
+            func._schema.name,
+        )
         if self.cuda:
             torch.cuda.synchronize()
         start = time.perf_counter()
@@ -121,15 +138,25 @@ def profile_update(agent, batch) -> PartProfile:
     """One eager update of agent on batch, its operators charged to PARTS."""
     profile = PartProfile(agent.device)
     with profile:
-        for module, part in [(agent.encoder, "encoder"), (agent.decoder, "decoder"), (agent.reward, PARTS[3]),
-                             (agent.value, PARTS[3]), (agent.actor, "actor")]:
+        for module, part in [
+            (agent.encoder, "encoder"),
+            (agent.decoder, "decoder"),
+            (agent.reward, PARTS[3]),
+            (agent.value, PARTS[3]),
+            (agent.actor, "actor"),
+        ]:
             profile.track(module, "forward", part)
         profile.track(agent.rssm, "observe", "observe (RSSM)")
         profile.track(agent.rssm, "imagine", "imagination (RSSM)")
         for step in ("gru_hidden_gates", "gru_step"):  # in both loops
             profile.track(fast, step, "GRU cell (float32)")
-        for name in [n for n in vars(losses) if not n.startswith("_") and callable(getattr(losses, n))
-                     and getattr(getattr(losses, n), "__module__", "") == losses.__name__]:
+        for name in [
+            n
+            for n in vars(losses)
+            if not n.startswith("_")
+            and callable(getattr(losses, n))
+            and getattr(getattr(losses, n), "__module__", "") == losses.__name__
+        ]:
             profile.track(losses, name, "losses")
         profile.track(dreamer, "preprocess", "encoder")  # the decoder's target too
         profile.track(dreamer, "kl", "losses")
@@ -144,7 +171,7 @@ def part_table(profile: PartProfile) -> list[dict]:
     """One row per part: forward and backward milliseconds, GFLOP and GFLOP/s."""
     rows = []
     for part in PARTS:
-        row = {"part": part}
+        row: dict[str, Any] = {"part": part}
         for direction in ("forward", "backward"):
             keys = [k for k in profile.seconds if k[0] == part and k[1] == direction]
             row[f"{direction}_ms"] = 1000 * sum(profile.seconds[k] for k in keys)
@@ -157,10 +184,18 @@ def part_table(profile: PartProfile) -> list[dict]:
 
 def operator_table(profile: PartProfile, top: int = 20) -> list[dict]:
     """The `top` operators by time, each (part, direction, operator) a row."""
-    keys = sorted(profile.seconds, key=profile.seconds.get, reverse=True)[:top]
-    return [{"part": p, "direction": d, "operator": op, "calls": profile.calls[(p, d, op)],
-             "ms": 1000 * profile.seconds[(p, d, op)], "gflop_per_s": profile.flops[(p, d, op)] / profile.seconds[(p, d, op)] / 1e9}
-            for p, d, op in keys]
+    keys = sorted(profile.seconds, key=lambda k: profile.seconds[k], reverse=True)[:top]
+    return [
+        {
+            "part": p,
+            "direction": d,
+            "operator": op,
+            "calls": profile.calls[(p, d, op)],
+            "ms": 1000 * profile.seconds[(p, d, op)],
+            "gflop_per_s": profile.flops[(p, d, op)] / profile.seconds[(p, d, op)] / 1e9,
+        }
+        for p, d, op in keys
+    ]
 
 
 ONEDNN_LINE = re.compile(r"onednn_verbose,(?:[^,]*,)*?exec,cpu,([a-z_]+),([^,]+),([a-z_]+),([^,]*),")
@@ -187,7 +222,9 @@ def onednn_kernels(agent, batch) -> Counter:
         match = ONEDNN_LINE.match(line)
         if match:
             primitive, implementation, direction, _ = match.groups()
-            kernels[(primitive, direction.removeprefix("forward_").replace("backward_", "backward "), implementation)] += 1
+            kernels[
+                (primitive, direction.removeprefix("forward_").replace("backward_", "backward "), implementation)
+            ] += 1
     return kernels
 
 
@@ -195,19 +232,27 @@ def report(result: dict) -> str:
     """bench.ops_run's result as text: the machine, the parts, the top operators, oneDNN's fast."""
     parts, total_ms = result["parts"], sum(r["forward_ms"] + r["backward_ms"] for r in result["parts"])
     on_cpu = f" ({cpu.cpu_label(result)})" if result["device"] == "cpu" else ""
-    lines = [f"device {result['device']}{on_cpu}, precision {result['precision']}, threads {result['threads']}, "
-             f"profile {result['profile']}, torch {result['torch']}",
-             f"one update, its operators timed one by one: {total_ms:.0f} ms in operators; the same update "
-             f"uninstrumented {1000 * result['update_s']:.0f} ms",
-             f"  {'part':26s} {'forward ms':>10s} {'backward ms':>11s} {'share':>6s} {'GFLOP':>7s} {'GFLOP/s':>8s}"]
+    lines = [
+        f"device {result['device']}{on_cpu}, precision {result['precision']}, threads {result['threads']}, "
+        f"profile {result['profile']}, torch {result['torch']}",
+        f"one update, its operators timed one by one: {total_ms:.0f} ms in operators; the same update "
+        f"uninstrumented {1000 * result['update_s']:.0f} ms",
+        f"  {'part':26s} {'forward ms':>10s} {'backward ms':>11s} {'share':>6s} {'GFLOP':>7s} {'GFLOP/s':>8s}",
+    ]
     for r in parts:
         ms = r["forward_ms"] + r["backward_ms"]
-        lines.append(f"  {r['part']:26s} {r['forward_ms']:10.1f} {r['backward_ms']:11.1f} {100 * ms / total_ms:5.1f}% "
-                     f"{r['forward_gflop'] + r['backward_gflop']:7.2f} {r['gflop_per_s']:8.1f}")
-    lines.append(f"  top operators:\n  {'operator':32s} {'part':26s} {'direction':9s} {'calls':>5s} {'ms':>7s} {'GFLOP/s':>8s}")
+        lines.append(
+            f"  {r['part']:26s} {r['forward_ms']:10.1f} {r['backward_ms']:11.1f} {100 * ms / total_ms:5.1f}% "
+            f"{r['forward_gflop'] + r['backward_gflop']:7.2f} {r['gflop_per_s']:8.1f}"
+        )
+    lines.append(
+        f"  top operators:\n  {'operator':32s} {'part':26s} {'direction':9s} {'calls':>5s} {'ms':>7s} {'GFLOP/s':>8s}"
+    )
     for r in result["operators"]:
-        lines.append(f"  {r['operator']:32s} {r['part']:26s} {r['direction']:9s} {r['calls']:5d} {r['ms']:7.1f} "
-                     f"{r['gflop_per_s']:8.1f}")
+        lines.append(
+            f"  {r['operator']:32s} {r['part']:26s} {r['direction']:9s} {r['calls']:5d} {r['ms']:7.1f} "
+            f"{r['gflop_per_s']:8.1f}"
+        )
     if result["onednn"] is not None:
         lines.append("  oneDNN primitives (executions): " + ("none ran" if not result["onednn"] else ""))
         for primitive, direction, implementation, n in result["onednn"]:

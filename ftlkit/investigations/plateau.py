@@ -13,6 +13,7 @@ only in the factors below. A stage is a set of cells, a budget and seeds:
 Runs train into outputs/plateau/<stage>/<run> and are published (their light files) into
 results/plateau/<stage>/<run> as each completes; a run published there is not run again.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -86,12 +87,26 @@ def planned_runs(stage_name: str) -> list[tuple[str, dict, int]]:
 def train_command(cell: dict, seed: int, steps: int) -> tuple[str, ...]:
     """The command line of one run, its folder to follow: the cpu profile, one thread, the cell's factors."""
     sets = {**cell, "steps": steps, "threads": 1}
-    return (sys.executable, "-m", "ftlkit", "train", "--params", PROFILE, "--tasks", TASK, "--seed", str(seed),
-            "--no-progress", *itertools.chain.from_iterable(("--set", f"{k}={v}") for k, v in sets.items()), "--out")
+    return (
+        sys.executable,
+        "-m",
+        "ftlkit",
+        "train",
+        "--params",
+        PROFILE,
+        "--tasks",
+        TASK,
+        "--seed",
+        str(seed),
+        "--no-progress",
+        *itertools.chain.from_iterable(("--set", f"{k}={v}") for k, v in sets.items()),
+        "--out",
+    )
 
 
-def run_stage(stage_name: str, workers: int = 2, out: str | Path = OUT, results: str | Path = RESULTS,
-              on_published=None) -> dict[str, RunStatus]:
+def run_stage(
+    stage_name: str, workers: int = 2, out: str | Path = OUT, results: str | Path = RESULTS, on_published=None
+) -> dict[str, RunStatus]:
     """Train every run of the stage not yet published, `workers` at a time, publishing each as it
     completes (on_published(path) then). Returns each run's status (ftlkit.investigations.jobs.run_jobs)."""
     steps = stage(stage_name).steps
@@ -125,22 +140,40 @@ def summary(stage_name: str, results: str | Path = RESULTS, learning_check: str 
         curve = evals.groupby("step")["return"].mean()
         final = float(curve.get(s.steps, float("nan")))
         above = curve.index[curve >= least]
-        rows.append({"cell": cell_name(cell), **cell, "seed": seed, "collapsed": collapsed(train),
-                     "actor_grad_norm": last.actor_grad_norm, "policy_mean_abs": last.policy_mean_abs,
-                     "policy_std": last.policy_std, "policy_saturated": last.policy_saturated,
-                     "episode_action": last.episode_action, "return_5000": float(curve.get(5000, float("nan"))),
-                     "return_final": final, "best": float(curve.max()),
-                     "threshold": least, "learned": bool(final >= least),
-                     "learned_at": int(above[0]) if len(above) else None})
+        rows.append(
+            {
+                "cell": cell_name(cell),
+                **cell,
+                "seed": seed,
+                "collapsed": collapsed(train),
+                "actor_grad_norm": last.actor_grad_norm,
+                "policy_mean_abs": last.policy_mean_abs,
+                "policy_std": last.policy_std,
+                "policy_saturated": last.policy_saturated,
+                "episode_action": last.episode_action,
+                "return_5000": float(curve.get(5000, float("nan"))),
+                "return_final": final,
+                "best": float(curve.max()),
+                "threshold": least,
+                "learned": bool(final >= least),
+                "learned_at": int(above[0]) if len(above) else None,
+            }
+        )
     runs = pd.DataFrame(rows)
     if runs.empty:
         raise ConfigError(f"stage: no complete run of stage {stage_name!r} in {folder}")
     runs["learned_at"] = runs.learned_at.astype("Int64")
     cells = runs.groupby("cell", sort=False).agg(
-        seeds=("seed", "count"), collapsed=("collapsed", "sum"), actor_grad_norm=("actor_grad_norm", "median"),
-        policy_saturated=("policy_saturated", "mean"), return_5000=("return_5000", "mean"),
-        return_5000_sd=("return_5000", "std"), return_final=("return_final", "mean"), best=("best", "max"),
-        learned=("learned", "sum"))
+        seeds=("seed", "count"),
+        collapsed=("collapsed", "sum"),
+        actor_grad_norm=("actor_grad_norm", "median"),
+        policy_saturated=("policy_saturated", "mean"),
+        return_5000=("return_5000", "mean"),
+        return_5000_sd=("return_5000", "std"),
+        return_final=("return_final", "mean"),
+        best=("best", "max"),
+        learned=("learned", "sum"),
+    )
     return runs, cells
 
 
@@ -155,8 +188,14 @@ def plot(stage_name: str, results: str | Path = RESULTS, threshold: float | None
 
     folder = project_path(results) / stage_name
     cells = [dict(cell) for cell in stage(stage_name).cells]
-    fig, axes = plt.subplots(len(CURVES) + 1, len(cells), figsize=(2.6 * len(cells), 1.9 * (len(CURVES) + 1)),
-                             sharex=True, sharey="row", squeeze=False)
+    fig, axes = plt.subplots(
+        len(CURVES) + 1,
+        len(cells),
+        figsize=(2.6 * len(cells), 1.9 * (len(CURVES) + 1)),
+        sharex=True,
+        sharey="row",
+        squeeze=False,
+    )
     for column, cell in enumerate(cells):
         axes[0, column].set_title(cell_name(cell), fontsize=8)
         for seed in stage(stage_name).seeds:
@@ -199,15 +238,20 @@ def write_summary(stage_name: str, results: str | Path, learning_check: str | Pa
 
 def add_arguments(p) -> None:
     """The options of `python -m ftlkit plateau`."""
-    p.add_argument("action", choices=("run", "summary"),
-                   help="run: train and publish the stage's runs; "
-                        f"summary: its tables and figure ({', '.join(SUMMARY_FILES)})")
+    p.add_argument(
+        "action",
+        choices=("run", "summary"),
+        help=f"run: train and publish the stage's runs; summary: its tables and figure ({', '.join(SUMMARY_FILES)})",
+    )
     p.add_argument("--stage", required=True, choices=tuple(STAGES))
     p.add_argument("--workers", type=int, default=2, help="runs at a time, one thread each (run)")
     p.add_argument("--out", default=str(OUT), help="where the runs train")
     p.add_argument("--results", default=str(RESULTS), help="where they are published")
-    p.add_argument("--learning-check", default=str(evidence.RESULTS),
-                   help="the published learning check whose pendulum threshold counts a run as learned (summary)")
+    p.add_argument(
+        "--learning-check",
+        default=str(evidence.RESULTS),
+        help="the published learning check whose pendulum threshold counts a run as learned (summary)",
+    )
 
 
 def command(args) -> int:

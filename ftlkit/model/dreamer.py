@@ -3,11 +3,14 @@
 Module names are a contract: encoder, decoder, rssm, reward, value, actor. The transfer plan
 (ftlkit.transfer.fractional) addresses parameters by these names.
 """
+
 from __future__ import annotations
 
 import contextlib
 import copy
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -25,8 +28,21 @@ from ftlkit.model.rssm import RSSM, State, kl
 # One update's metrics, in the order of its metrics vector. Components before totals: a
 # non-finite value is reported by the first term that shows it.
 # The policy_ metrics describe the actor at the batch's real states (policy_statistics).
-METRICS = ("image_ll", "reward_ll", "kl", "model_loss", "model_grad_norm", "imagined_return", "actor_loss",
-           "actor_grad_norm", "value_loss", "value_grad_norm", "policy_mean_abs", "policy_std", "policy_saturated")
+METRICS = (
+    "image_ll",
+    "reward_ll",
+    "kl",
+    "model_loss",
+    "model_grad_norm",
+    "imagined_return",
+    "actor_loss",
+    "actor_grad_norm",
+    "value_loss",
+    "value_grad_norm",
+    "policy_mean_abs",
+    "policy_std",
+    "policy_saturated",
+)
 SATURATED = 0.99  # |a| above this counts as a saturated action (policy_saturated)
 
 
@@ -34,10 +50,10 @@ SATURATED = 0.99  # |a| above this counts as a saturated action (policy_saturate
 class Batch:
     """Training windows on the agent's device."""
 
-    obs: Tensor     # [B, T, 64, 64, 3] uint8, or [B, T, D] float32 for obs: state
+    obs: Tensor  # [B, T, 64, 64, 3] uint8, or [B, T, D] float32 for obs: state
     action: Tensor  # [B, T, A]: a_{t-1}, the action that led to obs[t]
     reward: Tensor  # [B, T]: r_t, received on arriving at obs[t]
-    mask: Tensor    # [B, T]: 1 for real steps, 0 for padding
+    mask: Tensor  # [B, T]: 1 for real steps, 0 for padding
 
 
 def resolve_device(name: str) -> torch.device:
@@ -66,6 +82,8 @@ class Dreamer(nn.Module):
         super().__init__()
         self.cfg, self.obs_shape, self.action_size = cfg, tuple(obs_shape), action_size
         feat = cfg.deter_size + cfg.stoch_size
+        self.encoder: ConvEncoder | StateEncoder
+        self.decoder: ConvDecoder | StateDecoder
         if cfg.obs == "pixels":
             self.encoder = ConvEncoder(cfg.cnn_depth)
             self.decoder = ConvDecoder(feat, cfg.cnn_depth)
@@ -84,24 +102,31 @@ class Dreamer(nn.Module):
         self.dtype = resolve_precision(cfg.precision, self.device)
         self.to(self.device)
         if cfg.obs == "pixels":
-            self.to(memory_format=torch.channels_last)
+            self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # torch's stubs omit memory_format
         self.model_modules = [self.encoder, self.decoder, self.rssm, self.reward]
         # Fused Adam: one kernel per step, its step counters on the parameters' device (no host sync).
-        adam = dict(eps=cfg.adam_eps, fused=True)
-        self.model_opt = torch.optim.Adam(_params(self.model_modules), lr=cfg.model_lr, **adam)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, **adam)
-        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr, **adam)
+        eps = cfg.adam_eps
+        self.model_opt = torch.optim.Adam(_params(self.model_modules), lr=cfg.model_lr, eps=eps, fused=True)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, eps=eps, fused=True)
+        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr, eps=eps, fused=True)
         self.scaler = torch.amp.GradScaler(self.device.type, enabled=self.dtype == torch.float16)
-        self.loss_fns = {"world_model": self.world_model_loss, "imagination": self.imagination_loss,
-                         "value": self.value_loss}
+        self.loss_fns: dict[str, Callable[..., Any]] = {
+            "world_model": self.world_model_loss,
+            "imagination": self.imagination_loss,
+            "value": self.value_loss,
+        }
         if cfg.compile:
             self.compile_losses()
         self._policy_modules: PolicyModules | None = None
 
     # -- state for checkpoints ------------------------------------------------------------
     def optimizer_state(self) -> dict:
-        return {"model": self.model_opt.state_dict(), "actor": self.actor_opt.state_dict(),
-                "value": self.value_opt.state_dict(), "scaler": self.scaler.state_dict()}
+        return {
+            "model": self.model_opt.state_dict(),
+            "actor": self.actor_opt.state_dict(),
+            "value": self.value_opt.state_dict(),
+            "scaler": self.scaler.state_dict(),
+        }
 
     def load_optimizer_state(self, state: dict) -> None:
         self.model_opt.load_state_dict(state["model"])
@@ -118,7 +143,8 @@ class Dreamer(nn.Module):
         """Replay windows (numpy, [B, T, ...]) -> a Batch on the device, without extra copies on CPU."""
         cuda = self.device.type == "cuda"
         move = lambda a: (torch.from_numpy(a).pin_memory() if cuda else torch.from_numpy(a)).to(  # noqa: E731
-            self.device, non_blocking=True)
+            self.device, non_blocking=True
+        )
         return Batch(**{k: move(v) for k, v in arrays.items()})
 
     # -- acting ---------------------------------------------------------------------------
@@ -169,20 +195,34 @@ class Dreamer(nn.Module):
             self.scaler.step(opt)
         self.scaler.update()
         imagined_return = losses.imagined_mean(returns, batch.mask.reshape(1, -1).expand_as(returns))
-        return torch.cat([torch.stack([*model_terms, model_norm, imagined_return, act_loss.detach(), actor_norm,
-                                       val_loss.detach(), value_norm]).float(), policy_stats])
+        return torch.cat(
+            [
+                torch.stack(
+                    [
+                        *model_terms,
+                        model_norm,
+                        imagined_return,
+                        act_loss.detach(),
+                        actor_norm,
+                        val_loss.detach(),
+                        value_norm,
+                    ]
+                ).float(),
+                policy_stats,
+            ]
+        )
 
     def world_model_loss(self, batch: Batch) -> tuple[Tensor, State, tuple[Tensor, ...]]:
         """The negative ELBO on batch; the posterior states [B, T, ...]; (image_ll, reward_ll, kl, loss), detached."""
         cfg = self.cfg
         with self.autocast():
-            obs = preprocess(batch.obs)                                             # [B, T, 64, 64, 3] or [B, T, D]
-            embed = self.encoder(obs)                                               # [B, T, E]
+            obs = preprocess(batch.obs)  # [B, T, 64, 64, 3] or [B, T, D]
+            embed = self.encoder(obs)  # [B, T, E]
             post, prior = self.rssm.observe(embed, batch.action, self.rssm.initial(batch.obs.shape[0], self.device))
-            feat = post.feat                                                        # [B, T, F]
-            image_pred = self.decoder(feat)                                         # [B, T, 3, 64, 64] or [B, T, D]
-            reward_pred = self.reward(feat).squeeze(-1)                             # [B, T]
-        target = obs.movedim(-1, -3) if self.cfg.obs == "pixels" else obs           # [B, T, 3, 64, 64] or [B, T, D]
+            feat = post.feat  # [B, T, F]
+            image_pred = self.decoder(feat)  # [B, T, 3, 64, 64] or [B, T, D]
+            reward_pred = self.reward(feat).squeeze(-1)  # [B, T]
+        target = obs.movedim(-1, -3) if self.cfg.obs == "pixels" else obs  # [B, T, 3, 64, 64] or [B, T, D]
         image_ll = losses.image_log_likelihood(image_pred, target, batch.mask, event_dims=target.dim() - 2)
         reward_ll = losses.reward_log_likelihood(reward_pred, batch.reward, batch.mask)
         kl_term, kl_value = losses.kl_free_nats(kl(post, prior), batch.mask, cfg.free_nats)
@@ -196,13 +236,13 @@ class Dreamer(nn.Module):
         [H-1, N] that the value loss takes (all three detached), and the policy's statistics at the
         real states [3] (policy_statistics)."""
         cfg = self.cfg
-        start = post.detach().map(lambda x: x.reshape(-1, x.shape[-1]))            # [N = B * T, ...]
+        start = post.detach().map(lambda x: x.reshape(-1, x.shape[-1]))  # [N = B * T, ...]
         with self.autocast():
             actor = ImaginedPolicy(self.actor, start.deter.shape[0], cfg.horizon, self.device)  # a_t ~ q(a | s_t)
-            feat = self.rssm.imagine(start, actor, cfg.horizon).feat                # s_1..s_H: [H, N, F]
-            reward = self.reward(feat[:-1]).squeeze(-1).float()                     # [H-1, N]: the last is not used
-            value = self.value(feat).squeeze(-1).float()                            # [H, N]
-            stats = policy_statistics(*actor.start, mask.reshape(-1))
+            feat = self.rssm.imagine(start, actor, cfg.horizon).feat  # s_1..s_H: [H, N, F]
+            reward = self.reward(feat[:-1]).squeeze(-1).float()  # [H-1, N]: the last is not used
+            value = self.value(feat).squeeze(-1).float()  # [H, N]
+            stats = policy_statistics(*actor.at_start(), mask.reshape(-1))
         returns = losses.lambda_return(reward, value[:-1], value[-1], cfg.discount, cfg.return_lambda)  # eq. 6
         weights = losses.discount_weights(cfg.horizon - 1, mask.reshape(-1), cfg.discount)  # gamma^t, [H-1, N]
         return losses.actor_loss(returns, weights), feat.detach(), returns.detach(), weights, stats
@@ -210,7 +250,7 @@ class Dreamer(nn.Module):
     def value_loss(self, feat: Tensor, returns: Tensor, weights: Tensor) -> Tensor:
         """The value model's loss on the imagined features feat [H, N, F]."""
         with self.autocast():
-            value_pred = self.value(feat[:-1]).squeeze(-1)                          # [H-1, N]
+            value_pred = self.value(feat[:-1]).squeeze(-1)  # [H-1, N]
         return losses.value_loss(value_pred, returns, weights)
 
     def first_non_finite(self, history: np.ndarray) -> tuple[int, str, float] | None:
@@ -246,7 +286,7 @@ def policy_statistics(mean: Tensor, std: Tensor, action: Tensor, mask: Tensor) -
     return ((per_state * mask[:, None]).sum(0) / mask.sum().clamp(min=1.0)).detach().float()
 
 
-def _params(modules: list[nn.Module]) -> list[nn.Parameter]:
+def _params(modules: Sequence[nn.Module]) -> list[nn.Parameter]:
     return [p for m in modules for p in m.parameters()]
 
 
@@ -258,14 +298,23 @@ def preprocess(obs: Tensor) -> Tensor:
     return obs.float()
 
 
+M = TypeVar("M", bound=nn.Module)
+
+
+def _frozen_copy(module: M, dtype: torch.dtype) -> M:
+    """A copy of module in dtype, without gradients."""
+    return copy.deepcopy(module).to(dtype).requires_grad_(False)
+
+
 class PolicyModules:
     """A copy of encoder, rssm and actor with weights in the collection dtype (the GRU's in
     float32, as it runs): autocast then casts no weight at a decision. Not a submodule, so it
     is in no checkpoint."""
 
     def __init__(self, agent: Dreamer):
-        self.encoder, self.rssm, self.actor = (copy.deepcopy(m).to(agent.dtype).requires_grad_(False)
-                                               for m in (agent.encoder, agent.rssm, agent.actor))
+        self.encoder = _frozen_copy(agent.encoder, agent.dtype)
+        self.rssm = _frozen_copy(agent.rssm, agent.dtype)
+        self.actor = _frozen_copy(agent.actor, agent.dtype)
         self.rssm.gru.float()
 
     @torch.no_grad()
@@ -296,9 +345,9 @@ class AgentPolicy:
     @torch.no_grad()
     def act(self, obs: np.ndarray, active: np.ndarray) -> np.ndarray:
         agent, net = self.agent, self.net
-        obs = torch.as_tensor(obs).to(agent.device, non_blocking=True)             # the upload
+        frames = torch.as_tensor(obs).to(agent.device, non_blocking=True)  # the upload
         with agent.autocast():
-            self.state = net.rssm.post_step(self.state, self.action, net.encoder(preprocess(obs)))
+            self.state = net.rssm.post_step(self.state, self.action, net.encoder(preprocess(frames)))
             feat = self.state.feat
             action = net.actor.dist(feat).sample() if self.explore else net.actor.mode(feat)  # [n, A]
         action = action.float()
@@ -306,4 +355,4 @@ class AgentPolicy:
             noise = torch.normal(0.0, agent.cfg.expl_noise, action.shape, generator=self.noise, device=agent.device)
             action = (action + noise).clamp_(-1.0, 1.0)
         self.action = action
-        return action.cpu().numpy()                                                 # the readback
+        return action.cpu().numpy()  # the readback

@@ -6,10 +6,11 @@ stay those of ftlkit.model.networks and ftlkit.model.rssm. `accelerate(agent)` s
 where it is built (ftlkit.model.dreamer.Dreamer, fast=True); docs/performance.md measures each.
 ftlkit.model.reference is the straightforward update that the tests compare this path against.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import torch
 import torch.nn.functional as F
@@ -46,12 +47,13 @@ class WindowConv(nn.Conv2d):
             return super().forward(x)
         n, k, s = x.shape[0], self.kernel_size[0], self.stride[0]
         size = (x.shape[-1] - k) // s + 1
-        rows = x.permute(0, 2, 3, 1)                                     # [N, H, W, C_in]
-        windows = torch.stack([rows[:, s * i:s * i + k, s * j:s * j + k] for i in range(size) for j in range(size)],
-                              1)                                         # [N, size^2, k, k, C_in]
+        rows = x.permute(0, 2, 3, 1)  # [N, H, W, C_in]
+        windows = torch.stack(
+            [rows[:, s * i : s * i + k, s * j : s * j + k] for i in range(size) for j in range(size)], 1
+        )  # [N, size^2, k, k, C_in]
         weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)  # [C_out, k k C_in]
-        y = F.linear(windows.reshape(n, size * size, -1), weight, self.bias)      # [N, size^2, C_out]
-        return y.reshape(n, size, size, -1).permute(0, 3, 1, 2)          # [N, C_out, size, size], channels last
+        y = F.linear(windows.reshape(n, size * size, -1), weight, self.bias)  # [N, size^2, C_out]
+        return y.reshape(n, size, size, -1).permute(0, 3, 1, 2)  # [N, C_out, size, size], channels last
 
 
 # -- the decoder -------------------------------------------------------------------------------
@@ -59,11 +61,11 @@ class PointDeconv(nn.ConvTranspose2d):
     """A stride-2 transposed conv applied to a 1x1 input (the decoder's first), computed as the one
     matmul it is. Same parameters and output as nn.ConvTranspose2d (CPU backends run this case very slowly)."""
 
-    def forward(self, x: Tensor) -> Tensor:
-        n, k = x.shape[0], self.kernel_size[0]
-        y = x.reshape(n, -1) @ self.weight.reshape(self.in_channels, -1)       # [N, C_out * k * k]
-        y = y.reshape(n, self.out_channels, k, k) + self.bias[None, :, None, None].to(y.dtype)
-        return y.contiguous(memory_format=torch.channels_last)                 # [N, C_out, k, k]
+    def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]  # no output_size: the decoder's shapes are fixed
+        n, k, bias = x.shape[0], self.kernel_size[0], cast(Tensor, self.bias)  # the decoder's convs have biases
+        y = x.reshape(n, -1) @ self.weight.reshape(self.in_channels, -1)  # [N, C_out * k * k]
+        y = y.reshape(n, self.out_channels, k, k) + bias[None, :, None, None].to(y.dtype)
+        return y.contiguous(memory_format=torch.channels_last)  # [N, C_out, k, k]
 
 
 class _TransposedConvFunction(torch.autograd.Function):
@@ -74,15 +76,33 @@ class _TransposedConvFunction(torch.autograd.Function):
     def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor, conv: nn.ConvTranspose2d) -> Tensor:
         ctx.save_for_backward(x, weight)
         ctx.conv = conv
-        return F.conv_transpose2d(x, weight, bias, conv.stride, conv.padding, conv.output_padding, conv.groups,
-                                  conv.dilation)
+        return F.conv_transpose2d(
+            x,
+            weight,
+            bias,
+            conv.stride,
+            cast(tuple[int, ...], conv.padding),
+            conv.output_padding,
+            conv.groups,
+            conv.dilation,
+        )
 
     @staticmethod
     def backward(ctx, grad: Tensor):
         (x, weight), c = ctx.saved_tensors, ctx.conv
         grad_x, grad_w, _ = torch.ops.aten.convolution_backward(
-            grad, x, weight, None, c.stride, c.padding, c.dilation, True, c.output_padding, c.groups,
-            [ctx.needs_input_grad[0], ctx.needs_input_grad[1], False])
+            grad,
+            x,
+            weight,
+            None,
+            c.stride,
+            c.padding,
+            c.dilation,
+            True,
+            c.output_padding,
+            c.groups,
+            [ctx.needs_input_grad[0], ctx.needs_input_grad[1], False],
+        )
         return grad_x, grad_w, grad.sum((0, 2, 3)), None
 
 
@@ -93,8 +113,9 @@ class SplitBiasConvTranspose2d(nn.ConvTranspose2d):
 
     function = _TransposedConvFunction
 
-    def forward(self, x: Tensor) -> Tensor:
-        return self.function.apply(autocast_dtype(x), autocast_dtype(self.weight), autocast_dtype(self.bias), self)
+    def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]  # no output_size: the decoder's shapes are fixed
+        bias = cast(Tensor, self.bias)  # the decoder's convs have biases
+        return self.function.apply(autocast_dtype(x), autocast_dtype(self.weight), autocast_dtype(bias), self)
 
 
 class _SubPixelFunction(_TransposedConvFunction):
@@ -106,18 +127,19 @@ class _SubPixelFunction(_TransposedConvFunction):
         ctx.conv = conv
         (n, c_in, h, _), c_out, s = x.shape, conv.out_channels, conv.stride[0]
         m = conv.kernel_size[0] // s
-        size = h + m - 1                                                  # each phase's rows and columns
+        size = h + m - 1  # each phase's rows and columns
         # Output pixel (s i + a, s j + b) takes kernel taps (s q + a, s r + b) at input (i - q, j - r):
         # for row phase a, a conv of kernel m (flipped taps) whose channels are (b, c_out).
         phases = weight.reshape(c_in, c_out, m, s, m, s).flip(2, 4).permute(3, 5, 1, 0, 2, 4)
-        phases = phases.reshape(s, s * c_out, c_in, m, m)                 # [a, (b, c_out), C_in, m, m]
-        out = torch.empty(n, c_out, s * size, s * size, dtype=x.dtype, device=x.device,
-                          memory_format=torch.channels_last)
-        rows = out.view(n, c_out, size, s, s * size)                      # row s i + a at [:, :, i, a]
+        phases = phases.reshape(s, s * c_out, c_in, m, m)  # [a, (b, c_out), C_in, m, m]
+        out = torch.empty(
+            n, c_out, s * size, s * size, dtype=x.dtype, device=x.device, memory_format=torch.channels_last
+        )
+        rows = out.view(n, c_out, size, s, s * size)  # row s i + a at [:, :, i, a]
         for a in range(s):
             y = F.conv2d(x, phases[a].contiguous(memory_format=torch.channels_last), bias.repeat(s), padding=m - 1)
             rows[:, :, :, a] = y.unflatten(1, (s, c_out)).permute(0, 2, 3, 4, 1).reshape(n, c_out, size, s * size)
-        return out                                                        # [N, C_out, s (h - 1) + k, ...]
+        return out  # [N, C_out, s (h - 1) + k, ...]
 
 
 class SubPixelConvTranspose2d(SplitBiasConvTranspose2d):
@@ -140,15 +162,15 @@ class UnrolledMLP:
     in autocast's dtype, one set of views per step (per_step). `self(x, t)` is mlp(x) at step t."""
 
     def __init__(self, mlp: MLP, batch: int, steps: int):
-        linears = [*mlp.hidden[::2], mlp.out]
+        linears = [m for m in mlp.modules() if isinstance(m, nn.Linear)]  # the hidden layers', then out
         self.layers = per_step([autocast_dtype(w) for m in linears for w in (m.weight.t(), m.bias)], batch, steps)
 
     def __call__(self, x: Tensor, t: int) -> Tensor:
         layers = self.layers[t]
-        x = x.to(layers[0].dtype)                                        # the weights' dtype, with or without autocast
+        x = x.to(layers[0].dtype)  # the weights' dtype, with or without autocast
         for i in range(0, len(layers), 2):
-            x = torch.addmm(layers[i + 1], x, layers[i])                # [N, units], last [N, out]
-            x = F.elu(x, inplace=True) if i + 2 < len(layers) else x   # in place, as MLP's
+            x = torch.addmm(layers[i + 1], x, layers[i])  # [N, units], last [N, out]
+            x = F.elu(x, inplace=True) if i + 2 < len(layers) else x  # in place, as MLP's
         return x
 
 
@@ -173,8 +195,8 @@ def gru_step(x: Tensor, h: Tensor, w_ih: Tensor, b_ih: Tensor, rz_h: Tensor, n_h
     with torch.autocast(x.device.type, enabled=False):
         x = x.float()
         d = h.shape[-1]
-        rz_x, n_x = torch.addmm(b_ih, x, w_ih).split([2 * d, d], -1)               # [B, 2D], [B, D]
-        r, z = torch.sigmoid(rz_x + rz_h).chunk(2, -1)                                # [B, D] each
+        rz_x, n_x = torch.addmm(b_ih, x, w_ih).split([2 * d, d], -1)  # [B, 2D], [B, D]
+        r, z = torch.sigmoid(rz_x + rz_h).chunk(2, -1)  # [B, D] each
         n = torch.tanh(n_x + r * n_h)
         return torch.lerp(n, h, z)  # (1 - z) n + z h
 
@@ -184,12 +206,12 @@ class StepWeights(NamedTuple):
     GRU cast once to autocast's dtype (autocast caches the casts of whole parameters only: a
     view would be cast every step)."""
 
-    stoch: Tensor      # W_z^T [S, hidden], stoch_in's
-    post_out: Tensor   # [hidden, 2S]
+    stoch: Tensor  # W_z^T [S, hidden], stoch_in's
+    post_out: Tensor  # [hidden, 2S]
     post_bias: Tensor  # [2S], or [B, 2S] per step
-    gru_ih: Tensor     # [hidden, 3D]
+    gru_ih: Tensor  # [hidden, 3D]
     gru_ih_bias: Tensor  # [3D], or [B, 3D] per step
-    gru_hh: Tensor     # [D, 3D]
+    gru_hh: Tensor  # [D, 3D]
     gru_hh_bias: Tensor  # [3D], or [B, 3D] per step
 
     def per_step(self, batch: int, steps: int) -> list[StepWeights]:
@@ -210,9 +232,15 @@ class FusedRSSM(RSSM):
 
     def _step_weights(self) -> StepWeights:
         gru = self.gru
-        return StepWeights(autocast_dtype(self.stoch_in.weight.t()), autocast_dtype(self.post_out.weight.t()),
-                           autocast_dtype(self.post_out.bias),
-                           gru.weight_ih.t(), gru.bias_ih, gru.weight_hh.t(), gru.bias_hh)
+        return StepWeights(
+            autocast_dtype(self.stoch_in.weight.t()),
+            autocast_dtype(self.post_out.weight.t()),
+            autocast_dtype(self.post_out.bias),
+            gru.weight_ih.t(),
+            gru.bias_ih,
+            gru.weight_hh.t(),
+            gru.bias_hh,
+        )
 
     def _action_proj(self, action: Tensor) -> Tensor:
         """W_a a_{t-1} + b_z: the action's share of the GRU input, with stoch_in's bias."""
@@ -220,7 +248,7 @@ class FusedRSSM(RSSM):
 
     def _embed_proj(self, embed: Tensor) -> Tensor:
         """W_e e_t + b: the embedding's share of post_hidden(cat(h_t, e_t)) = W_h h_t + W_e e_t + b."""
-        return F.linear(embed, self.post_hidden.weight[:, self.deter_size:], self.post_hidden.bias)
+        return F.linear(embed, self.post_hidden.weight[:, self.deter_size :], self.post_hidden.bias)
 
     def _hidden_gates(self, deter: Tensor, w: StepWeights) -> tuple[Tensor, Tensor]:
         """W_hh h_{t-1} + b_hh, the GRU's matmul of h_{t-1}: [B, 2D], [B, D]."""
@@ -229,7 +257,7 @@ class FusedRSSM(RSSM):
     def _recurrent(self, state: State, action_proj: Tensor, gates: tuple[Tensor, Tensor], w: StepWeights) -> Tensor:
         """recurrent(), given action_proj = _action_proj(a_{t-1}) and gates = _hidden_gates(h_{t-1})."""
         x = F.elu(torch.addmm(action_proj, state.stoch, w.stoch), inplace=True)  # [B, hidden] (in place: MLP)
-        return gru_step(x, state.deter, w.gru_ih, w.gru_ih_bias, *gates)          # [B, D]
+        return gru_step(x, state.deter, w.gru_ih, w.gru_ih_bias, *gates)  # [B, D]
 
     def _posterior(self, deter: Tensor, hidden: Tensor, w: StepWeights, noise: Tensor | None = None) -> State:
         """posterior(), given hidden = W_h h_t + W_e e_t + b, post_hidden(cat(h_t, e_t)) before its ELU."""
@@ -249,7 +277,7 @@ class FusedRSSM(RSSM):
     def post_step(self, state: State, action: Tensor, embed: Tensor) -> State:
         w = self._step_weights()
         deter = self._recurrent(state, self._action_proj(action), self._hidden_gates(state.deter, w), w)
-        w_h = autocast_dtype(self.post_hidden.weight[:, :self.deter_size].t())  # W_h^T [D, hidden]
+        w_h = autocast_dtype(self.post_hidden.weight[:, : self.deter_size].t())  # W_h^T [D, hidden]
         return self._posterior(deter, torch.addmm(self._embed_proj(embed), deter, w_h), w)
 
     def observe(self, embed: Tensor, action: Tensor, state: State) -> tuple[State, State]:
@@ -258,28 +286,29 @@ class FusedRSSM(RSSM):
         it. In the loop the two matmuls that read h_t, the posterior's (W_h h_t) and the next step's
         GRU (W_hh h_t), are one."""
         (B, T), hidden, d = embed.shape[:2], self.post_hidden.out_features, self.deter_size
-        action_proj = self._action_proj(action).float()                  # [B, T, hidden]
+        action_proj = self._action_proj(action).float()  # [B, T, hidden]
         # h_t's matmul: weights [W_h^T | W_hh^T] [D, hidden + 3D], bias [W_e e_t + b | b_hh] [B, T, hidden + 3D]
         deter_w = torch.cat([self.post_hidden.weight[:, :d].t(), self.gru.weight_hh.t()], 1)
         bias = torch.cat([self._embed_proj(embed).float(), self.gru.bias_hh.expand(B, T, -1)], -1)
         with float32_loop(embed.device):
             w, noise = self._step_weights(), self._noise(T, B, device=embed.device)  # noise [T, B, S]
             gates, posts = self._hidden_gates(state.deter, w), []
-            inputs = zip(action_proj.unbind(1), bias.unbind(1), noise.unbind(0), w.per_step(B, T),
-                         per_step([deter_w], B, T))
+            inputs = zip(
+                action_proj.unbind(1), bias.unbind(1), noise.unbind(0), w.per_step(B, T), per_step([deter_w], B, T)
+            )
             for action_t, bias_t, noise_t, w_t, (deter_w_t,) in inputs:  # unbind: one backward op
-                deter = self._recurrent(state, action_t, gates, w_t)     # [B, D]
+                deter = self._recurrent(state, action_t, gates, w_t)  # [B, D]
                 x, *gates = torch.addmm(bias_t, deter, deter_w_t).split([hidden, 2 * d, d], -1)  # [B, hidden], gates
                 state = self._posterior(deter, x, w_t, noise_t)
                 posts.append(state)
-        post = State.stack(posts, 1)                                      # [B, T, ...]
+        post = State.stack(posts, 1)  # [B, T, ...]
         return post, self.prior(post.deter)
 
     def imagine(self, start: State, policy, horizon: int) -> State:
         """rssm.RSSM.imagine in float32, as observe's posteriors (the policy sets its own precision)."""
         states, state, n = [], start, start.deter.shape[0]
         with float32_loop(start.deter.device):
-            noise = self._noise(horizon, n, device=start.deter.device)   # [H, N, S]
+            noise = self._noise(horizon, n, device=start.deter.device)  # [H, N, S]
             for t, (w, noise_t) in enumerate(zip(self._step_weights().per_step(n, horizon), noise.unbind(0))):
                 state = self._img_step(state, policy(state.feat.detach(), t), w, noise_t)
                 states.append(state)
@@ -306,12 +335,11 @@ def swap(module: nn.Module, fast: type[nn.Module]) -> None:
 
 def accelerate(agent: nn.Module) -> None:
     """Swap the drop-ins into agent's networks in place (Dreamer's encoder, decoder, rssm and actor)."""
-    if isinstance(agent.encoder, ConvEncoder):
-        swap(agent.encoder.convs[6], WindowConv)                   # 6x6 -> 2x2
-        deconvs = agent.decoder.deconvs
-        swap(deconvs[0], PointDeconv)                              # 1x1 -> 5x5
-        swap(deconvs[2], SplitBiasConvTranspose2d)                 # 5x5 -> 13x13
-        swap(deconvs[4], SplitBiasConvTranspose2d)                 # 13x13 -> 30x30
-        swap(deconvs[6], SubPixelConvTranspose2d)                  # 30x30 -> 64x64
-    swap(agent.rssm, FusedRSSM)
-    swap(agent.actor, FastActor)
+    if isinstance(agent.get_submodule("encoder"), ConvEncoder):
+        swap(agent.get_submodule("encoder.convs.6"), WindowConv)  # 6x6 -> 2x2
+        swap(agent.get_submodule("decoder.deconvs.0"), PointDeconv)  # 1x1 -> 5x5
+        swap(agent.get_submodule("decoder.deconvs.2"), SplitBiasConvTranspose2d)  # 5x5 -> 13x13
+        swap(agent.get_submodule("decoder.deconvs.4"), SplitBiasConvTranspose2d)  # 13x13 -> 30x30
+        swap(agent.get_submodule("decoder.deconvs.6"), SubPixelConvTranspose2d)  # 30x30 -> 64x64
+    swap(agent.get_submodule("rssm"), FusedRSSM)
+    swap(agent.get_submodule("actor"), FastActor)

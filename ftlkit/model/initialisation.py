@@ -11,6 +11,7 @@ conv, channels times the kernel's area). Where ftlkit splits one Keras layer in 
 first imagination layer, Dense(concat(z, a)), is `stoch_in` and `action_in`), both parts draw
 from the limit of the whole layer.
 """
+
 from __future__ import annotations
 
 import math
@@ -32,8 +33,8 @@ def keras_init_(model: nn.Module) -> None:
     """Dreamer v1's Keras initialisers, in place, for every layer of model."""
     for module in model.modules():
         if isinstance(module, nn.GRUCell):
-            nn.init.xavier_uniform_(module.weight_ih)   # [3D, I]: fans I and 3D, as Keras' [I, 3D] kernel
-            nn.init.orthogonal_(module.weight_hh)       # [3D, D]: the transpose of Keras' orthogonal [D, 3D]
+            nn.init.xavier_uniform_(module.weight_ih)  # [3D, I]: fans I and 3D, as Keras' [I, 3D] kernel
+            nn.init.orthogonal_(module.weight_hh)  # [3D, D]: the transpose of Keras' orthogonal [D, 3D]
             nn.init.zeros_(module.bias_ih)
             nn.init.zeros_(module.bias_hh)
         elif isinstance(module, _LAYERS):

@@ -3,6 +3,7 @@
 Masks mark real time steps: windows cut from episodes shorter than the training window are
 padded, and padded steps weigh zero.
 """
+
 from __future__ import annotations
 
 import math
@@ -71,11 +72,11 @@ def lambda_return(reward: Tensor, value: Tensor, bootstrap: Tensor, discount: fl
     reward, value: [H, N] for imagined steps t = 0..H-1; bootstrap: [N] = v(s_H). Returns [H, N].
     """
     horizon = reward.shape[0]
-    next_value = torch.cat([value[1:], bootstrap[None]], 0)              # [H, N]
+    next_value = torch.cat([value[1:], bootstrap[None]], 0)  # [H, N]
     terms = torch.cat([reward + discount * (1 - lambda_) * next_value, bootstrap[None]], 0)  # [H + 1, N]
     k = torch.arange(horizon + 1, dtype=torch.float32, device=reward.device)
     t = k[:horizon, None]
-    decay = torch.where(k >= t, (discount * lambda_) ** (k - t), 0.0)    # [H, H + 1]: (gamma lambda)^{k - t}, k >= t
+    decay = torch.where(k >= t, (discount * lambda_) ** (k - t), 0.0)  # [H, H + 1]: (gamma lambda)^{k - t}, k >= t
     return (decay[:, :, None] * terms).sum(1)  # [H, N]: a sum, not a matmul (TF32 on CUDA would round it)
 
 

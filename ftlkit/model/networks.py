@@ -8,6 +8,7 @@ These are the plain layers, to read beside the paper. Training swaps in faster d
 the same parameters (ftlkit.model.fast.accelerate: the encoder's last conv, the decoder's transposed
 convs, the RSSM's loops, the actor's network in imagination).
 """
+
 from __future__ import annotations
 
 import math
@@ -26,19 +27,23 @@ class ConvEncoder(nn.Module):
         super().__init__()
         d = depth
         self.convs = nn.Sequential(
-            nn.Conv2d(3, d, 4, 2), nn.ReLU(),           # [N, d, 31, 31]
-            nn.Conv2d(d, 2 * d, 4, 2), nn.ReLU(),       # [N, 2d, 14, 14]
-            nn.Conv2d(2 * d, 4 * d, 4, 2), nn.ReLU(),   # [N, 4d, 6, 6]
-            nn.Conv2d(4 * d, 8 * d, 4, 2), nn.ReLU(),   # [N, 8d, 2, 2]
+            nn.Conv2d(3, d, 4, 2),
+            nn.ReLU(),  # [N, d, 31, 31]
+            nn.Conv2d(d, 2 * d, 4, 2),
+            nn.ReLU(),  # [N, 2d, 14, 14]
+            nn.Conv2d(2 * d, 4 * d, 4, 2),
+            nn.ReLU(),  # [N, 4d, 6, 6]
+            nn.Conv2d(4 * d, 8 * d, 4, 2),
+            nn.ReLU(),  # [N, 8d, 2, 2]
         )
         self.embed_size = 32 * d
 
     def forward(self, obs: Tensor) -> Tensor:
         """obs: images [..., 64, 64, 3] in [-0.5, 0.5] (agent.preprocess) -> embedding [..., 32d]."""
         batch = obs.shape[:-3]
-        x = obs.reshape(-1, *obs.shape[-3:]).permute(0, 3, 1, 2)   # [N, 3, 64, 64], channels last
-        x = self.convs(x)                                            # [N, 8d, 2, 2]
-        return x.reshape(*batch, -1)                                 # [..., 32d]
+        x = obs.reshape(-1, *obs.shape[-3:]).permute(0, 3, 1, 2)  # [N, 3, 64, 64], channels last
+        x = self.convs(x)  # [N, 8d, 2, 2]
+        return x.reshape(*batch, -1)  # [..., 32d]
 
 
 class ConvDecoder(nn.Module):
@@ -49,17 +54,20 @@ class ConvDecoder(nn.Module):
         d = depth
         self.dense = nn.Linear(feat_size, 32 * d)
         self.deconvs = nn.Sequential(
-            nn.ConvTranspose2d(32 * d, 4 * d, 5, 2), nn.ReLU(),  # [N, 4d, 5, 5]
-            nn.ConvTranspose2d(4 * d, 2 * d, 5, 2), nn.ReLU(),   # [N, 2d, 13, 13]
-            nn.ConvTranspose2d(2 * d, d, 6, 2), nn.ReLU(),       # [N, d, 30, 30]
-            nn.ConvTranspose2d(d, 3, 6, 2),                      # [N, 3, 64, 64]
+            nn.ConvTranspose2d(32 * d, 4 * d, 5, 2),
+            nn.ReLU(),  # [N, 4d, 5, 5]
+            nn.ConvTranspose2d(4 * d, 2 * d, 5, 2),
+            nn.ReLU(),  # [N, 2d, 13, 13]
+            nn.ConvTranspose2d(2 * d, d, 6, 2),
+            nn.ReLU(),  # [N, d, 30, 30]
+            nn.ConvTranspose2d(d, 3, 6, 2),  # [N, 3, 64, 64]
         )
 
     def forward(self, feat: Tensor) -> Tensor:
         """feat [..., F] -> image mean [..., 3, 64, 64], in the encoder's [-0.5, 0.5] scale."""
         batch = feat.shape[:-1]
         x = self.dense(feat).reshape(-1, self.dense.out_features, 1, 1)  # [N, 32d, 1, 1]
-        x = self.deconvs(x)                                               # [N, 3, 64, 64]
+        x = self.deconvs(x)  # [N, 3, 64, 64]
         return x.reshape(*batch, 3, 64, 64)
 
 
@@ -100,8 +108,16 @@ class StateDecoder(MLP):
 class Actor(MLP):
     """Tanh-transformed Normal policy (Dreamer v1): 4 hidden layers, mean_scale, init_std, min_std."""
 
-    def __init__(self, feat_size: int, action_size: int, layers: int, units: int,
-                 init_std: float = 5.0, min_std: float = 1e-4, mean_scale: float = 5.0):
+    def __init__(
+        self,
+        feat_size: int,
+        action_size: int,
+        layers: int,
+        units: int,
+        init_std: float = 5.0,
+        min_std: float = 1e-4,
+        mean_scale: float = 5.0,
+    ):
         super().__init__(feat_size, 2 * action_size, layers, units)
         self.action_size = action_size
         self.raw_init_std = math.log(math.exp(init_std) - 1.0)
@@ -114,7 +130,7 @@ class Actor(MLP):
 
     def gaussian(self, out: Tensor) -> tuple[Tensor, Tensor]:
         """normal() from the network's output out [..., 2A]."""
-        mean, std = out.float().chunk(2, dim=-1)                     # [..., A] each
+        mean, std = out.float().chunk(2, dim=-1)  # [..., A] each
         mean = self.mean_scale * torch.tanh(mean / self.mean_scale)
         return mean, F.softplus(std + self.raw_init_std) + self.min_std
 
@@ -128,15 +144,16 @@ class Actor(MLP):
         """The action of the Normal (mean, std) before the tanh at standard normal noise: tanh(mean + std * noise)."""
         return torch.tanh(mean + noise * std)
 
-    def dist(self, feat: Tensor) -> TransformedDistribution:
+    def dist(self, feat: Tensor) -> Independent:
         # No checks: a NaN must reach the finiteness check in update.
         base = Normal(*self.normal(feat), validate_args=False)
-        return Independent(TransformedDistribution(base, TanhTransform(cache_size=1), validate_args=False), 1,
-                           validate_args=False)
+        return Independent(
+            TransformedDistribution(base, TanhTransform(cache_size=1), validate_args=False), 1, validate_args=False
+        )
 
     def mode(self, feat: Tensor) -> Tensor:
         """The deterministic action for evaluation: tanh of the Normal's mean."""
-        mean, _ = self.normal(feat)                                   # [..., A]
+        mean, _ = self.normal(feat)  # [..., A]
         return torch.tanh(mean)
 
 
@@ -156,3 +173,9 @@ class ImaginedPolicy:
         if t == 0:
             self.start = (mean, std, action)
         return action
+
+    def at_start(self) -> tuple[Tensor, Tensor, Tensor]:
+        """(mean, std, a_0) at the start states, once the rollout has begun."""
+        if self.start is None:
+            raise RuntimeError("the imagined rollout has taken no step yet")
+        return self.start

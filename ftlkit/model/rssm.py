@@ -9,6 +9,7 @@ This is the plain model, to read beside the paper: `observe` is a loop over `obs
 `imagine` one over `img_step`. Training runs ftlkit.model.fast.FusedRSSM, the same parameters and
 distributions with the time loops restructured for speed.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -24,9 +25,9 @@ class GRUCell(nn.GRUCell):
     """nn.GRUCell, always in float32 (as torch's own cell runs under autocast): the deterministic
     state h_t carries information over the whole sequence, and bf16 gates would round it at every step."""
 
-    def forward(self, x: Tensor, h: Tensor) -> Tensor:
+    def forward(self, x: Tensor, h: Tensor) -> Tensor:  # type: ignore[override]  # h required: the RSSM carries it
         with torch.autocast(x.device.type, enabled=False):
-            return super().forward(x.float(), h.float())                # [B, D]
+            return super().forward(x.float(), h.float())  # [B, D]
 
 
 @dataclass
@@ -35,8 +36,8 @@ class State:
 
     deter: Tensor  # [..., D] GRU state h_t
     stoch: Tensor  # [..., S] sample z_t
-    mean: Tensor   # [..., S]
-    std: Tensor    # [..., S]
+    mean: Tensor  # [..., S]
+    std: Tensor  # [..., S]
 
     @property
     def feat(self) -> Tensor:
@@ -53,8 +54,12 @@ class State:
 
     @staticmethod
     def stack(states: list[State], dim: int) -> State:
-        return State(torch.stack([s.deter for s in states], dim), torch.stack([s.stoch for s in states], dim),
-                     torch.stack([s.mean for s in states], dim), torch.stack([s.std for s in states], dim))
+        return State(
+            torch.stack([s.deter for s in states], dim),
+            torch.stack([s.stoch for s in states], dim),
+            torch.stack([s.mean for s in states], dim),
+            torch.stack([s.std for s in states], dim),
+        )
 
 
 def kl(post: State, prior: State) -> Tensor:
@@ -63,8 +68,15 @@ def kl(post: State, prior: State) -> Tensor:
 
 
 class RSSM(nn.Module):
-    def __init__(self, action_size: int, embed_size: int, deter: int = 200, stoch: int = 30,
-                 hidden: int = 200, min_std: float = 0.1):
+    def __init__(
+        self,
+        action_size: int,
+        embed_size: int,
+        deter: int = 200,
+        stoch: int = 30,
+        hidden: int = 200,
+        min_std: float = 0.1,
+    ):
         super().__init__()
         self.deter_size, self.stoch_size, self.min_std = deter, stoch, min_std
         self.stoch_in = nn.Linear(stoch, hidden)
@@ -83,7 +95,7 @@ class RSSM(nn.Module):
     def recurrent(self, state: State, action: Tensor) -> Tensor:
         """h_t = GRU(h_{t-1}, ELU(W_z z_{t-1} + W_a a_{t-1} + b_z)): the deterministic path."""
         x = F.elu(self.stoch_in(state.stoch) + self.action_in(action))  # [B, hidden]
-        return self.gru(x, state.deter)                                  # [B, D]
+        return self.gru(x, state.deter)  # [B, D]
 
     def prior(self, deter: Tensor, noise: Tensor | None = None) -> State:
         """p(z_t | h_t)."""
@@ -91,13 +103,13 @@ class RSSM(nn.Module):
 
     def posterior(self, deter: Tensor, embed: Tensor, noise: Tensor | None = None) -> State:
         """q(z_t | h_t, e_t)."""
-        x = F.elu(self.post_hidden(torch.cat([deter, embed], -1)))    # [B, hidden]
-        return self.gaussian(deter, self.post_out(x), noise)             # [B, S] each
+        x = F.elu(self.post_hidden(torch.cat([deter, embed], -1)))  # [B, hidden]
+        return self.gaussian(deter, self.post_out(x), noise)  # [B, S] each
 
     def gaussian(self, deter: Tensor, x: Tensor, noise: Tensor | None = None) -> State:
         """The state (h_t, z_t = mean + std * noise) of the head's output x [..., 2S]; noise standard
         normal [..., S] (drawn here if None)."""
-        mean, std = x.chunk(2, -1)                                       # [..., S] each
+        mean, std = x.chunk(2, -1)  # [..., S] each
         std = F.softplus(std) + self.min_std
         return State(deter, mean + std * (torch.randn_like(std) if noise is None else noise), mean, std)
 
@@ -112,7 +124,7 @@ class RSSM(nn.Module):
 
     def obs_step(self, state: State, action: Tensor, embed: Tensor) -> tuple[State, State]:
         """One filtering step: (s_{t-1}, a_{t-1}, e_t) -> (posterior s_t, prior s_t)."""
-        deter = self.recurrent(state, action)                            # [B, D]
+        deter = self.recurrent(state, action)  # [B, D]
         return self.posterior(deter, embed), self.prior(deter)
 
     # -- sequences -------------------------------------------------------------------------

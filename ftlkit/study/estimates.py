@@ -44,7 +44,8 @@ def collect(runs: Iterable[RunSpec], root: str | Path):
 
 def hours_per_1e6_steps(profile: str, bench: str | Path | None = None) -> tuple[float | None, str]:
     """The projected hours per 1e6 environment steps of a run of `profile`, and where the figure is from:
-    the JSON of `python -m ftlkit.investigations.bench --json FILE` (its hours_per_1e6_steps), else HOURS_PER_1E6_STEPS."""
+    the JSON of `python -m ftlkit.investigations.bench --json FILE` (its hours_per_1e6_steps), else
+    HOURS_PER_1E6_STEPS."""
     if bench is not None:
         path = Path(bench)
         try:
@@ -53,17 +54,24 @@ def hours_per_1e6_steps(profile: str, bench: str | Path | None = None) -> tuple[
             raise ConfigError(f"bench: cannot read {path}: {err}") from None
         rate = data.get("hours_per_1e6_steps") if isinstance(data, dict) else None
         if not (is_number(rate) and rate > 0):
-            raise ConfigError(f"bench: {path} has no positive hours_per_1e6_steps; write it with "
-                              f"python -m ftlkit.investigations.bench --profile {profile} --json FILE")
+            raise ConfigError(
+                f"bench: {path} has no positive hours_per_1e6_steps; write it with "
+                f"python -m ftlkit.investigations.bench --profile {profile} --json FILE"
+            )
         note = f"measured: the benchmark {path}, profile {data.get('profile')} on {data.get('device', '?')}"
         if data.get("profile") != profile:
             note += f"; it measured profile {data.get('profile')}, not {profile}"
         return float(rate), note
     if profile in HOURS_PER_1E6_STEPS:
-        return HOURS_PER_1E6_STEPS[profile], (f"assumed: no --bench FILE given, the constant table "
-                                              f"study.HOURS_PER_1E6_STEPS; measure with python -m ftlkit.investigations.bench "
-                                              f"--profile {profile} --json FILE")
-    return None, f"no figure for profile {profile}: give --bench FILE (python -m ftlkit.investigations.bench --json FILE)"
+        return HOURS_PER_1E6_STEPS[profile], (
+            f"assumed: no --bench FILE given, the constant table "
+            f"study.HOURS_PER_1E6_STEPS; measure with python -m ftlkit.investigations.bench "
+            f"--profile {profile} --json FILE"
+        )
+    return (
+        None,
+        f"no figure for profile {profile}: give --bench FILE (python -m ftlkit.investigations.bench --json FILE)",
+    )
 
 
 def _rates(runs: Iterable[RunSpec], bench: str | Path | None) -> dict[str, tuple[float | None, str]]:
@@ -77,7 +85,7 @@ def run_hours(runs: Iterable[RunSpec], bench: str | Path | None = None) -> dict[
     runs = [r for r in runs if r.kind != "report"]
     rates = _rates([r for r in runs if "profile" in r.parameters], bench)
     rate = {r.name: rates.get(str(r.parameters.get("profile")), (None,))[0] for r in runs}
-    return {r.name: None if rate[r.name] is None else r.steps / 1e6 * rate[r.name] for r in runs}
+    return {r.name: None if (hours := rate[r.name]) is None else r.budget / 1e6 * hours for r in runs}
 
 
 def estimate(runs: Iterable[RunSpec], bench: str | Path | None = None) -> list[dict[str, Any]]:
@@ -93,10 +101,10 @@ def estimate(runs: Iterable[RunSpec], bench: str | Path | None = None) -> list[d
         cfg = make_config(profile, run.parameters.get("overrides") or {})
         row = rows.setdefault(run.kind, {"kind": run.kind, "runs": 0, "env_steps": 0, "updates": 0, "hours": 0.0})
         row["runs"] += 1
-        row["env_steps"] += run.steps
-        row["updates"] += run.steps // cfg.train_every * cfg.train_steps
+        row["env_steps"] += run.budget
+        row["updates"] += run.budget // cfg.train_every * cfg.train_steps
         rate = rates[profile][0]
-        row["hours"] = None if rate is None or row["hours"] is None else row["hours"] + run.steps / 1e6 * rate
+        row["hours"] = None if rate is None or row["hours"] is None else row["hours"] + run.budget / 1e6 * rate
     return list(rows.values())
 
 
@@ -105,7 +113,7 @@ def longest_chain(runs: Iterable[RunSpec]) -> int:
     chain: dict[str, int] = {}
     for run in dependency_order(runs):
         if run.kind != "report":
-            chain[run.name] = run.steps + max((chain[d] for d in run.depends_on), default=0)
+            chain[run.name] = run.budget + max((chain[d] for d in run.depends_on), default=0)
     return max(chain.values(), default=0)
 
 
@@ -122,25 +130,36 @@ def describe(runs: list[RunSpec], bench: str | Path | None = None, max_parallel:
     for run in runs:
         after = f"  after {', '.join(run.depends_on)}" if run.depends_on and run.kind != "report" else ""
         budget = f"  {run.steps:,} env steps" if run.steps else "  after every run"
-        gate = (f"  gate: {run.gate['task']} above {run.gate['above']:g} over the last {run.gate['last']:g}"
-                if run.gate else "")
+        gate = (
+            f"  gate: {run.gate['task']} above {run.gate['above']:g} over the last {run.gate['last']:g}"
+            if run.gate
+            else ""
+        )
         lines.append(f"  {run.kind:8s} {run.name}{budget}{after}{gate}")
     rates = _rates(runs, bench)
     lines.append("compute (updates ~ env steps / train_every x train_steps; run-hours = env steps x hours per 1e6):")
     for profile, (rate, source) in rates.items():
-        lines.append(f"  profile {profile}: {'?' if rate is None else f'{rate:.3g}'} hours per 1e6 env steps ({source})")
-    total = {"runs": 0, "env_steps": 0, "updates": 0, "hours": 0.0}
+        lines.append(
+            f"  profile {profile}: {'?' if rate is None else f'{rate:.3g}'} hours per 1e6 env steps ({source})"
+        )
+    total: dict[str, Any] = {"runs": 0, "env_steps": 0, "updates": 0, "hours": 0.0}
     for row in estimate(runs, bench):
-        lines.append(f"  {row['kind']:8s} {row['runs']:4d} runs  {row['env_steps']:>14,} env steps  "
-                     f"{row['updates']:>12,} updates  {_hours(row['hours'])}")
+        lines.append(
+            f"  {row['kind']:8s} {row['runs']:4d} runs  {row['env_steps']:>14,} env steps  "
+            f"{row['updates']:>12,} updates  {_hours(row['hours'])}"
+        )
         total = {k: None if total[k] is None or row[k] is None else total[k] + row[k] for k in total}
-    lines.append(f"  {'total':8s} {total['runs']:4d} runs  {total['env_steps']:>14,} env steps  "
-                 f"{total['updates']:>12,} updates  {_hours(total['hours'])}")
+    lines.append(
+        f"  {'total':8s} {total['runs']:4d} runs  {total['env_steps']:>14,} env steps  "
+        f"{total['updates']:>12,} updates  {_hours(total['hours'])}"
+    )
     rate = next(iter(rates.values()))[0] if len(rates) == 1 else None
     if rate is not None:
         chain = longest_chain(runs) / 1e6 * rate
-        lines.append(f"  the longest dependency chain: {chain:,.1f} hours, the least wall-clock time (every run "
-                     f"with its own slot)")
+        lines.append(
+            f"  the longest dependency chain: {chain:,.1f} hours, the least wall-clock time (every run "
+            f"with its own slot)"
+        )
         if max_parallel and total["hours"] is not None:
             least = max(chain, total["hours"] / max_parallel)
             lines.append(f"  with {max_parallel} runs at a time: at least {least:,.1f} hours ({least / 24:,.1f} days)")
@@ -153,12 +172,17 @@ def memory_lines(runs: list[RunSpec], max_parallel: int | None = None) -> list[s
     lines = ["memory (a run's replay at its end plus its model state, ftlkit.training.memory):"]
     for kind in dict.fromkeys(run.kind for run in runs if run.kind != "report"):
         largest = max((run for run in runs if run.kind == kind), key=lambda run: needs[run.name])
-        replay = memory.replay_bytes(planned_config(largest))
-        lines.append(f"  {kind:8s} up to {memory.size_text(needs[largest.name])} a run (replay {memory.size_text(replay)}: "
-                     f"{largest.name})")
-    at_once = sum(sorted(needs.values(), reverse=True)[:max_parallel or 1])
-    lines.append(f"  with {max_parallel or 1} run(s) at a time: up to {memory.size_text(at_once)}; this machine has "
-                 f"{memory.size_text(memory.available_bytes())} available")
+        cfg = planned_config(largest)
+        replay = 0 if cfg is None else memory.replay_bytes(cfg)  # a notebook of one's own: no ftlkit run
+        lines.append(
+            f"  {kind:8s} up to {memory.size_text(needs[largest.name])} a run (replay {memory.size_text(replay)}: "
+            f"{largest.name})"
+        )
+    at_once = sum(sorted(needs.values(), reverse=True)[: max_parallel or 1])
+    lines.append(
+        f"  with {max_parallel or 1} run(s) at a time: up to {memory.size_text(at_once)}; this machine has "
+        f"{memory.size_text(memory.available_bytes())} available"
+    )
     return lines
 
 

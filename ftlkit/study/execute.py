@@ -47,11 +47,24 @@ def notebook_arguments(run: RunSpec, root: Path) -> dict[str, Any]:
 
 
 def papermill_command(run: RunSpec, root: Path) -> list[str]:
-    """papermill (its kernel on Unix sockets: ftlkit.study.papermill_engine) executing the run's notebook into its folder,
+    """papermill (its kernel on Unix sockets: ftlkit.study.papermill_engine) executing the run's notebook into its
+    folder,
     the study folder as cwd."""
-    return [sys.executable, "-m", "ftlkit.study.papermill_engine", str(REPO / run.notebook), str(root / run.executed),
-            "-y", yaml.safe_dump(notebook_arguments(run, root)), "--cwd", str(root), "-k", KERNEL,
-            "--log-output", "--no-progress-bar"]
+    return [
+        sys.executable,
+        "-m",
+        "ftlkit.study.papermill_engine",
+        str(REPO / run.notebook),
+        str(root / run.executed),
+        "-y",
+        yaml.safe_dump(notebook_arguments(run, root)),
+        "--cwd",
+        str(root),
+        "-k",
+        KERNEL,
+        "--log-output",
+        "--no-progress-bar",
+    ]
 
 
 def _die_with_parent(parent: int) -> None:
@@ -104,8 +117,15 @@ def _attempts(run: RunSpec, root: Path, retries: int) -> bool:
         with open(log, "a") as f:
             f.write(f"== {run.name}: attempt {attempt} of {retries + 1}, {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
             f.flush()
-            ok = subprocess.run(papermill_command(run, root), stdout=f, stderr=subprocess.STDOUT,
-                                preexec_fn=functools.partial(_die_with_parent, os.getpid())).returncode == 0
+            ok = (
+                subprocess.run(
+                    papermill_command(run, root),
+                    stdout=f,
+                    stderr=subprocess.STDOUT,
+                    preexec_fn=functools.partial(_die_with_parent, os.getpid()),
+                ).returncode
+                == 0
+            )
             if ok and run.kind == "report":
                 try:
                     publish.portable_notebook(root / run.executed)
@@ -126,7 +146,8 @@ class Progress:
     """Each run's outcome: a progress bar over the runs and a line per run that ran, failed or is blocked."""
 
     def __init__(self, order: list[RunSpec], root: Path, retries: int, report_root: Path | None = None):
-        self.root, self.retries, self.status = root, retries, {}
+        self.root, self.retries = root, retries
+        self.status: dict[str, RunStatus] = {}
         self.report_root = report_root or root  # where the report is executed: the results folder, if any
         self.bar = tqdm(total=len(order), unit="run", desc="study")
         self.hours: dict[str, float | None] = {}  # each run's estimated run-hours (estimates.run_hours)
@@ -148,8 +169,10 @@ class Progress:
         self.bar.set_postfix({**tally(self.status), **self.hours_done_and_left()})
         root = self.report_root if run.kind == "report" else self.root
         if outcome == RunStatus.FAILED:
-            tqdm.write(f"FAILED {run.name} after {self.retries + 1} attempt(s): folder {root / run.out}, "
-                       f"log {root / run.log}\n{error or _tail(root / run.log)}")
+            tqdm.write(
+                f"FAILED {run.name} after {self.retries + 1} attempt(s): folder {root / run.out}, "
+                f"log {root / run.log}\n{error or _tail(root / run.log)}"
+            )
         elif outcome == RunStatus.BLOCKED:
             failed = [d for d in run.depends_on if self.status.get(d) in (RunStatus.FAILED, RunStatus.BLOCKED)]
             reasons = [self.gated[d] for d in run.depends_on if d in self.gated]
@@ -162,17 +185,19 @@ class Progress:
     def hours_done_and_left(self) -> dict[str, str]:
         """The bar's run-hours: those of the runs done or skipped, and of the runs still to run (the plan's
         estimates; nothing where a run has none)."""
-        if not self.hours or None in self.hours.values():
+        known = {name: h for name, h in self.hours.items() if h is not None}
+        if not self.hours or len(known) < len(self.hours):
             return {}
         finished = (RunStatus.DONE, RunStatus.SKIPPED)
-        done = sum(h for name, h in self.hours.items() if self.status.get(name) in finished)
-        left = sum(h for name, h in self.hours.items() if name not in self.status)
+        done = sum(h for name, h in known.items() if self.status.get(name) in finished)
+        left = sum(h for name, h in known.items() if name not in self.status)
         return {"run-hours": f"{done:.1f} done, {left:.1f} left"}
 
     def blocked(self, run: RunSpec) -> bool:
         """Whether a run it depends on failed, is blocked, or is a source that failed its gate."""
-        return any(self.status.get(d) in (RunStatus.FAILED, RunStatus.BLOCKED) or d in self.gated
-                   for d in run.depends_on)
+        return any(
+            self.status.get(d) in (RunStatus.FAILED, RunStatus.BLOCKED) or d in self.gated for d in run.depends_on
+        )
 
     def waits_for_gate(self, run: RunSpec) -> bool:
         """Whether a source it depends on has a gate and has not finished: it cannot be handed on yet."""
@@ -183,7 +208,9 @@ class Progress:
         folder = self.root / run.out
         if not run_files.is_complete(folder):
             folder = self.report_root / run.out  # complete only in the published study
-        failure = gate_failure(folder, run.gate, run.steps)
+        if run.gate is None:
+            return
+        failure = gate_failure(folder, run.gate, run.budget)
         if failure is not None:
             self.gated[run.name] = failure
             tqdm.write(f"GATE: {failure}; its transfers do not start")

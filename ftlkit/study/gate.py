@@ -28,8 +28,10 @@ def check_gate(gate: Any, source_sets: list[list[str]], where: str) -> dict[str,
     if gate is None:
         return None
     if not isinstance(gate, Mapping) or set(gate) - set(GATE_KEYS) or not {"task", "above"} <= set(gate):
-        raise ConfigError(f"{where}: source_gate must be a mapping with task, above and optionally last "
-                          f"(e.g. {{task: halfcheetah, above: -267, last: 0.1}}); got {gate!r}")
+        raise ConfigError(
+            f"{where}: source_gate must be a mapping with task, above and optionally last "
+            f"(e.g. {{task: halfcheetah, above: -267, last: 0.1}}); got {gate!r}"
+        )
     gate = {"last": DEFAULT_LAST, **gate}
     lacking = [sorted(tasks) for tasks in source_sets if gate["task"] not in tasks]
     if lacking:
@@ -54,9 +56,11 @@ def gate_failure(folder: Path, gate: Mapping[str, Any], budget: int) -> str | No
     mean = gate_mean(pd.read_csv(folder / EVAL_FILE), gate, budget)
     if mean > gate["above"]:
         return None
-    return (f"source {folder.name} has not learned: its {gate['task']} evaluations over the last "
-            f"{gate['last']:g} of its budget average {mean:.1f}, not above the gate's {gate['above']:g} "
-            f"(the grid's source_gate)")
+    return (
+        f"source {folder.name} has not learned: its {gate['task']} evaluations over the last "
+        f"{gate['last']:g} of its budget average {mean:.1f}, not above the gate's {gate['above']:g} "
+        f"(the grid's source_gate)"
+    )
 
 
 def task_balance(folder: str | Path) -> pd.DataFrame:
@@ -75,14 +79,17 @@ def task_balance(folder: str | Path) -> pd.DataFrame:
     episodes = pd.DataFrame([name.stem.split("-")[1:] for name in names], columns=["task", "decisions"])
     episodes["decisions"] = episodes["decisions"].astype(int)
     episodes["window"] = (episodes["decisions"] + 1).clip(upper=length)  # a window's steps: decisions + the reset
-    draws = {"episode": lambda: 1.0,  # how often each episode is drawn, up to a constant
-             "step": lambda: (episodes["decisions"] - length + 2).clip(lower=1),
-             "task": lambda: 1.0 / episodes.groupby("task")["task"].transform("size")}
+    draws = {
+        "episode": lambda: 1.0,  # how often each episode is drawn, up to a constant
+        "step": lambda: (episodes["decisions"] - length + 2).clip(lower=1),
+        "task": lambda: 1.0 / episodes.groupby("task")["task"].transform("size"),
+    }
     if sampling not in draws:
         raise ConfigError(f"run: {folder} samples its replay by {sampling!r}; allowed: {', '.join(draws)}")
     episodes["sampled"] = episodes["window"] * draws[sampling]()
-    table = episodes.groupby("task").agg(episodes=("decisions", "size"), decisions=("decisions", "sum"),
-                                         sampled=("sampled", "sum"))
+    table = episodes.groupby("task").agg(
+        episodes=("decisions", "size"), decisions=("decisions", "sum"), sampled=("sampled", "sum")
+    )
     table["env_steps"] = table["decisions"] * params["action_repeat"]
     table["step_share"] = table["env_steps"] / table["env_steps"].sum()
     table["sampled_share"] = table["sampled"] / table["sampled"].sum()
@@ -121,10 +128,21 @@ def task_losses(folder: str | Path, batches: int = 20, seed: int = 0) -> pd.Data
                 _, post, terms = agent.world_model_loss(batch)
                 with torch.enable_grad():  # the imagination's ops as in training; nothing is stepped
                     _, _, returns, weights, stats = agent.imagination_loss(post, batch.mask)
-                metrics.append([*(t.item() for t in terms[:3]), (returns * weights).sum().item() / weights.sum().item(),
-                                *stats.tolist()])
+                metrics.append(
+                    [
+                        *(t.item() for t in terms[:3]),
+                        (returns * weights).sum().item() / weights.sum().item(),
+                        *stats.tolist(),
+                    ]
+                )
         names = ["image_ll", "reward_ll", "kl", "imagined_return", *METRICS[-3:]]
         rewards = np.concatenate([ep.reward[1:] for ep in one.episodes])
-        rows.append({"task": task, **dict(zip(names, np.mean(metrics, axis=0))),
-                     "reward_mean": float(rewards.mean()), "reward_std": float(rewards.std())})
+        rows.append(
+            {
+                "task": task,
+                **dict(zip(names, np.mean(metrics, axis=0))),
+                "reward_mean": float(rewards.mean()),
+                "reward_std": float(rewards.std()),
+            }
+        )
     return pd.DataFrame(rows)

@@ -23,15 +23,43 @@ from ftlkit.study.spec import (
 from ftlkit.transfer.plans import DEFAULT_PLAN
 
 GRID = REPO / "params" / "grid.yaml"
-GRID_KEYS = ("targets", "omegas", "seeds", "omega_seeds", "source_seed", "source_seeds", "source_gate",
-             "source_steps", "target_steps", "baseline", "report", "overrides", "source_overrides", "resources", "results",
-             "max_parallel")
-OPTIONAL_GRID_KEYS = ("omega_seeds", "source_seed", "source_seeds", "source_gate", "report", "overrides",
-                      "source_overrides", "resources", "results", "max_parallel")
+GRID_KEYS = (
+    "targets",
+    "omegas",
+    "seeds",
+    "omega_seeds",
+    "source_seed",
+    "source_seeds",
+    "source_gate",
+    "source_steps",
+    "target_steps",
+    "baseline",
+    "report",
+    "overrides",
+    "source_overrides",
+    "resources",
+    "results",
+    "max_parallel",
+)
+OPTIONAL_GRID_KEYS = (
+    "omega_seeds",
+    "source_seed",
+    "source_seeds",
+    "source_gate",
+    "report",
+    "overrides",
+    "source_overrides",
+    "resources",
+    "results",
+    "max_parallel",
+)
 # What a run asks of Ray when its grid section has no `resources`; num_gpus 'auto': 1 where the
 # cluster has a GPU, else 0. The report always asks for 1 CPU.
-DEFAULT_RESOURCES = {"paper": {"num_cpus": 4, "num_gpus": "auto"}, "cpu": {"num_cpus": 2, "num_gpus": 0},
-                     "smoke": {"num_cpus": 1, "num_gpus": 0}}
+DEFAULT_RESOURCES = {
+    "paper": {"num_cpus": 4, "num_gpus": "auto"},
+    "cpu": {"num_cpus": 2, "num_gpus": 0},
+    "smoke": {"num_cpus": 1, "num_gpus": 0},
+}
 
 
 def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
@@ -52,8 +80,10 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
     for target, sets in targets.items():
         if not isinstance(sets, list) or not all(isinstance(s, list) and len(s) > 1 for s in sets):
             raise ConfigError(f"grid {profile}: targets.{target} must be a list of source sets of 2 or more tasks")
-    checks = {"omegas": ("numbers in [0, 1]", lambda v: is_number(v) and 0 <= v <= 1),
-              "seeds": ("integers >= 0", lambda v: is_number(v, integer=True) and v >= 0)}
+    checks = {
+        "omegas": ("numbers in [0, 1]", lambda v: is_number(v) and 0 <= v <= 1),
+        "seeds": ("integers >= 0", lambda v: is_number(v, integer=True) and v >= 0),
+    }
     for key, (what, ok) in checks.items():
         values = section[key]
         if not isinstance(values, list) or not values or not all(ok(v) for v in values):
@@ -61,8 +91,9 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
     _check_omega_seeds(section, profile, checks)
     section["source_seeds"] = _source_seeds(section, profile, checks)
     section.pop("source_seed", None)  # one key for the source seeds: the checked section loads again
-    section["source_gate"] = check_gate(section.get("source_gate"), [s for sets in targets.values() for s in sets],
-                                        f"grid {profile}")
+    section["source_gate"] = check_gate(
+        section.get("source_gate"), [s for sets in targets.values() for s in sets], f"grid {profile}"
+    )
     if not isinstance(section["baseline"], bool):
         raise ConfigError(f"grid {profile}: baseline must be true or false")
     if not isinstance(section.get("results", ""), str):
@@ -73,8 +104,9 @@ def load_grid(grid: Mapping | str | Path, profile: str) -> dict[str, Any]:
     for key in ("report", "overrides", "source_overrides"):
         if not isinstance(section.get(key, {}), Mapping):
             raise ConfigError(f"grid {profile}: {key} must be a mapping of names to values")
-    section["resources"] = check_resources(section.get("resources", DEFAULT_RESOURCES.get(profile, OTHER_RESOURCES)),
-                                           f"grid {profile}: resources")
+    section["resources"] = check_resources(
+        section.get("resources", DEFAULT_RESOURCES.get(profile, OTHER_RESOURCES)), f"grid {profile}: resources"
+    )
     return section
 
 
@@ -83,15 +115,18 @@ def _check_omega_seeds(section: Mapping, profile: str, checks: Mapping) -> None:
     extra = section.get("omega_seeds", {})
     (omega_what, omega_ok), (seeds_what, seeds_ok) = checks["omegas"], checks["seeds"]
     if not isinstance(extra, Mapping) or not all(omega_ok(omega) for omega in extra):
-        raise ConfigError(f"grid {profile}: omega_seeds must map omegas ({omega_what}) to their seeds, "
-                          f"e.g. {{0.1: [0, 1, 2]}}; got {extra!r}")
+        raise ConfigError(
+            f"grid {profile}: omega_seeds must map omegas ({omega_what}) to their seeds, "
+            f"e.g. {{0.1: [0, 1, 2]}}; got {extra!r}"
+        )
     twice = sorted(set(extra) & set(section["omegas"]))
     if twice:
         raise ConfigError(f"grid {profile}: omega_seeds: omega {twice} is in omegas too; name it in one of the two")
     for omega, seeds in extra.items():
         if not isinstance(seeds, list) or not seeds or not all(seeds_ok(s) for s in seeds):
-            raise ConfigError(f"grid {profile}: omega_seeds.{omega} must be a non-empty list of {seeds_what}; "
-                              f"got {seeds!r}")
+            raise ConfigError(
+                f"grid {profile}: omega_seeds.{omega} must be a non-empty list of {seeds_what}; got {seeds!r}"
+            )
 
 
 def _source_seeds(section: Mapping, profile: str, checks: Mapping) -> list[int]:
@@ -120,9 +155,17 @@ def _source_name(tasks: Iterable[str], seed: int) -> str:
     return f"source_{'+'.join(tasks)}_s{seed}"
 
 
-def _run(name: str, kind: str, parameters: dict[str, Any], depends_on: Iterable[str] = (),
-         tasks: Iterable[str] = (), omega: float | None = None, overrides: Mapping[str, Any] | None = None,
-         resources: Mapping[str, Any] = OTHER_RESOURCES, gate: Mapping[str, Any] | None = None) -> RunSpec:
+def _run(
+    name: str,
+    kind: str,
+    parameters: dict[str, Any],
+    depends_on: Iterable[str] = (),
+    tasks: Iterable[str] = (),
+    omega: float | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    resources: Mapping[str, Any] = OTHER_RESOURCES,
+    gate: Mapping[str, Any] | None = None,
+) -> RunSpec:
     """A run of `kind` whose notebook writes into the folder `name` (the report: the study folder)."""
     out = "." if kind == "report" else name
     parameters = {**parameters, "root" if kind == "report" else "out": out}
@@ -130,10 +173,21 @@ def _run(name: str, kind: str, parameters: dict[str, Any], depends_on: Iterable[
         parameters["progress"] = False
         if overrides:
             parameters["overrides"] = dict(overrides)
-    return RunSpec(name, kind, tuple(tasks), omega, DEFAULT_PLAN if kind == "transfer" else None,
-                   parameters.get("seed"), parameters.get("steps"), tuple(depends_on), NOTEBOOKS[kind],
-                   parameters, out, dict(REPORT_RESOURCES if kind == "report" else resources),
-                   None if gate is None else dict(gate))
+    return RunSpec(
+        name,
+        kind,
+        tuple(tasks),
+        omega,
+        DEFAULT_PLAN if kind == "transfer" else None,
+        parameters.get("seed"),
+        parameters.get("steps"),
+        tuple(depends_on),
+        NOTEBOOKS[kind],
+        parameters,
+        out,
+        dict(REPORT_RESOURCES if kind == "report" else resources),
+        None if gate is None else dict(gate),
+    )
 
 
 def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
@@ -153,21 +207,48 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
             for seed in source_seeds:
                 key = (frozenset(tasks), seed)
                 if key not in sources:
-                    sources[key] = _run(_source_name(tasks, seed), "source",
-                                        {**common, "tasks": list(tasks), "steps": section["source_steps"],
-                                         "seed": seed}, tasks=tasks, gate=section["source_gate"], **source_every)
+                    sources[key] = _run(
+                        _source_name(tasks, seed),
+                        "source",
+                        {**common, "tasks": list(tasks), "steps": section["source_steps"], "seed": seed},
+                        tasks=tasks,
+                        gate=section["source_gate"],
+                        **source_every,
+                    )
         for s in every_seed:  # seed by seed: a study stopped part-way has comparable conditions
             if section["baseline"] and s in section["seeds"]:
-                runs.append(_run(f"baseline_{target}_s{s}", "baseline",
-                                 {**common, "tasks": [target], "steps": section["target_steps"], "seed": s},
-                                 tasks=[target], **every))
+                runs.append(
+                    _run(
+                        f"baseline_{target}_s{s}",
+                        "baseline",
+                        {**common, "tasks": [target], "steps": section["target_steps"], "seed": s},
+                        tasks=[target],
+                        **every,
+                    )
+                )
             for tasks in sets:
                 source = sources[(frozenset(tasks), source_seed_of(s, source_seeds))]
-                runs += [_run(f"transfer_{target}_from_{'+'.join(source.tasks)}_w{omega:g}_s{s}", "transfer",
-                              {**common, "source": source.out, "target": target, "omega": omega, "plan": DEFAULT_PLAN,
-                               "steps": section["target_steps"], "seed": s},
-                              depends_on=[source.name], tasks=[target], omega=omega, **every)
-                         for omega, seeds in omega_seeds.items() if s in seeds]
+                runs += [
+                    _run(
+                        f"transfer_{target}_from_{'+'.join(source.tasks)}_w{omega:g}_s{s}",
+                        "transfer",
+                        {
+                            **common,
+                            "source": source.out,
+                            "target": target,
+                            "omega": omega,
+                            "plan": DEFAULT_PLAN,
+                            "steps": section["target_steps"],
+                            "seed": s,
+                        },
+                        depends_on=[source.name],
+                        tasks=[target],
+                        omega=omega,
+                        **every,
+                    )
+                    for omega, seeds in omega_seeds.items()
+                    if s in seeds
+                ]
     runs = list(sources.values()) + runs
     runs.append(_run("report", "report", section.get("report", {}), depends_on=[r.name for r in runs]))
     for run in runs:
@@ -175,22 +256,36 @@ def expand(grid: Mapping | str | Path, profile: str) -> list[RunSpec]:
     return runs
 
 
-def omega_ablation(target: str, source_sets: list[list[str]] | None = None,
-                   omegas: Iterable[float] = paper.OMEGAS, seeds: Iterable[int] = tuple(range(paper.SEEDS)),
-                   profile: str = "smoke", source_steps: int | None = None, target_steps: int | None = None,
-                   report: Mapping[str, Any] | None = None) -> list[RunSpec]:
+def omega_ablation(
+    target: str,
+    source_sets: list[list[str]] | None = None,
+    omegas: Iterable[float] = paper.OMEGAS,
+    seeds: Iterable[int] = tuple(range(paper.SEEDS)),
+    profile: str = "smoke",
+    source_steps: int | None = None,
+    target_steps: int | None = None,
+    report: Mapping[str, Any] | None = None,
+) -> list[RunSpec]:
     """The runs of an omega sweep of one target: its source sets (default: the paper's 2, 3 and
     4-task sets), each omega and seed, the baseline; budgets default to the profile's steps."""
     if source_sets is None:
         if target not in paper.SOURCE_SETS:
-            raise ConfigError(f"target: '{target}' has no paper source sets; allowed: {', '.join(paper.SOURCE_SETS)} "
-                              f"or give source_sets")
+            raise ConfigError(
+                f"target: '{target}' has no paper source sets; allowed: {', '.join(paper.SOURCE_SETS)} "
+                f"or give source_sets"
+            )
         source_sets = paper.source_sets(target)
     steps = make_config(profile).steps
-    section = {"targets": {target: source_sets}, "omegas": list(omegas), "seeds": list(seeds), "source_seed": 0,
-               "source_steps": steps if source_steps is None else source_steps,
-               "target_steps": steps if target_steps is None else target_steps, "baseline": True,
-               "report": dict(report or {})}
+    section = {
+        "targets": {target: source_sets},
+        "omegas": list(omegas),
+        "seeds": list(seeds),
+        "source_seed": 0,
+        "source_steps": steps if source_steps is None else source_steps,
+        "target_steps": steps if target_steps is None else target_steps,
+        "baseline": True,
+        "report": dict(report or {}),
+    }
     return expand({profile: section}, profile)
 
 
@@ -209,8 +304,11 @@ def grid_with(grid: Mapping | str | Path, profile: str, overrides: Mapping[str, 
         raise ConfigError(f"--set: unknown grid key(s) {', '.join(unknown)}; allowed: {', '.join(GRID_KEYS)}")
     if profile not in grids or not overrides:
         return grids
-    section = {k: v for k, v in grids[profile].items()
-               if not ({k, *overrides} >= {"source_seed", "source_seeds"} and k not in overrides)}
+    section = {
+        k: v
+        for k, v in grids[profile].items()
+        if not ({k, *overrides} >= {"source_seed", "source_seeds"} and k not in overrides)
+    }
     grids[profile] = {**section, **{k: _text_number(v) for k, v in overrides.items()}}
     return grids
 

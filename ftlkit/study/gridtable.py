@@ -1,5 +1,6 @@
 """docs/studies.md's table of the grid sections, made from params/grid.yaml (`python -m
 ftlkit.study.gridtable` rewrites it between its markers; tests/test_study_cli.py checks it)."""
+
 from __future__ import annotations
 
 from collections import Counter
@@ -12,9 +13,14 @@ from ftlkit.paths import REPO
 from ftlkit.study.grid import GRID, expand, load_grid
 
 DOC = REPO / "docs" / "studies.md"
-TABLE_START, TABLE_END = "<!-- the grid sections: python -m ftlkit.study.gridtable -->", "<!-- end of the grid sections -->"
-HEADER = ("| grid | targets | source sets | omegas | seeds | source seeds | budgets (source / target) | "
-          "runs (sources, baselines, transfers) |\n|---|---|---|---|---|---|---|---|")
+TABLE_START, TABLE_END = (
+    "<!-- the grid sections: python -m ftlkit.study.gridtable -->",
+    "<!-- end of the grid sections -->",
+)
+HEADER = (
+    "| grid | targets | source sets | omegas | seeds | source seeds | budgets (source / target) | "
+    "runs (sources, baselines, transfers) |\n|---|---|---|---|---|---|---|---|"
+)
 
 
 def steps_text(steps: int) -> str:
@@ -34,13 +40,17 @@ def row(grid: Mapping | str | Path, profile: str) -> str:
     section = load_grid(grid, profile)
     targets = section["targets"]
     extra = section.get("omega_seeds", {})
-    omegas = ", ".join(f"{w:g}" for w in section["omegas"]) + (f"; {', '.join(f'{w:g}' for w in extra)}" if extra else "")
+    omegas = ", ".join(f"{w:g}" for w in section["omegas"]) + (
+        f"; {', '.join(f'{w:g}' for w in extra)}" if extra else ""
+    )
     seeds = str(len(section["seeds"])) + "".join(f"; {n}" for n in sorted({len(s) for s in extra.values()}))
     kinds = Counter(run.kind for run in expand(grid, profile))
     names = f"all {len(targets)}" if len(targets) == len(paper.SOURCE_SETS) else ", ".join(targets)
-    return (f"| `{profile}` | {names} | {_sets(targets)} | {omegas} | {seeds} | "
-            f"{', '.join(map(str, section['source_seeds']))} | {steps_text(section['source_steps'])} / "
-            f"{steps_text(section['target_steps'])} | {kinds['source']}, {kinds['baseline']}, {kinds['transfer']} |")
+    return (
+        f"| `{profile}` | {names} | {_sets(targets)} | {omegas} | {seeds} | "
+        f"{', '.join(map(str, section['source_seeds']))} | {steps_text(section['source_steps'])} / "
+        f"{steps_text(section['target_steps'])} | {kinds['source']}, {kinds['baseline']}, {kinds['transfer']} |"
+    )
 
 
 def render(grid: str | Path = GRID) -> str:

@@ -6,6 +6,7 @@ kernel at its start: "Kernel died before replying to kernel_info". Sockets in a 
 cannot be taken. `python -m ftlkit.study.papermill_engine` is papermill's command line with this engine as its
 default (execute.papermill_command); in-process, `papermill.execute_notebook(..., engine_name=ENGINE)`.
 """
+
 from __future__ import annotations
 
 import os

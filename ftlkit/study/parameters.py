@@ -21,7 +21,7 @@ def _type_name(annotation: Any) -> tuple[str, bool]:
     """(type name, whether None is allowed) of a parameter annotation: float, 'Optional[int]', ..."""
     text = annotation if isinstance(annotation, str) else annotation.__name__
     if text.startswith("Optional[") and text.endswith("]"):
-        return text[len("Optional["):-1], True
+        return text[len("Optional[") : -1], True
     return text, False
 
 
@@ -53,8 +53,9 @@ def notebook_parameters(namespace: dict[str, Any], before: set[str]) -> SimpleNa
     unknown = sorted(n for n in set(namespace) - before if not n.startswith("_") and n not in declared)
     if unknown:
         raise ConfigError(f"unknown notebook parameter(s) {', '.join(unknown)}; allowed: {', '.join(declared)}")
-    return SimpleNamespace(**{name: _parameter_value(name, namespace[name], annotation)
-                              for name, annotation in declared.items()})
+    return SimpleNamespace(
+        **{name: _parameter_value(name, namespace[name], annotation) for name, annotation in declared.items()}
+    )
 
 
 def project_profile(profile: str) -> str:
@@ -104,9 +105,11 @@ def notebook_source(source: Path) -> Path:
         return source
     shown = repo_relative(source)
     made = "bash run_smoke.sh (at the repository root) or " if shown == SMOKE_SOURCE else ""
-    raise ConfigError(f"source: {shown} is not a run folder yet; make it first with {made}papermill "
-                      f"01_source.ipynb source.ipynb -p out {shown} (in notebooks/; -p tasks and -p profile for "
-                      f"another source)")
+    raise ConfigError(
+        f"source: {shown} is not a run folder yet; make it first with {made}papermill "
+        f"01_source.ipynb source.ipynb -p out {shown} (in notebooks/; -p tasks and -p profile for "
+        f"another source)"
+    )
 
 
 def next_step(run: Path, tasks: list[str]) -> str:
@@ -115,10 +118,14 @@ def next_step(run: Path, tasks: list[str]) -> str:
 
     shown = repo_relative(run)
     if len(tasks) == 1:
-        return (f"{shown} is a from-scratch baseline of {tasks[0]}: 04_report.ipynb compares the transfers to "
-                f"{tasks[0]} with it when both are below its root folder")
+        return (
+            f"{shown} is a from-scratch baseline of {tasks[0]}: 04_report.ipynb compares the transfers to "
+            f"{tasks[0]} with it when both are below its root folder"
+        )
     targets = [t for t in paper.SOURCE_SETS if any(set(s) == set(tasks) for s in paper.source_sets(t))]
     target = targets[0] if targets else "TASK"
-    return (f"{shown} is a source run: transfer it with (in notebooks/) papermill 02_transfer.ipynb transfer.ipynb "
-            f"-p source {shown} -p target {target} -p omega 0.2"
-            + (f" (the paper transfers these tasks to {', '.join(targets)})" if targets else ""))
+    return (
+        f"{shown} is a source run: transfer it with (in notebooks/) papermill 02_transfer.ipynb transfer.ipynb "
+        f"-p source {shown} -p target {target} -p omega 0.2"
+        + (f" (the paper transfers these tasks to {', '.join(targets)})" if targets else "")
+    )

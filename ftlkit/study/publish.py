@@ -20,6 +20,7 @@ evaluate and the report read a published run only once it matches its manifest.
 The results folder lies apart from the study (check_apart: never the study folder, inside it, or
 holding it), and publishing removes from it only files that an earlier publish's manifest lists.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -57,8 +58,8 @@ from ftlkit.training.run_files import (
 
 LIGHT_FILES = (PARAMS_FILE, EVAL_FILE, TRAIN_FILE, TRANSFER_FILE, SESSIONS_FILE, FINAL_EVAL_FILE)
 TEXT_FILES = (PARAMS_FILE, NOTEBOOK_FILE)  # the published files that may name paths
-NOTEBOOK_LIMIT = 2 * 2**20   # bytes: an executed run notebook is published below this size
-WEIGHTS_LIMIT = 20 * 2**20   # bytes: a source's weights are published below this size
+NOTEBOOK_LIMIT = 2 * 2**20  # bytes: an executed run notebook is published below this size
+WEIGHTS_LIMIT = 20 * 2**20  # bytes: a source's weights are published below this size
 TRAINING_FILES = (CHECKPOINT_FILE, EPISODES_DIR)  # a run folder being trained holds them; a published one never
 
 
@@ -128,21 +129,34 @@ def publishing(dest: Path) -> Iterator[None]:
     try:
         yield
     except OSError as err:
-        raise write_fault("to", dest, err, f"{dest} is not published (it has no {MANIFEST_FILE}): the next study "
-                                           f"run with these results, or python -m ftlkit publish, publishes it "
-                                           f"again") from err
+        raise write_fault(
+            "to",
+            dest,
+            err,
+            f"{dest} is not published (it has no {MANIFEST_FILE}): the next study "
+            f"run with these results, or python -m ftlkit publish, publishes it "
+            f"again",
+        ) from err
 
 
 def check_apart(study_dir: str | Path, results: str | Path, option: str) -> None:
     """Refuse (ConfigError naming `option`) a results folder that is the study folder, lies inside it or holds
     it: publishing there would write over the study's own run folders."""
     study_dir, results = Path(study_dir).resolve(), Path(results).resolve()
-    where = ("is the study folder itself" if results == study_dir else
-             f"lies inside the study folder {study_dir}" if results.is_relative_to(study_dir) else
-             f"holds the study folder {study_dir}" if study_dir.is_relative_to(results) else None)
+    where = (
+        "is the study folder itself"
+        if results == study_dir
+        else f"lies inside the study folder {study_dir}"
+        if results.is_relative_to(study_dir)
+        else f"holds the study folder {study_dir}"
+        if study_dir.is_relative_to(results)
+        else None
+    )
     if where is not None:
-        raise ConfigError(f"{option}: the results folder {results} {where}; publish into a folder apart from the "
-                          f"study, e.g. results/<profile>")
+        raise ConfigError(
+            f"{option}: the results folder {results} {where}; publish into a folder apart from the "
+            f"study, e.g. results/<profile>"
+        )
 
 
 def written_before(dest: Path) -> list[str]:
@@ -165,8 +179,10 @@ def publish_run(run_dir: str | Path, dest: str | Path) -> Path:
         raise ConfigError(f"run: {run.path} is not complete (no 'done' marker); only complete runs are published")
     training = [name for name in TRAINING_FILES if (dest / name).exists()]
     if training or dest.resolve() == run.path.resolve():
-        raise ConfigError(f"to: {dest} holds a run folder of a study ({', '.join(training) or 'the run itself'}), "
-                          f"not a published run; publish into a results folder apart from the study")
+        raise ConfigError(
+            f"to: {dest} holds a run folder of a study ({', '.join(training) or 'the run itself'}), "
+            f"not a published run; publish into a results folder apart from the study"
+        )
     bases = path_bases(run.path) | {dest.resolve().parent}
     with publishing(dest):
         dest.mkdir(parents=True, exist_ok=True)
@@ -179,8 +195,9 @@ def publish_run(run_dir: str | Path, dest: str | Path) -> Path:
             names.append(NOTEBOOK_FILE)
         for name in names:
             data = (run.path / name).read_bytes()
-            atomic_write_bytes(dest / name, portable_text(data.decode(), bases).encode() if name in TEXT_FILES
-                               else data)
+            atomic_write_bytes(
+                dest / name, portable_text(data.decode(), bases).encode() if name in TEXT_FILES else data
+            )
         if read_params(run.path)["kind"] == "source":
             _publish_weights(run, dest / WEIGHTS_FILE)
             names.append(WEIGHTS_FILE)
@@ -196,6 +213,7 @@ def _publish_videos(run, dest: Path) -> list[str]:
     """The run's videos (ftlkit.training.video.write_publish_videos: seed 0 of every condition), made while its
     checkpoint is there, copied into dest/videos/; their paths relative to dest."""
     from ftlkit.training import video
+
     if run.has_checkpoint:
         video.write_publish_videos(run.path)
     gifs = sorted(video.video_dir(run.path).glob("*.gif"))
@@ -214,8 +232,10 @@ def _publish_weights(run, path: Path) -> None:
     buffer = io.BytesIO()
     torch.save(run.agent_weights(), buffer)
     if buffer.tell() >= WEIGHTS_LIMIT:
-        raise ConfigError(f"run: the weights of {run.path} take {buffer.tell() / 2**20:.1f} MB, over the "
-                          f"{WEIGHTS_LIMIT / 2**20:.0f} MB that a published source may take")
+        raise ConfigError(
+            f"run: the weights of {run.path} take {buffer.tell() / 2**20:.1f} MB, over the "
+            f"{WEIGHTS_LIMIT / 2**20:.0f} MB that a published source may take"
+        )
     atomic_write_bytes(path, buffer.getvalue())
 
 
@@ -262,6 +282,7 @@ def seal_run(folder: Path) -> None:
     done marker, light files, readable eval.csv, a source's weights); its text files are made portable
     first."""
     from ftlkit.analysis.load import read_eval_csv
+
     params = read_params(folder)
     needed = [DONE_FILE, EVAL_FILE, TRAIN_FILE, SESSIONS_FILE] + ([WEIGHTS_FILE] if params["kind"] == "source" else [])
     missing = [name for name in needed if not (folder / name).is_file()]

@@ -97,13 +97,16 @@ def start_local_ray(num_cpus: int, **options: Any) -> None:
         else:
             os.environ[RAY_LOCAL_ONLY] = before
     started = [str(p.pid) for p in psutil.Process().children() if p.pid not in children]
-    _guards.append(subprocess.Popen([sys.executable, "-c", GUARD, *started], stdin=subprocess.PIPE,
-                                    start_new_session=True))
+    _guards.append(
+        subprocess.Popen([sys.executable, "-c", GUARD, *started], stdin=subprocess.PIPE, start_new_session=True)
+    )
     node = ray.util.get_node_ip_address()
     if not ipaddress.ip_address(node).is_loopback:
         ray.shutdown()
-        raise RuntimeError(f"the local Ray instance took the address {node}, not loopback: its servers would "
-                           f"listen on the network (see docs/reliability.md)")
+        raise RuntimeError(
+            f"the local Ray instance took the address {node}, not loopback: its servers would "
+            f"listen on the network (see docs/reliability.md)"
+        )
 
 
 def stop_started_ray() -> None:
@@ -113,7 +116,8 @@ def stop_started_ray() -> None:
         sys.modules["ray"].shutdown()
     while _guards:
         guard = _guards.pop()
-        guard.stdin.close()
+        if guard.stdin is not None:
+            guard.stdin.close()
         guard.wait(timeout=60)
 
 
@@ -125,13 +129,16 @@ def _check_feasible(options: Mapping[str, dict[str, Any]]) -> None:
     for name, option in options.items():
         need = {"CPU": option["num_cpus"], "GPU": option["num_gpus"], "memory": option.get("memory", 0)}
         if not any(all(node.get(k, 0) >= v for k, v in need.items()) for node in nodes):
-            raise ConfigError(f"{name}: asks for {need['CPU']} CPUs, {need['GPU']} GPUs and {size_text(need['memory'])} "
-                              f"of memory, which no node of the Ray cluster has (set the grid's resources; the "
-                              f"memory is the run's estimate, ftlkit.training.memory)")
+            raise ConfigError(
+                f"{name}: asks for {need['CPU']} CPUs, {need['GPU']} GPUs and {size_text(need['memory'])} "
+                f"of memory, which no node of the Ray cluster has (set the grid's resources; the "
+                f"memory is the run's estimate, ftlkit.training.memory)"
+            )
 
 
-def run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retries: int, address: str | None,
-            progress: Progress) -> None:
+def run_ray(
+    pending: list[RunSpec], root: Path, max_parallel: int | None, retries: int, address: str | None, progress: Progress
+) -> None:
     """The pending runs as Ray tasks, each given the ObjectRefs of the runs it depends on.
 
     Without max_parallel every run is handed to Ray at once and Ray starts each when its
@@ -163,7 +170,8 @@ def run_ray(pending: list[RunSpec], root: Path, max_parallel: int | None, retrie
                     continue
                 dependencies = [refs[d] for d in run.depends_on if d in refs]
                 refs[run.name] = task.options(name=run.name, max_retries=retries, **options[run.name]).remote(
-                    run, root, retries, *dependencies)
+                    run, root, retries, *dependencies
+                )
                 running[refs[run.name]] = run
             if not running:
                 continue

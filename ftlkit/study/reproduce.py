@@ -10,6 +10,7 @@ differs from what sessions.csv records (the code's commit, the CPU, torch); afte
 precision does. Identical rows are expected only on the same
 code, torch, CPU kernels and precision (docs/runs.md).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,8 +26,13 @@ PROVENANCE = ("code", "cpu", "torch")  # sessions.csv's columns that decide iden
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", help="the run folder to reproduce, e.g. results/cpu-halfcheetah/baseline_halfcheetah_s1")
-    p.add_argument("--until", type=int, default=None, metavar="STEPS",
-                   help="rerun the first STEPS environment steps only (default: the whole budget)")
+    p.add_argument(
+        "--until",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="rerun the first STEPS environment steps only (default: the whole budget)",
+    )
     p.add_argument("--out", default=None, help="the new run folder (default outputs/reproduce/<run>)")
 
 
@@ -36,10 +42,13 @@ def check_run(run: Path, until: int | None) -> dict:
         if not (run / name).is_file():
             raise ConfigError(f"run: {run} has no {name}; give a run folder (one with params.yaml and eval.csv)")
     params = read_params(run)
-    if until is not None and not (0 < until <= params["steps"] and (until % params["eval_every"] == 0
-                                                                    or until == params["steps"])):
-        raise ConfigError(f"until: must be a multiple of eval_every ({params['eval_every']}) in [1, "
-                          f"{params['steps']}] (the run's budget), so that its evaluations are the run's; got {until}")
+    if until is not None and not (
+        0 < until <= params["steps"] and (until % params["eval_every"] == 0 or until == params["steps"])
+    ):
+        raise ConfigError(
+            f"until: must be a multiple of eval_every ({params['eval_every']}) in [1, "
+            f"{params['steps']}] (the run's budget), so that its evaluations are the run's; got {until}"
+        )
     return params
 
 
@@ -92,7 +101,7 @@ def command(args: argparse.Namespace) -> int:
     recorded = sessions(run)
     here = {"code": code_version(), "cpu": cpu_model(), "torch": torch.__version__}
     for line in differences(recorded, here, PROVENANCE):
-        warnings.warn(f"{line}: identical numbers are not expected", RunWarning)
+        warnings.warn(f"{line}: identical numbers are not expected", RunWarning, stacklevel=2)
     values = {**recorded_precision(params, recorded), **({} if args.until is None else {"steps": args.until})}
     source_weights = source_tasks = None
     if params["kind"] == "transfer":
@@ -105,7 +114,7 @@ def command(args: argparse.Namespace) -> int:
     memory.check_fits(cfg)
     train(cfg, str(out), source_weights, source_tasks, source_kind=params.get("source_kind"))
     for line in differences(recorded, {"precision": sessions(out)[-1]["precision"]}, ("precision",)):
-        warnings.warn(f"{line}: identical numbers are not expected", RunWarning)
+        warnings.warn(f"{line}: identical numbers are not expected", RunWarning, stacklevel=2)
     identical, verdict = compare_evals(run / EVAL_FILE, out / EVAL_FILE)
     print(verdict)
     return 0 if identical else 1

@@ -34,13 +34,22 @@ def check_parallel_memory(runs: Iterable[RunSpec], max_parallel: int) -> None:
         fits = max((k for k in range(len(needs) + 1) if sum(n for n, _ in needs[:k]) <= free), default=0)
         largest = ", ".join(f"{name} {memory.size_text(n)}" for n, name in needs[:max_parallel])
         advice = f"use --max-parallel {fits} or less" if fits else "even the largest run alone does not fit"
-        raise ConfigError(f"max_parallel: {max_parallel} runs at a time need up to {memory.size_text(need)} of memory "
-                          f"({largest}), more than the {memory.size_text(free)} available on this machine; {advice}")
+        raise ConfigError(
+            f"max_parallel: {max_parallel} runs at a time need up to {memory.size_text(need)} of memory "
+            f"({largest}), more than the {memory.size_text(free)} available on this machine; {advice}"
+        )
 
 
-def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | None = None, retries: int = 1,
-              backend: str = "local", address: str | None = None,
-              results: str | Path | None = None, rerun_changed: bool = False) -> dict[str, RunStatus]:
+def run_study(
+    runs: Iterable[RunSpec],
+    root: str | Path,
+    max_parallel: int | None = None,
+    retries: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    results: str | Path | None = None,
+    rerun_changed: bool = False,
+) -> dict[str, RunStatus]:
     """Execute runs in dependency order into root; returns each run's status.
 
     Statuses (ftlkit.training.run_files.RunStatus): 'skipped' (complete before), 'done', 'failed' (after
@@ -88,8 +97,16 @@ def run_study(runs: Iterable[RunSpec], root: str | Path, max_parallel: int | Non
         return status
 
 
-def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, max_parallel: int | None,
-             retries: int, backend: str, address: str | None, results: Path | None) -> dict[str, RunStatus]:
+def _run_all(
+    order: list[RunSpec],
+    by_name: Mapping[str, RunSpec],
+    root: Path,
+    max_parallel: int | None,
+    retries: int,
+    backend: str,
+    address: str | None,
+    results: Path | None,
+) -> dict[str, RunStatus]:
     """run_study's runs, its folders locked and checked."""
     progress = Progress(order, root, retries, results)
     progress.hours = run_hours(order)
@@ -100,8 +117,9 @@ def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, m
     with progress.bar:
         pending = []
         for run in order:
-            if is_up_to_date(run, root, by_name) or (run.kind != "report" and results is not None
-                                                   and publish.is_published(results / run.out)):
+            if is_up_to_date(run, root, by_name) or (
+                run.kind != "report" and results is not None and publish.is_published(results / run.out)
+            ):
                 progress.finish(run, RunStatus.SKIPPED)
             elif run not in report:
                 pending.append(run)
@@ -112,6 +130,7 @@ def _run_all(order: list[RunSpec], by_name: Mapping[str, RunSpec], root: Path, m
         if progress.fault is not None:
             raise type(progress.fault)(f"{progress.fault}; the study started no run after it") from progress.fault
         for run in report:  # the published study's report, from the results folder alone
+            assert results is not None  # report holds runs only where results is given
             if is_up_to_date(run, results, by_name):
                 progress.finish(run, RunStatus.SKIPPED)
             elif progress.blocked(run) or not progress.ready(run):
@@ -128,13 +147,15 @@ def asked_params(run: RunSpec, runs: Mapping[str, RunSpec]) -> dict[str, Any] | 
     if cfg is None:
         return None
     source = runs[run.depends_on[0]] if run.kind == "transfer" else None
-    params = run_files.resolved_params(cfg, None if source is None else list(source.tasks),
-                                       None if source is None else source.kind)
+    params = run_files.resolved_params(
+        cfg, None if source is None else list(source.tasks), None if source is None else source.kind
+    )
     return publish.portable_params(params)
 
 
-def _check_existing(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, results: Path | None,
-                    rerun_changed: bool) -> None:
+def _check_existing(
+    run: RunSpec, runs: Mapping[str, RunSpec], root: Path, results: Path | None, rerun_changed: bool
+) -> None:
     """Refuse, or with rerun_changed remove, the run's folders (local, published) that hold another
     configuration than asked; publish a complete local run that results lacks (its publish failed)."""
     asked = asked_params(run, runs)
@@ -148,8 +169,10 @@ def _check_existing(run: RunSpec, runs: Mapping[str, RunSpec], root: Path, resul
         differ = run_files.config_differences(held, asked)
         if differ and not rerun_changed:
             rows = "; ".join(f"{k}: folder has {held.get(k)!r}, grid asks {asked.get(k)!r}" for k in differ)
-            raise ConfigError(f"{run.name}: {folder} holds a run with another configuration ({rows}); remove "
-                              f"it, or pass --rerun-changed to run it again as the grid asks")
+            raise ConfigError(
+                f"{run.name}: {folder} holds a run with another configuration ({rows}); remove "
+                f"it, or pass --rerun-changed to run it again as the grid asks"
+            )
         if differ:
             shutil.rmtree(folder)
             tqdm.write(f"removed {folder}: it held another configuration ({', '.join(differ)}); {run.name} runs again")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterable, Mapping
 from functools import cache
-from typing import Any
+from typing import Any, TypeGuard
 
 from ftlkit.config import Config, run_config
 from ftlkit.errors import ConfigError
@@ -13,8 +13,12 @@ from ftlkit.paths import REPO
 from ftlkit.training import memory
 from ftlkit.training.run_files import LOG_FILE, NOTEBOOK_FILE
 
-NOTEBOOKS = {"source": "notebooks/01_source.ipynb", "baseline": "notebooks/01_source.ipynb",
-             "transfer": "notebooks/02_transfer.ipynb", "report": "notebooks/04_report.ipynb"}
+NOTEBOOKS = {
+    "source": "notebooks/01_source.ipynb",
+    "baseline": "notebooks/01_source.ipynb",
+    "transfer": "notebooks/02_transfer.ipynb",
+    "report": "notebooks/04_report.ipynb",
+}
 KINDS = tuple(NOTEBOOKS)
 OTHER_RESOURCES = {"num_cpus": 1, "num_gpus": 0}
 REPORT_RESOURCES = {"num_cpus": 1, "num_gpus": 0}
@@ -25,17 +29,17 @@ PATH_PARAMETERS = ("out", "source", "root")
 
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
-    name: str                    # unique in a study; also the run folder's name
-    kind: str                    # source | baseline | transfer | report
-    tasks: tuple[str, ...]       # trained tasks: the source set, or the one target
-    omega: float | None          # transfer runs only
-    plan: str | None             # transfer runs only
+    name: str  # unique in a study; also the run folder's name
+    kind: str  # source | baseline | transfer | report
+    tasks: tuple[str, ...]  # trained tasks: the source set, or the one target
+    omega: float | None  # transfer runs only
+    plan: str | None  # transfer runs only
     seed: int | None
-    steps: int | None            # budget in environment steps
+    steps: int | None  # budget in environment steps
     depends_on: tuple[str, ...]  # names of runs that must be complete first
-    notebook: str                # the notebook that executes the run (relative to the repo)
-    parameters: dict[str, Any]   # its papermill parameters; paths (PATH_PARAMETERS) relative to the study folder
-    out: str                     # the run folder, relative to the study folder
+    notebook: str  # the notebook that executes the run (relative to the repo)
+    parameters: dict[str, Any]  # its papermill parameters; paths (PATH_PARAMETERS) relative to the study folder
+    out: str  # the run folder, relative to the study folder
     resources: dict[str, Any] = dataclasses.field(default_factory=lambda: dict(OTHER_RESOURCES))
     # what the run asks of Ray: num_cpus, num_gpus (a number, or 'auto')
     gate: dict[str, Any] | None = None  # a source's gate (ftlkit.study.gate): its transfers wait for it to pass
@@ -44,6 +48,13 @@ class RunSpec:
     def executed(self) -> str:
         """The executed notebook, relative to the study folder."""
         return "report.ipynb" if self.kind == "report" else f"{self.out}/{NOTEBOOK_FILE}"
+
+    @property
+    def budget(self) -> int:
+        """steps, for a run that trains (the report has none)."""
+        if self.steps is None:
+            raise ConfigError(f"{self.name}: a {self.kind} run has no steps")
+        return self.steps
 
     @property
     def log(self) -> str:
@@ -67,7 +78,7 @@ def check_resources(resources: Any, where: str = "resources") -> dict[str, Any]:
     return resources
 
 
-def is_number(value: Any, integer: bool = False) -> bool:
+def is_number(value: Any, integer: bool = False) -> TypeGuard[float]:
     return isinstance(value, int if integer else (int, float)) and not isinstance(value, bool)
 
 
@@ -86,8 +97,9 @@ def check_run(run: RunSpec) -> None:
     allowed = notebook_parameter_names(run.notebook)
     unknown = sorted(set(run.parameters) - set(allowed))
     if unknown:
-        raise ConfigError(f"{run.name}: {run.notebook} takes no parameter(s) {', '.join(unknown)}; "
-                          f"allowed: {', '.join(allowed)}")
+        raise ConfigError(
+            f"{run.name}: {run.notebook} takes no parameter(s) {', '.join(unknown)}; allowed: {', '.join(allowed)}"
+        )
     try:
         check_resources(run.resources)
         planned_config(run)
@@ -96,7 +108,8 @@ def check_run(run: RunSpec) -> None:
 
 
 def planned_config(run: RunSpec) -> Config | None:
-    """The config a planned run trains with (ftlkit.config.run_config), from its notebook parameters (None for the report, and for a
+    """The config a planned run trains with (ftlkit.config.run_config), from its notebook parameters (None for the
+    report, and for a
     notebook of one's own that is given no profile: it trains nothing of ftlkit's)."""
     p = run.parameters
     if "profile" not in p:

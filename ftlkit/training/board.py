@@ -12,25 +12,44 @@ train.csv and eval.csv from the same numbers: nothing here feeds back into train
 The x axis is the environment step. A resumed run purges the events after its checkpoint's step,
 as it truncates train.csv and eval.csv there.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
-TAGS = {"image_ll": "losses", "reward_ll": "losses", "kl": "losses", "model_loss": "losses",
-        "actor_loss": "losses", "value_loss": "losses", "model_grad_norm": "gradients",
-        "actor_grad_norm": "gradients", "value_grad_norm": "gradients", "imagined_return": "policy",
-        "policy_mean_abs": "policy", "policy_std": "policy", "policy_saturated": "policy",
-        "episode_return": "collect", "episode_action": "collect", "update_s": "time", "wall_s": "time"}
+TAGS = {
+    "image_ll": "losses",
+    "reward_ll": "losses",
+    "kl": "losses",
+    "model_loss": "losses",
+    "actor_loss": "losses",
+    "value_loss": "losses",
+    "model_grad_norm": "gradients",
+    "actor_grad_norm": "gradients",
+    "value_grad_norm": "gradients",
+    "imagined_return": "policy",
+    "policy_mean_abs": "policy",
+    "policy_std": "policy",
+    "policy_saturated": "policy",
+    "episode_return": "collect",
+    "episode_action": "collect",
+    "update_s": "time",
+    "wall_s": "time",
+}
 
 
 def run_text(params: dict[str, Any]) -> str:
     """The run's description (Markdown) from its params.yaml mapping: what TensorBoard's text tab shows."""
-    lines = [f"{params['kind']} run on {', '.join(params['tasks'])}, seed {params['seed']}, "
-             f"{params['steps']:,} environment steps, profile {params.get('profile')}"]
+    lines = [
+        f"{params['kind']} run on {', '.join(params['tasks'])}, seed {params['seed']}, "
+        f"{params['steps']:,} environment steps, profile {params.get('profile')}"
+    ]
     if params["kind"] == "transfer":
-        lines.append(f"transfer: plan {params['plan']}, omega {params['omega']}, from a {params['source_kind']} "
-                     f"run on {', '.join(params['source_tasks'] or [])}")
+        lines.append(
+            f"transfer: plan {params['plan']}, omega {params['omega']}, from a {params['source_kind']} "
+            f"run on {', '.join(params['source_tasks'] or [])}"
+        )
     return "\n\n".join(lines)
 
 

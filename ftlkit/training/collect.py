@@ -1,7 +1,8 @@
 """Stepping tasks in lockstep, each env in its own process.
 
 Each env is a ``ftlkit.envs.tasks.Task``, the gymnasium environment that ``ftlkit.envs`` registers
-(gymnasium's reset and step; an episode ends when it is terminated or truncated). The main process runs the policy batched over all envs. With ``parallel=True``
+(gymnasium's reset and step; an episode ends when it is terminated or truncated). The main process runs the policy
+batched over all envs. With ``parallel=True``
 every env but the last steps in its own worker process (multiprocessing 'spawn'
 context, pipes), built there from a picklable ``TaskSpec``, and the last env
 steps in the main process while the workers step theirs: n envs, n processes,
@@ -124,8 +125,7 @@ class _RemoteEnv:
     def __init__(self, spec: TaskSpec, ctx):
         self.spec = spec
         self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_worker, args=(child, spec), daemon=True,
-                                    name=f"ftlkit-env-{spec.task}")
+        self._process = ctx.Process(target=_worker, args=(child, spec), daemon=True, name=f"ftlkit-env-{spec.task}")
         self._process.start()
         child.close()
 
@@ -186,9 +186,10 @@ class EnvPool:
         try:
             if parallel:
                 ctx = mp.get_context("spawn")
-                self._envs = [_RemoteEnv(spec, ctx) for spec in self.specs[:-1]]
+                remote = [_RemoteEnv(spec, ctx) for spec in self.specs[:-1]]
+                self._envs = [*remote]
                 self._envs.append(_LocalEnv(self.specs[-1]))  # built while the workers build theirs
-                for env in self._envs[:-1]:
+                for env in remote:
                     env.ready()
             else:
                 for spec in self.specs:
@@ -279,8 +280,13 @@ class _EpisodeBuilder:
         self.env_steps += env_steps
 
     def build(self) -> Episode:
-        return Episode(self.task, np.stack(self.obs), np.stack(self.action).astype(np.float32),
-                       np.asarray(self.reward, dtype=np.float32), self.env_steps)
+        return Episode(
+            self.task,
+            np.stack(self.obs),
+            np.stack(self.action).astype(np.float32),
+            np.asarray(self.reward, dtype=np.float32),
+            self.env_steps,
+        )
 
 
 def _check_envs(pool: EnvPool, envs: list[int]) -> tuple[int, tuple]:
@@ -290,13 +296,14 @@ def _check_envs(pool: EnvPool, envs: list[int]) -> tuple[int, tuple]:
     sizes = {pool.action_sizes[i] for i in envs}
     shapes = {pool.obs_shapes[i] for i in envs}
     if len(sizes) > 1 or len(shapes) > 1:
-        raise ValueError(f"envs: action sizes {sorted(sizes)} and obs shapes {sorted(shapes)} must agree; "
-                         "pad actions (pad_action_to) and states (pad_state_to) to common sizes")
+        raise ValueError(
+            f"envs: action sizes {sorted(sizes)} and obs shapes {sorted(shapes)} must agree; "
+            "pad actions (pad_action_to) and states (pad_state_to) to common sizes"
+        )
     return sizes.pop(), shapes.pop()
 
 
-def run_episodes(pool: EnvPool, policy: Policy, seeds: list[int],
-                 envs: list[int] | None = None) -> list[Episode]:
+def run_episodes(pool: EnvPool, policy: Policy, seeds: list[int], envs: list[int] | None = None) -> list[Episode]:
     """One full episode in each chosen env (default: all), in lockstep; returned in env order."""
     envs = list(range(len(pool))) if envs is None else list(envs)
     if len(seeds) != len(envs):
@@ -334,7 +341,7 @@ def throughput(specs: list[TaskSpec], steps: int, parallel: bool) -> float:
         decisions, episodes = 0, len(pool)
         start = time.perf_counter()
         while decisions < steps:
-            commands = []
+            commands: list[tuple[int, str, Any]] = []
             for i, size in enumerate(pool.action_sizes):
                 if ended[i]:
                     commands.append((i, "reset", episodes))

@@ -5,6 +5,7 @@ An ``Episode`` holds T agent decisions:
     action[t] is the (padded) action that led to obs[t], action[0] = 0;
     reward[t] is the reward received arriving at obs[t], reward[0] = 0 (float32).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

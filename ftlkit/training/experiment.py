@@ -6,6 +6,7 @@ way: the command line or notebooks/02_transfer.ipynb -> transfer_run (omega's de
 validation checks it) -> ftlkit.training.train.train with the source's weights -> ftlkit.transfer.fractional.apply_plan
 on the run's own fresh agent, W_T = W_T + omega * W_S, once (a resumed run restores its checkpoint).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -24,8 +25,14 @@ from ftlkit.training.train import train
 from ftlkit.transfer.plans import DEFAULT_PLAN
 
 
-def train_run(out: str | Path, profile: str | Path = "smoke", tasks: list[str] | str | None = None,
-              seed: int | None = None, overrides: dict[str, Any] | None = None, progress: bool = True) -> RunDir:
+def train_run(
+    out: str | Path,
+    profile: str | Path = "smoke",
+    tasks: list[str] | str | None = None,
+    seed: int | None = None,
+    overrides: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> RunDir:
     """A source (several tasks) or from-scratch baseline (one task) run into folder `out`."""
     cfg = run_config(profile, tasks, seed, overrides)
     if cfg.source is not None:
@@ -34,10 +41,18 @@ def train_run(out: str | Path, profile: str | Path = "smoke", tasks: list[str] |
     return train(cfg, str(out), progress=progress)
 
 
-def transfer_run(out: str | Path, source: str | Path, target: str, omega: float | None = paper.HEADLINE_OMEGA,
-                 plan: str = DEFAULT_PLAN, profile: str | Path | None = None, seed: int | None = None,
-                 overrides: dict[str, Any] | None = None, progress: bool = True,
-                 allow_single_source: bool = False) -> RunDir:
+def transfer_run(
+    out: str | Path,
+    source: str | Path,
+    target: str,
+    omega: float | None = paper.HEADLINE_OMEGA,
+    plan: str = DEFAULT_PLAN,
+    profile: str | Path | None = None,
+    seed: int | None = None,
+    overrides: dict[str, Any] | None = None,
+    progress: bool = True,
+    allow_single_source: bool = False,
+) -> RunDir:
     """A target run on `target`, initialised from the finished source run by the transfer plan.
 
     profile None: the source run's profile (its schedule and budget defaults) with the source's
@@ -54,8 +69,7 @@ def transfer_run(out: str | Path, source: str | Path, target: str, omega: float 
     cfg = run_config(profile, [target], seed, {**inherited, **(overrides or {})}, source.resolve(), plan, omega)
     check_source(source, source_params, cfg, allow_single_source)
     memory.check_fits(cfg)
-    return train(cfg, str(out), source_state(source), source_params["tasks"], progress,
-                 source_params["kind"])
+    return train(cfg, str(out), source_state(source), source_params["tasks"], progress, source_params["kind"])
 
 
 def finished_source(source: str | Path) -> dict:
@@ -65,8 +79,10 @@ def finished_source(source: str | Path) -> dict:
     if has_manifest(run.path):
         check_manifest(run.path)
     if not run.params_file.exists() or not (run.checkpoint_file.exists() or run.weights_file.exists()):
-        raise ConfigError(f"source: {source} is not a run folder (it needs params.yaml and checkpoint.pt, "
-                          f"or a published source's weights.pt)")
+        raise ConfigError(
+            f"source: {source} is not a run folder (it needs params.yaml and checkpoint.pt, "
+            f"or a published source's weights.pt)"
+        )
     if not run.complete:
         raise ConfigError(f"source: the run {source} has not finished (no 'done' marker); finish or resume it first")
     return read_params(source)
@@ -77,14 +93,21 @@ def check_source(source: str | Path, params: dict, cfg: Config, allow_single_sou
     allow_single_source) or whose model sizes differ from cfg's."""
     kind = params["kind"]
     if kind != "source" and not allow_single_source:
-        raise ConfigError(f"source: {source} is a {kind} run of the single task {', '.join(params['tasks'])}, "
-                          f"not a multi-task source run; to transfer from it on purpose (single-source transfer), "
-                          f"pass --allow-single-source (transfer_run(..., allow_single_source=True))")
-    differ = [f"{k}: source {params.get(k)!r}, target {getattr(cfg, k)!r}"
-              for k in MODEL_KEYS if params.get(k) != getattr(cfg, k)]
+        raise ConfigError(
+            f"source: {source} is a {kind} run of the single task {', '.join(params['tasks'])}, "
+            f"not a multi-task source run; to transfer from it on purpose (single-source transfer), "
+            f"pass --allow-single-source (transfer_run(..., allow_single_source=True))"
+        )
+    differ = [
+        f"{k}: source {params.get(k)!r}, target {getattr(cfg, k)!r}"
+        for k in MODEL_KEYS
+        if params.get(k) != getattr(cfg, k)
+    ]
     if differ:
-        raise ConfigError("source: the source's model sizes differ from the target's params "
-                          f"({'; '.join(differ)}); use the source's profile")
+        raise ConfigError(
+            "source: the source's model sizes differ from the target's params "
+            f"({'; '.join(differ)}); use the source's profile"
+        )
 
 
 def source_state(source: str | Path) -> dict[str, Tensor]:
@@ -113,7 +136,7 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = FINAL_EVAL
     `episodes` episodes of each of the run's tasks each, on the same reset seeds."""
     import torch
 
-    from ftlkit.training.collect import EnvPool, RandomPolicy, run_episodes
+    from ftlkit.training.collect import EnvPool, Policy, RandomPolicy, run_episodes
 
     run = check_evaluable(run_dir, episodes)
     cfg = run.config()
@@ -122,7 +145,10 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, seed: int = FINAL_EVAL
     agent.load_state_dict(run.agent_weights())
     rows = []
     with EnvPool(task_specs(cfg), parallel=cfg.parallel) as pool:
-        policies = {"dreamer": agent.policy(explore=False, seed=seed), "random": RandomPolicy(agent.action_size, seed)}
+        policies: dict[str, Policy] = {
+            "dreamer": agent.policy(explore=False, seed=seed),
+            "random": RandomPolicy(agent.action_size, seed),
+        }
         for name, policy in policies.items():
             for k in range(episodes):
                 seeds = [seed_for(seed, Stream.FINAL_EVAL, k, i) for i in range(len(pool))]

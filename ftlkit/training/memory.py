@@ -6,6 +6,7 @@ each with its action and reward. Beside it the model state: weights, gradients, 
 moments, and a checkpoint's serialised copy of weights and moments, held twice while it is
 written. Activations of the update are not counted (they depend on the device).
 """
+
 from __future__ import annotations
 
 import psutil
@@ -25,7 +26,7 @@ def replay_frames(cfg: Config) -> int:
 def replay_bytes(cfg: Config) -> int:
     """The replay's memory at the end of a run."""
     obs_shape, action_size = agent_shapes(cfg)
-    obs = cfg.image_size ** 2 * 3 if cfg.obs == "pixels" else obs_shape[0] * FLOAT_BYTES  # uint8 pixels
+    obs = cfg.image_size**2 * 3 if cfg.obs == "pixels" else obs_shape[0] * FLOAT_BYTES  # uint8 pixels
     return replay_frames(cfg) * (obs + (action_size + 1) * FLOAT_BYTES)
 
 
@@ -39,7 +40,7 @@ def _linear(n_in: int, n_out: int, bias: bool = True) -> int:
 
 
 def _conv(c_in: int, c_out: int, kernel: int) -> int:
-    return c_in * c_out * kernel ** 2 + c_out
+    return c_in * c_out * kernel**2 + c_out
 
 
 def _mlp(n_in: int, n_out: int, layers: int, units: int) -> int:
@@ -56,18 +57,27 @@ def parameters(cfg: Config) -> int:
     if cfg.obs == "pixels":  # networks.ConvEncoder and ConvDecoder
         embed = 32 * d
         encoder = sum(_conv(a, b, 4) for a, b in ((3, d), (d, 2 * d), (2 * d, 4 * d), (4 * d, 8 * d)))
-        decoder = _linear(feat, 32 * d) + sum(_conv(a, b, k) for a, b, k in
-                                              ((32 * d, 4 * d, 5), (4 * d, 2 * d, 5), (2 * d, d, 6), (d, 3, 6)))
+        decoder = _linear(feat, 32 * d) + sum(
+            _conv(a, b, k) for a, b, k in ((32 * d, 4 * d, 5), (4 * d, 2 * d, 5), (2 * d, d, 6), (d, 3, 6))
+        )
     else:  # networks.StateEncoder and StateDecoder
         embed = STATE_EMBED_SIZE
         encoder = _mlp(obs_shape[0], embed, 2, cfg.units)
         decoder = _mlp(feat, obs_shape[0], 2, cfg.units)
-    rssm = (_linear(stoch, hidden) + _linear(action_size, hidden, bias=False)
-            + 3 * deter * (hidden + deter + 2)  # the GRU cell: input and hidden weights, two biases
-            + _linear(deter, hidden) + _linear(hidden, 2 * stoch) + _linear(deter + embed, hidden)
-            + _linear(hidden, 2 * stoch))
-    heads = (_mlp(feat, 1, REWARD_LAYERS, cfg.units) + _mlp(feat, 1, VALUE_LAYERS, cfg.units)
-             + _mlp(feat, 2 * action_size, ACTOR_LAYERS, cfg.units))
+    rssm = (
+        _linear(stoch, hidden)
+        + _linear(action_size, hidden, bias=False)
+        + 3 * deter * (hidden + deter + 2)  # the GRU cell: input and hidden weights, two biases
+        + _linear(deter, hidden)
+        + _linear(hidden, 2 * stoch)
+        + _linear(deter + embed, hidden)
+        + _linear(hidden, 2 * stoch)
+    )
+    heads = (
+        _mlp(feat, 1, REWARD_LAYERS, cfg.units)
+        + _mlp(feat, 1, VALUE_LAYERS, cfg.units)
+        + _mlp(feat, 2 * action_size, ACTOR_LAYERS, cfg.units)
+    )
     return encoder + decoder + rssm + heads
 
 
@@ -78,7 +88,7 @@ def run_bytes(cfg: Config) -> int:
 
 def size_text(n: float) -> str:
     """Bytes as GiB, or MiB below 1 GiB."""
-    return f"{n / 2 ** 30:,.1f} GiB" if n >= 2 ** 30 else f"{n / 2 ** 20:,.1f} MiB"
+    return f"{n / 2**30:,.1f} GiB" if n >= 2**30 else f"{n / 2**20:,.1f} MiB"
 
 
 def available_bytes() -> int:
@@ -90,7 +100,9 @@ def check_fits(cfg: Config) -> None:
     """Refuse a run whose memory estimate exceeds the memory available on this machine."""
     need, free = run_bytes(cfg), available_bytes()
     if need > free:
-        raise ConfigError(f"steps: a run of {cfg.steps:,} environment steps needs about {size_text(need)} of memory "
-                          f"(replay {size_text(replay_bytes(cfg))} for {replay_frames(cfg):,} frames, model state "
-                          f"{size_text(model_bytes(cfg))}), more than the {size_text(free)} available on this machine; "
-                          f"give fewer steps, or run it on a machine with more memory")
+        raise ConfigError(
+            f"steps: a run of {cfg.steps:,} environment steps needs about {size_text(need)} of memory "
+            f"(replay {size_text(replay_bytes(cfg))} for {replay_frames(cfg):,} frames, model state "
+            f"{size_text(model_bytes(cfg))}), more than the {size_text(free)} available on this machine; "
+            f"give fewer steps, or run it on a machine with more memory"
+        )

@@ -5,6 +5,7 @@ The thread draws exactly `count` batches, in order, from the generator it is giv
 batches and the generator's final state are those of drawing them one by one in the loop,
 so that runs stay reproducible and resume identically.
 """
+
 from __future__ import annotations
 
 import queue

@@ -5,6 +5,7 @@ leaves the row of its last checkpoint, which is where its successor resumes.
     started, host, cpu, cores, threads, device, precision, torch, code,
     start_step, end_step, wall_s
 """
+
 from __future__ import annotations
 
 import csv
@@ -23,8 +24,20 @@ from ftlkit.paths import REPO
 from ftlkit.training.run_dir import RunDir
 from ftlkit.training.run_files import SESSIONS_FILE
 
-SESSION_COLUMNS = ["started", "host", "cpu", "cores", "threads", "device", "precision", "torch", "code",
-                   "start_step", "end_step", "wall_s"]
+SESSION_COLUMNS = [
+    "started",
+    "host",
+    "cpu",
+    "cores",
+    "threads",
+    "device",
+    "precision",
+    "torch",
+    "code",
+    "start_step",
+    "end_step",
+    "wall_s",
+]
 
 
 def cpu_model() -> str:
@@ -41,10 +54,16 @@ def cpu_model() -> str:
 def code_version() -> str:
     """The git commit of the code that runs ('+dirty' with uncommitted changes), or '' outside a clone."""
     try:
-        commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True,
-                                timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        commit = subprocess.run(
+            ["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return ""
     return commit + ("+dirty" if dirty else "")
@@ -58,11 +77,18 @@ class Session:
         self.previous = [r for r in self._read() if int(r["end_step"]) <= start_step]
         self.t0 = time.perf_counter()
         self.row = {
-            "started": datetime.now(UTC).isoformat(timespec="seconds"), "host": platform.node(),
-            "cpu": cpu_model(), "cores": os.cpu_count(), "threads": torch.get_num_threads(),
+            "started": datetime.now(UTC).isoformat(timespec="seconds"),
+            "host": platform.node(),
+            "cpu": cpu_model(),
+            "cores": os.cpu_count(),
+            "threads": torch.get_num_threads(),
             "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
-            "precision": str(dtype).removeprefix("torch."), "torch": torch.__version__, "code": code_version(),
-            "start_step": start_step, "end_step": start_step, "wall_s": 0.0,
+            "precision": str(dtype).removeprefix("torch."),
+            "torch": torch.__version__,
+            "code": code_version(),
+            "start_step": start_step,
+            "end_step": start_step,
+            "wall_s": 0.0,
         }
 
     def _read(self) -> list[dict[str, str]]:

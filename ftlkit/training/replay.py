@@ -10,6 +10,7 @@ train. Each window of a batch is drawn independently, by `replay_sampling`:
     task     a task uniformly, then one of its episodes, then a window
     step     a window uniformly among all windows: episodes in proportion to their length
 """
+
 from __future__ import annotations
 
 import io
@@ -35,15 +36,26 @@ def episode_name(index: int, episode: Episode) -> str:
 def save_episode(path: Path, episode: Episode) -> None:
     """Write an episode as compressed npz: write to a temporary file, fsync, rename."""
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, obs=episode.obs, action=episode.action, reward=episode.reward,
-                        task=np.array(episode.task), env_steps=np.array(episode.env_steps))
+    np.savez_compressed(
+        buffer,
+        obs=episode.obs,
+        action=episode.action,
+        reward=episode.reward,
+        task=np.array(episode.task),
+        env_steps=np.array(episode.env_steps),
+    )
     atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_episode(path: Path) -> Episode:
     with np.load(path, allow_pickle=False) as data:
-        return Episode(task=str(data["task"]), obs=data["obs"], action=data["action"],
-                       reward=data["reward"].astype(np.float32), env_steps=int(data["env_steps"]))
+        return Episode(
+            task=str(data["task"]),
+            obs=data["obs"],
+            action=data["action"],
+            reward=data["reward"].astype(np.float32),
+            env_steps=int(data["env_steps"]),
+        )
 
 
 class Replay:
@@ -60,7 +72,8 @@ class Replay:
     def of(cls, episodes: list[Episode]) -> Replay:
         """A replay of these episodes in memory only, no folder: to sample from a subset (a diagnosis)."""
         replay = cls.__new__(cls)
-        replay.directory, replay.names, replay.episodes, replay.next_index = None, [], list(episodes), len(episodes)
+        replay.directory = None  # type: ignore[assignment]  # in memory only: no folder
+        replay.names, replay.episodes, replay.next_index = [], list(episodes), len(episodes)
         return replay
 
     def __len__(self) -> int:
@@ -96,18 +109,21 @@ class Replay:
 
     def _lost(self, name: str, err: Exception, listed: int) -> str:
         steps = name.removesuffix(".npz").rsplit("-", 1)[-1]  # episode_name ends in the agent steps
-        return (f"{self.directory / name}: the episode cannot be read ({type(err).__name__}: {err}); resuming "
-                f"without it: its {steps} agent steps of replay data are lost, 1 of the {listed} episodes "
-                f"the checkpoint lists")
+        return (
+            f"{self.directory / name}: the episode cannot be read ({type(err).__name__}: {err}); resuming "
+            f"without it: its {steps} agent steps of replay data are lost, 1 of the {listed} episodes "
+            f"the checkpoint lists"
+        )
 
-    def sample(self, batch_size: int, length: int, rng: np.random.Generator,
-               mode: str = "episode") -> dict[str, np.ndarray]:
+    def sample(
+        self, batch_size: int, length: int, rng: np.random.Generator, mode: str = "episode"
+    ) -> dict[str, np.ndarray]:
         """batch_size windows of `length` steps: obs, action, reward and mask arrays [B, T, ...]."""
         if not self.episodes:
             raise RuntimeError("replay: no episodes to sample from")
         windows = np.array([max(len(ep.reward) - length + 1, 1) for ep in self.episodes])
-        episodes = self._episode_choice(batch_size, windows, rng, mode)        # [B]
-        starts = rng.integers(windows[episodes])                               # [B], uniform in each episode
+        episodes = self._episode_choice(batch_size, windows, rng, mode)  # [B]
+        starts = rng.integers(windows[episodes])  # [B], uniform in each episode
         first = self.episodes[0]
         batch = {
             "obs": np.zeros((batch_size, length, *first.obs.shape[1:]), first.obs.dtype),
@@ -118,9 +134,9 @@ class Replay:
         for b, (e, start) in enumerate(zip(episodes, starts)):
             ep = self.episodes[e]
             n = min(length, len(ep.reward) - start)
-            batch["obs"][b, :n] = ep.obs[start:start + n]
-            batch["action"][b, :n] = ep.action[start:start + n]
-            batch["reward"][b, :n] = ep.reward[start:start + n]
+            batch["obs"][b, :n] = ep.obs[start : start + n]
+            batch["action"][b, :n] = ep.action[start : start + n]
+            batch["reward"][b, :n] = ep.reward[start : start + n]
             batch["mask"][b, :n] = 1.0
         return batch
 

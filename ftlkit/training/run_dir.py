@@ -2,6 +2,7 @@
 
 What the folder holds, and the names and columns its readers rely on: ftlkit.training.run_files.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -28,7 +29,8 @@ from ftlkit.training import run_files
 from ftlkit.training.run_files import check_manifest, has_manifest, params_config, read_params
 from ftlkit.transfer.fractional import Audit
 
-# What a run's checkpoint holds (ftlkit.training.train.checkpoint writes it); a file without one of them is no checkpoint.
+# What a run's checkpoint holds (ftlkit.training.train.checkpoint writes it); a file without one of them is no
+# checkpoint.
 CHECKPOINT_KEYS = ("agent", "optimizers", "counters", "rng", "episodes")
 
 
@@ -43,8 +45,10 @@ def safe_load(path: Path, data: bytes | None = None) -> Any:
     try:
         return torch.load(source, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
-        raise ConfigError(f"{path}: refused to load, it holds objects other than tensors and plain data "
-                          f"(loading it would run code): {err}") from None
+        raise ConfigError(
+            f"{path}: refused to load, it holds objects other than tensors and plain data "
+            f"(loading it would run code): {err}"
+        ) from None
     except (RuntimeError, EOFError, zipfile.BadZipFile) as err:
         raise CorruptFileError(f"{path}: corrupt checkpoint, it cannot be read ({err})") from None
 
@@ -104,8 +108,10 @@ class RunDir:
         differ = run_files.config_differences(old, params)
         if differ:
             rows = "; ".join(f"{k}: run has {old.get(k)!r}, asked {params.get(k)!r}" for k in differ)
-            raise ConfigError(f"out: {self.path} holds a run with another configuration ({rows}). "
-                              f"Use another --out folder, or the same parameters to resume.")
+            raise ConfigError(
+                f"out: {self.path} holds a run with another configuration ({rows}). "
+                f"Use another --out folder, or the same parameters to resume."
+            )
 
     @contextlib.contextmanager
     def writer(self) -> Iterator[None]:
@@ -118,8 +124,10 @@ class RunDir:
                 if self.checkpoint_step is None:
                     intact = "no checkpoint was written yet: free space and rerun to start the run again"
                 else:
-                    intact = (f"the previous checkpoint, at environment step {self.checkpoint_step:,}, is intact "
-                              f"({self.checkpoint_file}): free space and rerun to resume from it")
+                    intact = (
+                        f"the previous checkpoint, at environment step {self.checkpoint_step:,}, is intact "
+                        f"({self.checkpoint_file}): free space and rerun to resume from it"
+                    )
                 raise DiskFullError(f"{err}; {intact}") from err
 
     def start(self, params: dict[str, Any]) -> None:
@@ -188,9 +196,11 @@ class RunDir:
         moment leaves each checkpoint file listed. A state whose weights are not finite is never written."""
         bad = non_finite(state.get("agent", {}))
         if bad is not None:
-            raise NonFiniteError(f"the agent's weights hold non-finite values ({bad}) at environment step "
-                                 f"{state['counters']['step']:,}; not checkpointed, the last good checkpoint "
-                                 f"is {self.checkpoint_file}")
+            raise NonFiniteError(
+                f"the agent's weights hold non-finite values ({bad}) at environment step "
+                f"{state['counters']['step']:,}; not checkpointed, the last good checkpoint "
+                f"is {self.checkpoint_file}"
+            )
         buffer = io.BytesIO()
         torch.save(state, buffer)
         data = buffer.getvalue()
@@ -225,15 +235,19 @@ class RunDir:
             raise CorruptFileError(f"{path}: missing") from None
         digest, listed = sha256(data), self._digests()
         if listed is not None and digest not in listed:
-            raise CorruptFileError(f"{path}: corrupt checkpoint, its sha256 {digest} is not the one written with "
-                                   f"it ({self.digest_file}): its bytes changed, or another file took its place")
+            raise CorruptFileError(
+                f"{path}: corrupt checkpoint, its sha256 {digest} is not the one written with "
+                f"it ({self.digest_file}): its bytes changed, or another file took its place"
+            )
         state = safe_load(path, data)
         if listed is None and (error := crc_error(path, data)):
             raise CorruptFileError(error)
         missing = [k for k in CHECKPOINT_KEYS if not isinstance(state, dict) or k not in state]
         if missing:
-            raise CorruptFileError(f"{path}: not a run's checkpoint, it lacks {', '.join(missing)} (another file "
-                                   f"copied over it, e.g. a published weights.pt?)")
+            raise CorruptFileError(
+                f"{path}: not a run's checkpoint, it lacks {', '.join(missing)} (another file "
+                f"copied over it, e.g. a published weights.pt?)"
+            )
         bad = non_finite(state["agent"])
         if bad is not None:
             raise NonFiniteError(f"{path}: the agent's weights hold non-finite values ({bad}): not a good checkpoint")
@@ -264,18 +278,26 @@ class RunDir:
             state = self.load_checkpoint()
         except (CorruptFileError, NonFiniteError) as err:
             if not self.previous_checkpoint_file.exists():
-                raise CorruptFileError(f"{err}; there is no previous checkpoint to resume from: remove the run "
-                                       f"folder {self.path} to start the run again") from None
+                raise CorruptFileError(
+                    f"{err}; there is no previous checkpoint to resume from: remove the run "
+                    f"folder {self.path} to start the run again"
+                ) from None
             try:
                 state, self.checkpoint_digest = self.read_checkpoint(self.previous_checkpoint_file)
             except (CorruptFileError, NonFiniteError) as previous:
-                raise CorruptFileError(f"{err}; the previous checkpoint cannot serve either ({previous}): remove "
-                                       f"the run folder {self.path} to start the run again") from None
+                raise CorruptFileError(
+                    f"{err}; the previous checkpoint cannot serve either ({previous}): remove "
+                    f"the run folder {self.path} to start the run again"
+                ) from None
             os.replace(self.previous_checkpoint_file, self.checkpoint_file)  # the corrupt latest gives way
             step, logged = state["counters"]["step"], self._logged_step()
-            warnings.warn(f"{err}; resuming from the previous checkpoint {self.previous_checkpoint_file}, at "
-                          f"environment step {step:,}; the logs reach step {logged:,}: {logged - step:,} environment "
-                          f"steps are lost and computed again", RunWarning, stacklevel=2)
+            warnings.warn(
+                f"{err}; resuming from the previous checkpoint {self.previous_checkpoint_file}, at "
+                f"environment step {step:,}; the logs reach step {logged:,}: {logged - step:,} environment "
+                f"steps are lost and computed again",
+                RunWarning,
+                stacklevel=2,
+            )
         self.checkpoint_step = state["counters"]["step"]
         return state
 

@@ -7,10 +7,12 @@ weights) the transfer target, whose fresh agent ftlkit.transfer.fractional.apply
 them. Rerunning it on the same folder resumes from the last checkpoint; the prefill and the
 transfer happen once, before the first checkpoint.
 """
+
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -23,7 +25,7 @@ from ftlkit.envs.registry import action_dim
 from ftlkit.errors import NonFiniteError
 from ftlkit.model.dreamer import METRICS, Dreamer, resolve_device
 from ftlkit.training.board import Board
-from ftlkit.training.collect import EnvPool, RandomPolicy, run_episodes
+from ftlkit.training.collect import EnvPool, Policy, RandomPolicy, run_episodes
 from ftlkit.training.episode import Episode
 from ftlkit.training.factory import Stream, seed_for, seeded_agent, task_specs
 from ftlkit.training.prefetch import Prefetcher
@@ -36,16 +38,22 @@ from ftlkit.transfer import fractional
 
 @dataclass
 class Counters:
-    step: int = 0          # environment steps, all tasks together
+    step: int = 0  # environment steps, all tasks together
     updates: int = 0
-    episodes: int = 0      # training episodes collected (prefill included)
+    episodes: int = 0  # training episodes collected (prefill included)
     eval_rounds: int = 0
-    evals: int = 0         # index of the last eval_every boundary evaluated
-    prefill_end: int = 0   # environment steps when the prefill ended (round_updates: ratio counts from it)
+    evals: int = 0  # index of the last eval_every boundary evaluated
+    prefill_end: int = 0  # environment steps when the prefill ended (round_updates: ratio counts from it)
 
 
-def train(cfg: Config, out: str, source_weights: dict[str, Tensor] | None = None,
-          source_tasks: list[str] | None = None, progress: bool = True, source_kind: str | None = None) -> RunDir:
+def train(
+    cfg: Config,
+    out: str,
+    source_weights: dict[str, Tensor] | None = None,
+    source_tasks: list[str] | None = None,
+    progress: bool = True,
+    source_kind: str | None = None,
+) -> RunDir:
     """Train a run to its budget in folder `out`, resuming it if it has a checkpoint.
 
     A transfer (source_weights: the source's, ftlkit.transfer.fractional.source_state) applies cfg.plan to the
@@ -68,8 +76,9 @@ def train(cfg: Config, out: str, source_weights: dict[str, Tensor] | None = None
         return _train_locked(cfg, run, params, agent, audit, progress)
 
 
-def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer, audit: fractional.Audit | None,
-                  progress: bool) -> RunDir:
+def _train_locked(
+    cfg: Config, run: RunDir, params: dict, agent: Dreamer, audit: fractional.Audit | None, progress: bool
+) -> RunDir:
     """train's work, with the run folder's lock held."""
     run.check_compatible(params)  # again: another writer may have started the folder meanwhile
     if run.complete:
@@ -88,15 +97,23 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer, audit:
     session = Session(run, agent.device, agent.dtype, counters.step)
 
     started = time.perf_counter()
-    with Board(run.path / TENSORBOARD_DIR, counters.step, params) as board, \
-            EnvPool(task_specs(cfg), parallel=cfg.parallel) as pool, \
-            tqdm(total=cfg.steps, initial=min(counters.step, cfg.steps), unit="step", desc=run.path.name,
-                 disable=not progress, dynamic_ncols=True) as bar:
+    with (
+        Board(run.path / TENSORBOARD_DIR, counters.step, params) as board,
+        EnvPool(task_specs(cfg), parallel=cfg.parallel) as pool,
+        tqdm(
+            total=cfg.steps,
+            initial=min(counters.step, cfg.steps),
+            unit="step",
+            desc=run.path.name,
+            disable=not progress,
+            dynamic_ncols=True,
+        ) as bar,
+    ):
         if counters.step == 0:
             returns = evaluate(pool, agent, cfg, counters, run)  # before any update: the initial (or transferred) agent
             board.evaluation(counters.step, returns)
-            policy = RandomPolicy(agent.action_size, seed_for(cfg.seed, Stream.EXPLORE, 0))
-            collect(pool, policy, prefill_steps(cfg), replay, counters, cfg, bar)
+            prefill: Policy = RandomPolicy(agent.action_size, seed_for(cfg.seed, Stream.EXPLORE, 0))
+            collect(pool, prefill, prefill_steps(cfg), replay, counters, cfg, bar)
             counters.prefill_end = counters.step
             checkpoint(run, agent, replay, rng, counters)
             session.update(counters.step)
@@ -118,8 +135,9 @@ def _train_locked(cfg: Config, run: RunDir, params: dict, agent: Dreamer, audit:
     return run
 
 
-def collect(pool: EnvPool, policy, min_steps: int, replay: Replay, counters: Counters, cfg: Config,
-            bar) -> list[Episode]:
+def collect(
+    pool: EnvPool, policy, min_steps: int, replay: Replay, counters: Counters, cfg: Config, bar
+) -> list[Episode]:
     """One episode in every environment, repeated until at least min_steps environment steps; the episodes."""
     gathered, episodes = 0, []
     while True:
@@ -138,12 +156,21 @@ def collect(pool: EnvPool, policy, min_steps: int, replay: Replay, counters: Cou
 def episode_statistics(episodes: list[Episode]) -> dict[str, float]:
     """The collected episodes' mean return and mean action (over their decisions and the task's own
     action dimensions, the padding aside): a policy pushing against one end shows as an action near -1 or 1."""
-    return {"episode_return": float(np.mean([ep.ret for ep in episodes])),
-            "episode_action": float(np.mean([ep.action[1:, :action_dim(ep.task)].mean() for ep in episodes]))}
+    return {
+        "episode_return": float(np.mean([ep.ret for ep in episodes])),
+        "episode_action": float(np.mean([ep.action[1:, : action_dim(ep.task)].mean() for ep in episodes])),
+    }
 
 
-def train_agent(agent: Dreamer, replay: Replay, rng: np.random.Generator, cfg: Config,
-                counters: Counters, run: RunDir, started: float) -> dict[str, float]:
+def train_agent(
+    agent: Dreamer,
+    replay: Replay,
+    rng: np.random.Generator,
+    cfg: Config,
+    counters: Counters,
+    run: RunDir,
+    started: float,
+) -> dict[str, float]:
     """updates_per_round(cfg, counters) updates on windows sampled by replay_sampling; their mean metrics,
     train.csv's row for the round (the loop adds the episodes collected after it).
 
@@ -159,10 +186,12 @@ def train_agent(agent: Dreamer, replay: Replay, rng: np.random.Generator, cfg: C
     bad = agent.first_non_finite(history)
     if bad is not None:
         index, name, value = bad
-        raise NonFiniteError(f"{name} is {value} at update {counters.updates + index + 1} (environment step "
-                             f"{counters.step}); the last good checkpoint is {run.checkpoint_file}")
+        raise NonFiniteError(
+            f"{name} is {value} at update {counters.updates + index + 1} (environment step "
+            f"{counters.step}); the last good checkpoint is {run.checkpoint_file}"
+        )
     counters.updates += updates
-    row = {"step": counters.step, "updates": counters.updates}
+    row: dict[str, float] = {"step": counters.step, "updates": counters.updates}
     row.update(dict(zip(METRICS, history.mean(0).tolist())))
     row["update_s"] = (time.perf_counter() - start) / updates
     row["wall_s"] = time.perf_counter() - started
@@ -203,23 +232,27 @@ def evaluate(pool: EnvPool, agent: Dreamer, cfg: Config, counters: Counters, run
         counters.eval_rounds += 1
         for episode in run_episodes(pool, agent.policy(explore=False, seed=0), seeds):
             done[episode.task].append(episode)
-    rows = [dict(zip(EVAL_COLUMNS, (counters.step, task, k, ep.ret, ep.env_steps)))
-            for task, episodes in done.items() for k, ep in enumerate(episodes[:cfg.eval_episodes])]
+    rows = [
+        dict(zip(EVAL_COLUMNS, (counters.step, task, k, ep.ret, ep.env_steps)))
+        for task, episodes in done.items()
+        for k, ep in enumerate(episodes[: cfg.eval_episodes])
+    ]
     run.append_rows(run.eval_file, rows)
     counters.evals = counters.step // cfg.eval_every
-    return {t: float(np.mean([ep.ret for ep in eps[:cfg.eval_episodes]])) for t, eps in done.items()}
+    return {t: float(np.mean([ep.ret for ep in eps[: cfg.eval_episodes]])) for t, eps in done.items()}
 
 
 def checkpoint(run: RunDir, agent: Dreamer, replay: Replay, rng: np.random.Generator, counters: Counters) -> None:
+    rng_states: dict[str, Any] = {"torch": torch.get_rng_state(), "numpy": rng.bit_generator.state}
+    if torch.cuda.is_available():
+        rng_states["cuda"] = torch.cuda.get_rng_state_all()
     state = {
         "agent": agent.state_dict(),
         "optimizers": agent.optimizer_state(),
         "counters": vars(counters).copy(),
-        "rng": {"torch": torch.get_rng_state(), "numpy": rng.bit_generator.state},
+        "rng": rng_states,
         "episodes": list(replay.names),
     }
-    if torch.cuda.is_available():
-        state["rng"]["cuda"] = torch.cuda.get_rng_state_all()
     run.save_checkpoint(state)
 
 

@@ -21,6 +21,7 @@ source (`rebuilt_step0`), and its step-0 open loop runs on the step-0 policy's o
 `write_publish_videos(DIR)`: the videos of a run of PUBLISH_SEEDS, written before its checkpoint
 is left behind, so that its published copy (DIR/videos/) shows what the agent does.
 """
+
 from __future__ import annotations
 
 import csv
@@ -92,27 +93,28 @@ def record_episode(agent: Dreamer, task: Task, seed: int, view_size: int) -> tup
 
 
 @torch.no_grad()
-def open_loop(agent: Dreamer, episode: Episode, context: int = CONTEXT, horizon: int = HORIZON,
-              seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def open_loop(
+    agent: Dreamer, episode: Episode, context: int = CONTEXT, horizon: int = HORIZON, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """(real, model) frames uint8 [T, 64, 64, 3], T = min(context + horizon, episode frames): the model's
     reconstructions of the first `context` frames, then its predictions from the real actions alone."""
     if context < 1 or horizon < 1:
         raise ConfigError(f"context and horizon must be >= 1, got {context} and {horizon}")
     torch.manual_seed(seed)
     length = min(context + horizon, len(episode.obs))
-    obs = torch.as_tensor(episode.obs[None, :length], device=agent.device)          # [1, T, 64, 64, 3]
-    action = torch.as_tensor(episode.action[None, :length], device=agent.device)    # [1, T, A]
+    obs = torch.as_tensor(episode.obs[None, :length], device=agent.device)  # [1, T, 64, 64, 3]
+    action = torch.as_tensor(episode.action[None, :length], device=agent.device)  # [1, T, A]
     with agent.autocast():
-        embed = agent.encoder(preprocess(obs[:, :context]))                          # [1, C, E]
+        embed = agent.encoder(preprocess(obs[:, :context]))  # [1, C, E]
         post, _ = agent.rssm.observe(embed, action[:, :context], agent.rssm.initial(1, agent.device))
-        states, state = [], post.map(lambda x: x[:, -1])                             # [1, ...]
+        states, state = [], post.map(lambda x: x[:, -1])  # [1, ...]
         for t in range(context, length):
             state = agent.rssm.img_step(state, action[:, t])
             states.append(state)
-        feat = post.feat[0]                                                          # [C, F]
+        feat = post.feat[0]  # [C, F]
         if states:
-            feat = torch.cat([feat, State.stack(states, 0).feat[:, 0]])              # [T, F]
-        image = agent.decoder(feat).float()                                          # [T, 3, 64, 64]
+            feat = torch.cat([feat, State.stack(states, 0).feat[:, 0]])  # [T, F]
+        image = agent.decoder(feat).float()  # [T, 3, 64, 64]
     model = ((image + 0.5).clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1)  # [T, 64, 64, 3]
     return episode.obs[:length], model.cpu().numpy()
 
@@ -141,24 +143,27 @@ def frame_stride(frames: int, max_frames: int = MAX_FRAMES) -> int:
     return max(1, math.ceil(frames / max_frames))
 
 
-def episode_frames(episode: Episode, views: np.ndarray, scale: int = SCALE,
-                   max_frames: int = MAX_FRAMES) -> list[Image.Image]:
+def episode_frames(
+    episode: Episode, views: np.ndarray, scale: int = SCALE, max_frames: int = MAX_FRAMES
+) -> list[Image.Image]:
     """The agent's view (upscaled) | the larger camera, the return so far above them; every
     frame_stride-th decision, and the last."""
     keep = sorted(set(range(0, len(views), frame_stride(len(views), max_frames))) | {len(views) - 1})
-    side = np.concatenate([upscale(episode.obs[keep], scale), views[keep]], axis=2)   # [K, H, 2W, 3]
+    side = np.concatenate([upscale(episode.obs[keep], scale), views[keep]], axis=2)  # [K, H, 2W, 3]
     returns = np.cumsum(episode.reward, dtype=np.float64)
     captions = [f"{episode.task}  step {t}/{episode.length}  return {returns[t]:.1f}" for t in keep]
     return _captioned(side, captions)
 
 
-def openloop_frames(real: np.ndarray, model: np.ndarray, context: int = CONTEXT,
-                    scale: int = OPENLOOP_SCALE) -> list[Image.Image]:
+def openloop_frames(
+    real: np.ndarray, model: np.ndarray, context: int = CONTEXT, scale: int = OPENLOOP_SCALE
+) -> list[Image.Image]:
     """real | model | difference ((model - real) / 2 + mid grey, as in Dreamer), upscaled."""
     difference = ((model.astype(np.int16) - real.astype(np.int16)) // 2 + 128).astype(np.uint8)
-    side = upscale(np.concatenate([real, model, difference], axis=2), scale)         # [T, H, 3W, 3]
-    captions = [f"real | {'observed' if t < context else 'imagined'} | difference   frame {t}"
-                for t in range(len(real))]
+    side = upscale(np.concatenate([real, model, difference], axis=2), scale)  # [T, H, 3W, 3]
+    captions = [
+        f"real | {'observed' if t < context else 'imagined'} | difference   frame {t}" for t in range(len(real))
+    ]
     return _captioned(side, captions)
 
 
@@ -167,8 +172,9 @@ def write_gif(images: list[Image.Image], path: str | Path, fps: float = FPS, lim
     is dropped and the rest shown twice as long (the same speed)."""
     while True:
         buffer = io.BytesIO()
-        images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps),
-                       loop=0)
+        images[0].save(
+            buffer, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0
+        )
         if buffer.tell() <= limit or len(images) == 1:
             break
         images, fps = images[::2], fps / 2
@@ -183,9 +189,11 @@ def gif_html(src: str, title: str = "", width: int | None = None) -> str:
     its title under it."""
     size = f' width="{width}"' if width else ""
     # a table's caption wraps at the image's width, so that a long title does not widen its figure
-    return (f'<figure style="display:inline-table;margin:4px;vertical-align:top"><img src="{html.escape(src)}"{size} '
-            f'alt="{html.escape(title)}"><figcaption style="display:table-caption;caption-side:bottom">'
-            f'{html.escape(title)}</figcaption></figure>')
+    return (
+        f'<figure style="display:inline-table;margin:4px;vertical-align:top"><img src="{html.escape(src)}"{size} '
+        f'alt="{html.escape(title)}"><figcaption style="display:table-caption;caption-side:bottom">'
+        f"{html.escape(title)}</figcaption></figure>"
+    )
 
 
 # ---------------------------------------------------------------- a run's videos
@@ -210,17 +218,26 @@ def rebuilt_step0(run: RunDir) -> dict:
     match the run's transfer.csv."""
     cfg = run.config()
     source = run.source_folder()
+    if source is None:
+        raise ConfigError(f"run: {run.path} is a {cfg.kind} run, not a transfer: it has no step 0 to rebuild")
     if not (RunDir(source).weights_file.exists() or RunDir(source).has_checkpoint):
-        raise ConfigError(f"run: {run.path} has no {TRANSFERRED_FILE}, and its source {cfg.source} has no weights "
-                          "to rebuild it from")
+        raise ConfigError(
+            f"run: {run.path} has no {TRANSFERRED_FILE}, and its source {cfg.source} has no weights to rebuild it from"
+        )
     agent = seeded_agent(cfg)
     rows = apply_plan(agent, cfg, source_state(source)).rows
     audit = {row["name"]: row for row in _read_audit(run.path / TRANSFER_FILE)}
-    differ = [row["name"] for row in rows for key in ("target_norm", "omega_source_norm")
-              if not _same_norm(row[key], audit.get(row["name"], {}).get(key))]
+    differ = [
+        row["name"]
+        for row in rows
+        for key in ("target_norm", "omega_source_norm")
+        if not _same_norm(row[key], audit.get(row["name"], {}).get(key))
+    ]
     if differ:
-        raise ConfigError(f"run: the step-0 weights rebuilt for {run.path} differ from its {TRANSFER_FILE} in "
-                          f"{', '.join(sorted(set(differ)))}: the code or the source is not the run's")
+        raise ConfigError(
+            f"run: the step-0 weights rebuilt for {run.path} differ from its {TRANSFER_FILE} in "
+            f"{', '.join(sorted(set(differ)))}: the code or the source is not the run's"
+        )
     return agent.state_dict()
 
 
@@ -253,13 +270,15 @@ def check_videoable(run_dir: str | Path) -> RunDir:
     if cfg.obs != "pixels":
         raise ConfigError(f"run: {run_dir} sees states (obs: {cfg.obs}); videos need a pixel run (obs: pixels)")
     if not (run.has_checkpoint or run.weights_file.exists() or cfg.kind == "transfer"):
-        raise ConfigError(f"run: {run_dir} has no checkpoint.pt (nor a published source's weights.pt): no weights "
-                          "to show")
+        raise ConfigError(
+            f"run: {run_dir} has no checkpoint.pt (nor a published source's weights.pt): no weights to show"
+        )
     return run
 
 
-def write_run_videos(run_dir: str | Path, seed: int = FINAL_EVAL_SEED, context: int = CONTEXT,
-                     horizon: int = HORIZON) -> list[Path]:
+def write_run_videos(
+    run_dir: str | Path, seed: int = FINAL_EVAL_SEED, context: int = CONTEXT, horizon: int = HORIZON
+) -> list[Path]:
     """A run's episode and open-loop videos in DIR/videos/ (module docstring). Returns their paths."""
     run = check_videoable(run_dir)
     cfg = run.config()
@@ -271,9 +290,11 @@ def write_run_videos(run_dir: str | Path, seed: int = FINAL_EVAL_SEED, context: 
         index = next(i for i, spec in enumerate(specs) if spec.task == task_name)
         task = specs[index].make()
         player = step0 if final is None else final  # the final policy's episode; without final weights, step 0's
+        assert player is not None  # check_videoable: a run with no weights is refused
         try:
-            episode, views = record_episode(player, task, seed_for(seed, Stream.FINAL_EVAL, index, 0),
-                                            cfg.image_size * SCALE)
+            episode, views = record_episode(
+                player, task, seed_for(seed, Stream.FINAL_EVAL, index, 0), cfg.image_size * SCALE
+            )
         finally:
             task.close()
         if final is not None:
@@ -282,8 +303,9 @@ def write_run_videos(run_dir: str | Path, seed: int = FINAL_EVAL_SEED, context: 
         for agent, is_step0 in ((final, False), (step0, True)):
             if agent is not None:
                 real, model = open_loop(agent, episode, context, horizon, seed)
-                written.append(write_gif(openloop_frames(real, model, context),
-                                         openloop_path(run_dir, task_name, is_step0)))
+                written.append(
+                    write_gif(openloop_frames(real, model, context), openloop_path(run_dir, task_name, is_step0))
+                )
     return written
 
 
@@ -305,8 +327,10 @@ def _video(run_dir: str, path: Path, title: str, page: str | Path, width: int | 
     if not path.exists() and RunDir(run_dir).has_checkpoint:
         write_run_videos(run_dir)
     if not path.exists():
-        return (f"<p>{html.escape(title)}: no video, {html.escape(repo_relative(run_dir))} kept neither it nor "
-                "its checkpoint.pt to render it from.</p>")
+        return (
+            f"<p>{html.escape(title)}: no video, {html.escape(repo_relative(run_dir))} kept neither it nor "
+            "its checkpoint.pt to render it from.</p>"
+        )
     return gif_html(os.path.relpath(path, page), title, width)
 
 
@@ -316,10 +340,15 @@ def run_videos_html(run_dir: str | Path, page: str | Path = ".") -> str:
     tasks = check_videoable(run_dir).config().tasks
     if not all(episode_path(run_dir, task).exists() for task in tasks):
         write_run_videos(run_dir)
-    videos = [(path, title) for task in tasks for path, title in (
-        (episode_path(run_dir, task), f"{task}: final episode"),
-        (openloop_path(run_dir, task, True), f"{task}: open loop at step 0 (the source's world model)"),
-        (openloop_path(run_dir, task), f"{task}: open loop at the end"))]
+    videos = [
+        (path, title)
+        for task in tasks
+        for path, title in (
+            (episode_path(run_dir, task), f"{task}: final episode"),
+            (openloop_path(run_dir, task, True), f"{task}: open loop at step 0 (the source's world model)"),
+            (openloop_path(run_dir, task), f"{task}: open loop at the end"),
+        )
+    ]
     return "".join(gif_html(os.path.relpath(path, page), title) for path, title in videos if path.exists())
 
 
@@ -341,23 +370,39 @@ def report_videos(runs, omega: float, page: str | Path, width: int = 384) -> lis
         baseline = _first(runs, (runs["kind"] == "baseline") & (runs["target"] == target))
         transfers = runs[(runs["kind"] == "transfer") & (runs["target"] == target) & (runs["plan"] == DEFAULT_PLAN)]
         transfers = transfers[transfers["n_sources"] == transfers["n_sources"].max()]
-        by_omega = {w: _first(transfers, np.isclose(transfers["omega"].to_numpy(float), w))
-                    for w in sorted(set(transfers["omega"]))}
+        by_omega = {
+            w: _first(transfers, np.isclose(transfers["omega"].to_numpy(float), w))
+            for w in sorted(set(transfers["omega"]))
+        }
         shown = [("baseline", baseline)] if baseline is not None else []
         shown += [(f"transfer ω={w:g}", run) for w, run in by_omega.items()]
-        figures = [_video(run, episode_path(run, target), f"{name}: final episode ({Path(run).name})", page, width)
-                   for name, run in shown]
+        figures = [
+            _video(run, episode_path(run, target), f"{name}: final episode ({Path(run).name})", page, width)
+            for name, run in shown
+        ]
         headline = next((run for w, run in by_omega.items() if np.isclose(w, omega)), None)
         if headline is not None:
-            figures.append(_video(headline, openloop_path(headline, target, True),
-                                  f"open loop at step 0, the source's world model ({Path(headline).name})", page))
-        figures += [_video(run, openloop_path(run, target), f"{name}: open loop at the end", page)
-                    for name, run in shown]
+            figures.append(
+                _video(
+                    headline,
+                    openloop_path(headline, target, True),
+                    f"open loop at step 0, the source's world model ({Path(headline).name})",
+                    page,
+                )
+            )
+        figures += [
+            _video(run, openloop_path(run, target), f"{name}: open loop at the end", page) for name, run in shown
+        ]
         sections.append((target, "".join(figures)))
     for source in runs.loc[runs["kind"] == "source"].sort_values("run").itertuples():
         name = Path(source.run).name
-        figures = [figure for task in source.tasks.split("+") for figure in (
-            _video(source.run, episode_path(source.run, task), f"{task}: final episode ({name})", page, width),
-            _video(source.run, openloop_path(source.run, task), f"{task}: open loop ({name})", page))]
+        figures = [
+            figure
+            for task in source.tasks.split("+")
+            for figure in (
+                _video(source.run, episode_path(source.run, task), f"{task}: final episode ({name})", page, width),
+                _video(source.run, openloop_path(source.run, task), f"{task}: open loop ({name})", page),
+            )
+        ]
         sections.append((f"source {source.tasks}", "".join(figures)))
     return sections

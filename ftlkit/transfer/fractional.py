@@ -5,6 +5,7 @@ Every tensor of the target must match exactly one rule. Only weights cross: opti
 step counters, replay data and RNG states of the source never reach the target. The run folder's
 side of a transfer (the source run checked and read, the audit written) is ftlkit.training's.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -38,8 +39,10 @@ def match_rules(names: list[str], rules: list[Rule]) -> dict[str, Rule]:
         else:
             out[name] = hits[0]
     if unmatched or double:
-        raise ConfigError("plan: every parameter must match exactly one rule; "
-                          f"unmatched: {unmatched or 'none'}; matched twice: {double or 'none'}")
+        raise ConfigError(
+            "plan: every parameter must match exactly one rule; "
+            f"unmatched: {unmatched or 'none'}; matched twice: {double or 'none'}"
+        )
     return out
 
 
@@ -47,6 +50,7 @@ def match_rules(names: list[str], rules: list[Rule]) -> dict[str, Rule]:
 class Audit:
     """What a transfer did: the target's own initialisation, its weights after the plan, one row per tensor
     (TRANSFER_COLUMNS)."""
+
     init: dict[str, Tensor]
     transferred: dict[str, Tensor]
     rows: list[dict]
@@ -56,18 +60,25 @@ def apply_plan(agent: torch.nn.Module, cfg: PlanSettings, source: dict[str, Tens
     """cfg.plan applied to the freshly initialised agent from the source's weights, in place, tensor by
     tensor: W_T = W_S (full), W_T = W_T + omega * W_S (fractional, omega the rule's cfg.omega or
     cfg.omega_dynamics) or W_T kept (init). A plan that does not fit raises before any tensor changes."""
+    if cfg.plan not in PLANS:
+        raise ConfigError(f"plan: {cfg.plan!r} is not allowed; allowed: {', '.join(PLANS)}")
     init = _weights(agent)
     matched = match_rules(list(init), PLANS[cfg.plan])
     missing = [n for n, r in matched.items() if r.treatment != "init" and n not in source]
-    mismatched = [f"{n}: source {tuple(source[n].shape)}, target {tuple(init[n].shape)}"
-                  for n, r in matched.items() if r.treatment in ("full", "fractional")
-                  and n in source and source[n].shape != init[n].shape]
+    mismatched = [
+        f"{n}: source {tuple(source[n].shape)}, target {tuple(init[n].shape)}"
+        for n, r in matched.items()
+        if r.treatment in ("full", "fractional") and n in source and source[n].shape != init[n].shape
+    ]
     if missing or mismatched:
-        raise ConfigError("source: the source agent does not fit the target; "
-                          f"missing tensors: {missing or 'none'}; shape mismatches: {mismatched or 'none'}")
+        raise ConfigError(
+            "source: the source agent does not fit the target; "
+            f"missing tensors: {missing or 'none'}; shape mismatches: {mismatched or 'none'}"
+        )
     new, rows = {}, []
     for name, w_t in init.items():
-        rule, omega, norms = matched[name], None, {"target_norm": "", "omega_source_norm": ""}
+        norms: dict[str, float | str] = {"target_norm": "", "omega_source_norm": ""}
+        rule, omega = matched[name], None
         treatment = rule.treatment
         if treatment == "compatible":
             treatment = "full" if source[name].shape == w_t.shape else "init"
@@ -80,8 +91,15 @@ def apply_plan(agent: torch.nn.Module, cfg: PlanSettings, source: dict[str, Tens
             norms = {"target_norm": _norm(w_t), "omega_source_norm": _norm(omega_w_s)}
         else:
             new[name] = w_t.clone()
-        rows.append({"name": name, "shape": "x".join(map(str, w_t.shape)), "treatment": treatment,
-                     "omega": "" if omega is None else omega, **norms})
+        rows.append(
+            {
+                "name": name,
+                "shape": "x".join(map(str, w_t.shape)),
+                "treatment": treatment,
+                "omega": "" if omega is None else omega,
+                **norms,
+            }
+        )
     agent.load_state_dict(new)
     return Audit(init, _weights(agent), rows)
 

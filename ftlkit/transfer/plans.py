@@ -7,6 +7,7 @@ exist and which omegas each takes; ftlkit.transfer.fractional applies them.
     init        W_T kept: the target's own random initialisation
     compatible  W_T = W_S where the shapes agree, else W_T kept (the 'full' plan's action layers)
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -14,20 +15,26 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Rule:
-    pattern: str            # fnmatch pattern over state_dict names
-    treatment: str          # full | fractional | init | compatible
+    pattern: str  # fnmatch pattern over state_dict names
+    treatment: str  # full | fractional | init | compatible
     omega_key: str = "omega"  # which config key gives the fraction of a fractional rule
 
 
-_RSSM_FULL = ["rssm.stoch_in.*", "rssm.gru.*", "rssm.prior_hidden.*", "rssm.prior_out.*",
-              "rssm.post_hidden.*", "rssm.post_out.*"]
+_RSSM_FULL = [
+    "rssm.stoch_in.*",
+    "rssm.gru.*",
+    "rssm.prior_hidden.*",
+    "rssm.prior_out.*",
+    "rssm.post_hidden.*",
+    "rssm.post_out.*",
+]
 
 # The paper's table (docs/study.md section 4), row by row.
 PAPER_PLAN = [
     Rule("encoder.*", "full"),
     Rule("decoder.*", "full"),
     *[Rule(p, "full") for p in _RSSM_FULL],
-    Rule("rssm.action_in.*", "init"),      # the weights that take the action as input
+    Rule("rssm.action_in.*", "init"),  # the weights that take the action as input
     Rule("reward.hidden.*", "full"),
     Rule("reward.out.*", "fractional"),
     Rule("value.hidden.*", "full"),
@@ -41,8 +48,7 @@ DEFAULT_PLAN = "paper"  # the paper's plan: every transfer's unless it names ano
 PLANS: dict[str, list[Rule]] = {
     DEFAULT_PLAN: PAPER_PLAN,
     # The paper's future work: the dynamics model fractional too, with its own omega_dynamics.
-    "dynamics": [Rule(r.pattern, "fractional", "omega_dynamics") if r.pattern in _RSSM_FULL else r
-                 for r in PAPER_PLAN],
+    "dynamics": [Rule(r.pattern, "fractional", "omega_dynamics") if r.pattern in _RSSM_FULL else r for r in PAPER_PLAN],
     # Copy every tensor whose shape agrees (the action layers differ when action sizes do).
     "full": [
         Rule("rssm.action_in.*", "compatible"),

@@ -1,5 +1,6 @@
 """Hand-made run folders whose answers are known by hand, for the tests of ftlkit.analysis; the fixtures
 `root` (a study root of such runs) and `evals` (its evaluations), imported by each test module."""
+
 import matplotlib
 import numpy as np
 import pandas as pd
@@ -16,16 +17,24 @@ WINDOW = 20_000  # final window: steps 40k and 50k
 SHAPE = [0, 0, 0, 0, 40]  # a non-linear curve, so that AUC (5) differs from the mean (8)
 
 
-def write_run(root, name, kind, tasks, seed, returns, omega=None, source_tasks=None, done=True, plan=None,
-              omega_dynamics=None):
+def write_run(
+    root, name, kind, tasks, seed, returns, omega=None, source_tasks=None, done=True, plan=None, omega_dynamics=None
+):
     """A run folder as the training code writes it; each step has 2 episodes at return ± 1."""
     folder = root / name
     folder.mkdir(parents=True)
     transfer = kind == "transfer"
     params = {
-        "kind": kind, "tasks": tasks, "seed": seed, "steps": BUDGET, "omega": omega,
-        "omega_dynamics": omega_dynamics, "plan": (plan or "paper") if transfer else None,
-        "source": str(root / "source") if transfer else None, "source_tasks": source_tasks, "profile": "test",
+        "kind": kind,
+        "tasks": tasks,
+        "seed": seed,
+        "steps": BUDGET,
+        "omega": omega,
+        "omega_dynamics": omega_dynamics,
+        "plan": (plan or "paper") if transfer else None,
+        "source": str(root / "source") if transfer else None,
+        "source_tasks": source_tasks,
+        "profile": "test",
     }
     (folder / "params.yaml").write_text(yaml.safe_dump(params))
     rows = [  # as an evaluation writes them: every task's episodes at a step, then the next step
@@ -47,13 +56,38 @@ def root(tmp_path):
     for seed in range(3):
         base = [r + 10 * seed for r in SHAPE]  # overall 8/18/28, final 20/30/40, AUC 5/15/25
         write_run(tmp_path, f"baseline/hopper/s{seed}", "baseline", ["hopper"], seed, base)
-        write_run(tmp_path, f"transfer/w0.2/hopper/s{seed}", "transfer", ["hopper"], seed,
-                  [r + 100 for r in base], omega=0.2, source_tasks=sources)
-        write_run(tmp_path, f"transfer/w0.0/hopper/s{seed}", "transfer", ["hopper"], seed,
-                  [r + 50 for r in base], omega=0.0, source_tasks=sources)
+        write_run(
+            tmp_path,
+            f"transfer/w0.2/hopper/s{seed}",
+            "transfer",
+            ["hopper"],
+            seed,
+            [r + 100 for r in base],
+            omega=0.2,
+            source_tasks=sources,
+        )
+        write_run(
+            tmp_path,
+            f"transfer/w0.0/hopper/s{seed}",
+            "transfer",
+            ["hopper"],
+            seed,
+            [r + 50 for r in base],
+            omega=0.0,
+            source_tasks=sources,
+        )
     # an unfinished transfer seed with huge returns: must not count by default
-    write_run(tmp_path, "transfer/w0.2/hopper/s3", "transfer", ["hopper"], 3, [1000] * 5,
-              omega=0.2, source_tasks=sources, done=False)
+    write_run(
+        tmp_path,
+        "transfer/w0.2/hopper/s3",
+        "transfer",
+        ["hopper"],
+        3,
+        [1000] * 5,
+        omega=0.2,
+        source_tasks=sources,
+        done=False,
+    )
     for seed, value in enumerate([5, 15]):
         write_run(tmp_path, f"baseline/halfcheetah/s{seed}", "baseline", ["halfcheetah"], seed, [value] * 5)
     write_run(tmp_path, "source", "source", sources, 0, [1, 2, 3, 4, 5])

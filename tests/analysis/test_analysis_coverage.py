@@ -1,6 +1,7 @@
 """How often a 95% interval of a mean over 3 to 5 seeds holds the true mean: many small samples from a known
 distribution. The percentile bootstrap (intervals.interval, the tables' method before the t interval) covers
 far less than 95% at these n; the t interval, the tables' method now, is near its nominal level."""
+
 import numpy as np
 import pytest
 

@@ -1,4 +1,5 @@
 """Learning curves, bootstrap intervals and the transfer metrics (ftlkit.analysis), on hand-made run folders."""
+
 import math
 
 import matplotlib
@@ -85,15 +86,20 @@ def test_transfer_metrics_table(evals):
     # AUC 115 against the baseline's 15 (paired: 100 a seed) over the baseline's AUC above its first return (15 - 10)
     assert t["transfer_gain"] == pytest.approx(100 / 5)
     # threshold: the baseline's mean final, 30; transfer seeds reach it at their first evaluation
-    assert (t["threshold"], t["time_to_threshold"], t["reached"], t["time_to_threshold_median"]) == (30, 10_000, 3,
-                                                                                                    10_000)
+    assert (t["threshold"], t["time_to_threshold"], t["reached"], t["time_to_threshold_median"]) == (
+        30,
+        10_000,
+        3,
+        10_000,
+    )
     assert (t["time_to_threshold_low"], t["time_to_threshold_high"]) == (10_000, 10_000)
     assert t["negative_transfer"] == ""
     base = table[table["label"] == "baseline"].iloc[0]
     assert math.isnan(base["transfer_gain"])
     assert (base["time_to_threshold"], base["reached"]) == (50_000, 3)  # each seed's last evaluation
-    strict = A.transfer_metrics_table(evals[evals["target"] == "hopper"], window=WINDOW, thresholds={"hopper": 155},
-                                      n_boot=100)
+    strict = A.transfer_metrics_table(
+        evals[evals["target"] == "hopper"], window=WINDOW, thresholds={"hopper": 155}, n_boot=100
+    )
     s = strict[strict["label"] == "transfer ω=0.2 (2 tasks)"].iloc[0]
     # only seed 2 reaches 155 (at 50k: 160); the other two are censored at the budget, 50k
     assert (s["time_to_threshold"], s["reached"]) == (50_000, 1) and math.isnan(s["time_to_threshold_median"])
@@ -107,8 +113,9 @@ def test_a_seed_that_never_reaches_the_threshold_counts_its_budget(tmp_path):
     """Seed 0 reaches 100 at 10k, seeds 1 and 2 never: conditioned on success the time was 10k; censored
     at the 50k budget it is (10k + 50k + 50k) / 3, and the Kaplan-Meier median is not reached."""
     for seed, returns in enumerate([[100] * 5, [0] * 5, [0] * 5]):
-        write_run(tmp_path, f"transfer_s{seed}", "transfer", ["hopper"], seed, returns, omega=0.2,
-                  source_tasks=["walker2d"])
+        write_run(
+            tmp_path, f"transfer_s{seed}", "transfer", ["hopper"], seed, returns, omega=0.2, source_tasks=["walker2d"]
+        )
     for seed in range(3):
         write_run(tmp_path, f"baseline_s{seed}", "baseline", ["hopper"], seed, [0, 0, 0, 100, 100])
     table = A.transfer_metrics_table(A.load_evals(tmp_path), window=WINDOW, thresholds={"hopper": 100})
@@ -121,15 +128,24 @@ def test_a_seed_that_never_reaches_the_threshold_counts_its_budget(tmp_path):
     budget = np.full(3, 50_000.0)
     assert A.transfer_metrics.median_time(np.array([10_000, 20_000, math.nan]), budget) == 20_000
     assert A.transfer_metrics.median_time(np.array([math.nan] * 3), budget) != A.transfer_metrics.median_time(
-        np.array([math.nan] * 3), budget)  # NaN: none reach it
+        np.array([math.nan] * 3), budget
+    )  # NaN: none reach it
 
 
 def test_negative_transfer_is_flagged_by_the_paired_test(root):
     for seed in range(7):  # a transfer far below the baseline at every evaluation, 7 seeds: the floor 2 / 128
         if seed >= 3:
             write_run(root, f"baseline/hopper/s{seed}", "baseline", ["hopper"], seed, [r + 10 * seed for r in SHAPE])
-        write_run(root, f"transfer/w0.5/hopper/s{seed}", "transfer", ["hopper"], seed, [-100 + seed] * 5, omega=0.5,
-                  source_tasks=["halfcheetah", "walker2d"])
+        write_run(
+            root,
+            f"transfer/w0.5/hopper/s{seed}",
+            "transfer",
+            ["hopper"],
+            seed,
+            [-100 + seed] * 5,
+            omega=0.5,
+            source_tasks=["halfcheetah", "walker2d"],
+        )
     evals = A.load_evals(root)
     hopper = evals[evals["target"] == "hopper"]
     table = A.transfer_metrics_table(hopper, window=WINDOW, n_boot=100)
@@ -187,13 +203,16 @@ def test_a_re_render_gives_byte_identical_tables(root, tmp_path):
 
 
 def test_format_intervals_and_scale_note(evals):
-    table = pd.DataFrame({"label": ["a", "b"], "m": [1.25, math.nan], "m_low": [1.0, math.nan],
-                          "m_high": [2.0, math.nan]})
+    table = pd.DataFrame(
+        {"label": ["a", "b"], "m": [1.25, math.nan], "m_low": [1.0, math.nan], "m_high": [2.0, math.nan]}
+    )
     assert A.format_intervals(table, ["m"], keep=["label"])["m"].tolist() == ["1.2 [1.0, 2.0]", ""]
     runs = A.load_runs(evals["run"].iloc[0].rsplit("/baseline", 1)[0])
     note = A.scale_note(runs)  # hopper: 3 seeds a condition; halfcheetah's baseline: 2
-    assert note.startswith("Profile test: target runs of 50,000 environment steps (the paper: 1,000,000), "
-                           "2 to 3 seeds a condition (0, 1, 2; the paper: 3)")
+    assert note.startswith(
+        "Profile test: target runs of 50,000 environment steps (the paper: 1,000,000), "
+        "2 to 3 seeds a condition (0, 1, 2; the paper: 3)"
+    )
     assert "not the paper's scale" in note
     hopper = A.scale_note(runs[runs["target"] != "halfcheetah"])
     assert "1,000,000), 3 seeds (0, 1, 2; the paper: 3)" in hopper

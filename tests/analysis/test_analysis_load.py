@@ -1,4 +1,5 @@
 """Loading run folders and evaluations (ftlkit.analysis), on hand-made run folders."""
+
 import math
 import subprocess
 import sys

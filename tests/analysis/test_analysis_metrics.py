@@ -1,4 +1,6 @@
-"""Per-run metrics: overall, final, jumpstart, area under the curve, time to threshold (ftlkit.analysis), on hand-made run folders."""
+"""Per-run metrics: overall, final, jumpstart, area under the curve, time to threshold (ftlkit.analysis), on
+hand-made run folders."""
+
 import math
 
 import pytest
@@ -31,7 +33,11 @@ def test_jumpstart_auc_time_to_threshold(evals):
 
     auc = A.area_under_curve(hopper)
     assert auc[auc["kind"] == "baseline"].sort_values("seed")["auc"].tolist() == [5, 15, 25]
-    assert auc[(auc["kind"] == "transfer") & (auc["omega"] == 0.2)].sort_values("seed")["auc"].tolist() == [105, 115, 125]
+    assert auc[(auc["kind"] == "transfer") & (auc["omega"] == 0.2)].sort_values("seed")["auc"].tolist() == [
+        105,
+        115,
+        125,
+    ]
 
     ttt = A.time_to_threshold(hopper, threshold=50)
     base_ttt = ttt[ttt["kind"] == "baseline"].sort_values("seed")["time_to_threshold"].tolist()

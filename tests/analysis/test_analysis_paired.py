@@ -1,4 +1,5 @@
 """Paired comparisons (ftlkit.analysis.paired): the exact tests against scipy and by hand, Holm, the fallback."""
+
 import math
 
 import numpy as np
@@ -41,8 +42,13 @@ def test_the_unpaired_permutation_test():
     rng = np.random.default_rng(1)
     for n, m in ((3, 5), (2, 4), (5, 5), (6, 6)):
         x, y = rng.normal(size=n), rng.normal(1.0, size=m)
-        exact = stats.permutation_test((x, y), lambda a, b, axis=-1: a.mean(axis) - b.mean(axis),
-                                       permutation_type="independent", n_resamples=np.inf, vectorized=True)
+        exact = stats.permutation_test(
+            (x, y),
+            lambda a, b, axis=-1: a.mean(axis) - b.mean(axis),
+            permutation_type="independent",
+            n_resamples=np.inf,
+            vectorized=True,
+        )
         assert A.permutation_p(x, y) == pytest.approx(exact.pvalue, abs=1e-12), (n, m)
 
 
@@ -58,8 +64,13 @@ def test_compare_pairs_the_seeds_both_ran():
     y = pd.Series({0: 9.0, 1: 10.0, 2: 11.0})
     c = A.compare(x, y)  # differences 1, 2, 3
     half = stats.t.ppf(0.975, 2) * 1.0 / math.sqrt(3)
-    assert (c["test"], c["seeds"], c["n"], c["difference"], c["difference_sd"]) == ("paired sign-flip", "0 1 2", 3,
-                                                                                   2.0, 1.0)
+    assert (c["test"], c["seeds"], c["n"], c["difference"], c["difference_sd"]) == (
+        "paired sign-flip",
+        "0 1 2",
+        3,
+        2.0,
+        1.0,
+    )
     assert (c["difference_low"], c["difference_high"]) == pytest.approx((2 - half, 2 + half))
     assert (c["p"], c["p_floor"], c["mean"], c["mean_against"]) == (0.25, 0.25, 12.0, 10.0)
 

@@ -1,4 +1,5 @@
 """The paper's reported numbers and the comparison against them (ftlkit.analysis), on hand-made run folders."""
+
 import numpy as np
 import pytest
 
@@ -38,7 +39,9 @@ def test_paper_reference_is_self_consistent():
             main = ref[(ref["table"] == f"overall_omega{omega}") & (ref["target"] == target)]
             rows = sweep[np.isclose(sweep["omega"].fillna(-1), float(omega)) | sweep["omega"].isna()]
             pair = rows.merge(main, on=["column"])
-            assert len(pair) == 4 and (pair["mean_x"] == pair["mean_y"]).all() and (pair["std_x"] == pair["std_y"]).all()
+            assert (
+                len(pair) == 4 and (pair["mean_x"] == pair["mean_y"]).all() and (pair["std_x"] == pair["std_y"]).all()
+            )
 
 
 def test_format_table_of_paper_reference():

@@ -1,4 +1,5 @@
 """The transfer gain on curves of any sign, and the power of the paired test (ftlkit.analysis), on constructed data."""
+
 import math
 
 import pandas as pd
@@ -10,18 +11,30 @@ from ftlkit.analysis import power as P
 from analysis_runs import WINDOW, write_run
 
 
-@pytest.mark.parametrize("baseline, learning", [
-    ([-100, -80, -60, -40, -20], 40),  # negative returns (halfcheetah's): AUC -60 from a first return of -100
-    ([-20, -10, 0, 10, 20], 20),       # mixed: AUC 0, where a ratio of areas has no meaning at all
-    ([0, 10, 20, 30, 40], 20),         # positive: AUC 20 from 0
-])
+@pytest.mark.parametrize(
+    "baseline, learning",
+    [
+        ([-100, -80, -60, -40, -20], 40),  # negative returns (halfcheetah's): AUC -60 from a first return of -100
+        ([-20, -10, 0, 10, 20], 20),  # mixed: AUC 0, where a ratio of areas has no meaning at all
+        ([0, 10, 20, 30, 40], 20),  # positive: AUC 20 from 0
+    ],
+)
 @pytest.mark.parametrize("shift", [10, -10])  # a transfer better, or worse, by 10 at every evaluation
-def test_the_transfer_gain_has_the_sign_of_the_transfer_whatever_the_sign_of_the_returns(tmp_path, baseline,
-                                                                                           learning, shift):
+def test_the_transfer_gain_has_the_sign_of_the_transfer_whatever_the_sign_of_the_returns(
+    tmp_path, baseline, learning, shift
+):
     for seed in range(3):
         write_run(tmp_path, f"baseline_s{seed}", "baseline", ["hopper"], seed, [r + 5 * seed for r in baseline])
-        write_run(tmp_path, f"transfer_s{seed}", "transfer", ["hopper"], seed, [r + 5 * seed + shift for r in baseline],
-                  omega=0.2, source_tasks=["walker2d"])
+        write_run(
+            tmp_path,
+            f"transfer_s{seed}",
+            "transfer",
+            ["hopper"],
+            seed,
+            [r + 5 * seed + shift for r in baseline],
+            omega=0.2,
+            source_tasks=["walker2d"],
+        )
     table = A.transfer_metrics_table(A.load_evals(tmp_path), window=WINDOW)
     gain = table.loc[table["kind"] == "transfer", "transfer_gain"].item()
     assert gain == pytest.approx(shift / learning)  # 10 / 40 = 0.25 on the negative curve, 0.5 on the others
@@ -32,8 +45,9 @@ def test_the_transfer_gain_has_the_sign_of_the_transfer_whatever_the_sign_of_the
 def test_a_baseline_that_does_not_learn_has_no_transfer_gain(tmp_path):
     for seed in range(2):
         write_run(tmp_path, f"baseline_s{seed}", "baseline", ["hopper"], seed, [-50] * 5)
-        write_run(tmp_path, f"transfer_s{seed}", "transfer", ["hopper"], seed, [0] * 5, omega=0.2,
-                  source_tasks=["walker2d"])
+        write_run(
+            tmp_path, f"transfer_s{seed}", "transfer", ["hopper"], seed, [0] * 5, omega=0.2, source_tasks=["walker2d"]
+        )
     table = A.transfer_metrics_table(A.load_evals(tmp_path), window=WINDOW)
     assert math.isnan(table.loc[table["kind"] == "transfer", "transfer_gain"].item())
 
@@ -60,14 +74,36 @@ def test_seeds_needed_for_an_effect_of_one_sd_is_near_the_t_tests():
 
 
 def test_study_power_reads_the_comparisons_of_a_report():
-    comparisons = pd.DataFrame([
-        {"target": "hopper", "label": "transfer ω=0.2 (2 tasks)", "against": "baseline", "metric": "final",
-         "test": "paired sign-flip", "n": 3, "difference": 2.0, "difference_sd": 0.0, "sd": 1.0, "sd_against": 1.0,
-         "family": 1},
-        {"target": "hopper", "label": "transfer ω=0.2 (2 tasks)", "against": "baseline", "metric": "auc",
-         "test": "unpaired permutation", "n": 3, "difference": 5.0, "difference_sd": math.nan, "sd": 1.0,
-         "sd_against": 1.0, "family": 1},
-    ])
+    comparisons = pd.DataFrame(
+        [
+            {
+                "target": "hopper",
+                "label": "transfer ω=0.2 (2 tasks)",
+                "against": "baseline",
+                "metric": "final",
+                "test": "paired sign-flip",
+                "n": 3,
+                "difference": 2.0,
+                "difference_sd": 0.0,
+                "sd": 1.0,
+                "sd_against": 1.0,
+                "family": 1,
+            },
+            {
+                "target": "hopper",
+                "label": "transfer ω=0.2 (2 tasks)",
+                "against": "baseline",
+                "metric": "auc",
+                "test": "unpaired permutation",
+                "n": 3,
+                "difference": 5.0,
+                "difference_sd": math.nan,
+                "sd": 1.0,
+                "sd_against": 1.0,
+                "family": 1,
+            },
+        ]
+    )
     table = P.study_power(comparisons, simulations=100)
     paired, unpaired = table.to_dict("records")
     # constant differences: at 3 seeds the floor 0.25 is above 0.05; 6 seeds reach it
@@ -82,16 +118,24 @@ def test_study_power_reads_the_comparisons_of_a_report():
 def test_the_papers_power_from_its_tables(capsys):
     table = P.paper_power(simulations=20)
     assert len(table) == 6 * 2 * 9 and set(table["family"]) == {18}  # a target's overall and final together
-    row = table[(table["target"] == "halfcheetah") & (table["metric"] == "final") & (table["against"] == "baseline")
-                & (table["label"] == "transfer ω=0.2 (2 tasks)")].iloc[0]
+    row = table[
+        (table["target"] == "halfcheetah")
+        & (table["metric"] == "final")
+        & (table["against"] == "baseline")
+        & (table["label"] == "transfer ω=0.2 (2 tasks)")
+    ].iloc[0]
     # Table 2's final: 2820 ± 297 from 2 tasks at omega 0.2, the baseline 2264 ± 160
     assert row["difference"] == 556 and row["sd"] == pytest.approx(math.hypot(297, 160))
     assert row["level"] == pytest.approx(0.05 / 18) and row["power"] == 0.0  # 3 seeds: the least p is 0.25
     from ftlkit.__main__ import main
+
     assert main(["power", "--paper", "--simulations", "20"]) == 0
     out = capsys.readouterr().out
     assert "| halfcheetah | transfer ω=0.2 (2 tasks) | baseline | final | 3 | 556 | 337 | 1.65 | 0.0028 | 0.00 |" in out
-    assert out.rstrip().splitlines()[-1].startswith(f"{int(table['within_one_std'].sum())} of 108 differences are "
-                                                   "within one std")
+    assert (
+        out.rstrip()
+        .splitlines()[-1]
+        .startswith(f"{int(table['within_one_std'].sum())} of 108 differences are within one std")
+    )
     assert main(["power", "--paper", "--simulations", "5"]) == 2
     assert "simulations must be >= 10" in capsys.readouterr().err

@@ -1,4 +1,5 @@
 """The study report's tables and plots (ftlkit.analysis), on hand-made run folders."""
+
 import math
 from pathlib import Path
 
@@ -28,10 +29,21 @@ def test_learning_curves_align_evaluations_to_their_boundary(tmp_path):
 def test_report_tables(evals):
     tables = A.report_tables(evals, omega=0.2, window=WINDOW, n_boot=200)
     assert list(tables) == [
-        "overall_omega0.2", "final_omega0.2", "overall_omega0.0", "final_omega0.0",
-        "sweep_hopper_overall", "sweep_hopper_final", "transfer_metrics", "comparisons", "aggregate_metrics",
+        "overall_omega0.2",
+        "final_omega0.2",
+        "overall_omega0.0",
+        "final_omega0.0",
+        "sweep_hopper_overall",
+        "sweep_hopper_final",
+        "transfer_metrics",
+        "comparisons",
+        "aggregate_metrics",
         "performance_profile",
-        "sources", "paper_overall_omega0.2", "paper_final_omega0.2", "paper_overall_omega0.0", "paper_final_omega0.0",
+        "sources",
+        "paper_overall_omega0.2",
+        "paper_final_omega0.2",
+        "paper_overall_omega0.0",
+        "paper_final_omega0.0",
         "paper_sweep_hopper",
     ]
     assert cell(tables["overall_omega0.2"], target="hopper", column="2 Tasks")["mean"] == 118
@@ -46,8 +58,10 @@ def test_report_tables(evals):
     assert list(A.report_tables(evals[evals["kind"] == "baseline"])) == []
     sources = tables["sources"]  # the source's returns 1 to 5 on both tasks; the final window: the last two
     assert sources.columns.tolist() == A.SOURCE_COLUMNS
-    assert sources[["run", "tasks", "task"]].values.tolist() == [["source", "halfcheetah+walker2d", "halfcheetah"],
-                                                                 ["source", "halfcheetah+walker2d", "walker2d"]]
+    assert sources[["run", "tasks", "task"]].values.tolist() == [
+        ["source", "halfcheetah+walker2d", "halfcheetah"],
+        ["source", "halfcheetah+walker2d", "walker2d"],
+    ]
     assert sources[["first", "final", "best"]].values.tolist() == [[1, 4.5, 5], [1, 4.5, 5]]
     assert A.source_table(evals[evals["kind"] != "source"]).empty
     with pytest.raises(ValueError, match="statistic"):
@@ -82,8 +96,15 @@ def test_the_sweep_beside_the_papers_table_3(evals):
 
 
 def test_style_table():
-    table = pd.DataFrame({"omega": [0.0, math.nan], "n_seeds": [3.0, math.nan], "mean": [1.25, -0.04],
-                          "p_holm": [0.0625, 0.5], "note": ["a", ""]})
+    table = pd.DataFrame(
+        {
+            "omega": [0.0, math.nan],
+            "n_seeds": [3.0, math.nan],
+            "mean": [1.25, -0.04],
+            "p_holm": [0.0625, 0.5],
+            "note": ["a", ""],
+        }
+    )
     html = A.style_table(table, decimals=1).to_html()
     cells = [td.split(">", 1)[1] for td in html.split("<td ")[1:]]
     assert [c.split("<", 1)[0] for c in cells] == ["0.0", "3", "1.2", "0.0625", "a", "", "", "0.0", "0.50", ""]
@@ -109,31 +130,51 @@ def test_a_report_table_is_titled_by_what_it_shows(evals):
 
 
 def test_plot_policy_evaluation_one_panel_per_task_and_named_columns():
-    curves = pd.DataFrame({"run": ["a", "a", "b", "b"], "task": ["hopper"] * 4, "step": [10, 20, 10, 20],
-                           "return": [1.0, 2.0, 1.5, 2.5]})
-    final = pd.DataFrame({"run": ["a", "a", "b", "b", "a", "a"], "task": ["hopper"] * 6,
-                          "policy": ["dreamer"] * 4 + ["random"] * 2, "return": [3.0, 4.0, 2.0, 2.2, 0.0, 1.0]})
+    curves = pd.DataFrame(
+        {"run": ["a", "a", "b", "b"], "task": ["hopper"] * 4, "step": [10, 20, 10, 20], "return": [1.0, 2.0, 1.5, 2.5]}
+    )
+    final = pd.DataFrame(
+        {
+            "run": ["a", "a", "b", "b", "a", "a"],
+            "task": ["hopper"] * 6,
+            "policy": ["dreamer"] * 4 + ["random"] * 2,
+            "return": [3.0, 4.0, 2.0, 2.2, 0.0, 1.0],
+        }
+    )
     fig = A.plot_policy_evaluation(curves, final)
     (ax,) = fig.axes
     assert ax.get_title() == "Hopper"
     labels = {text.get_text() for text in ax.get_legend().get_texts()}
-    assert labels == {"a (evaluations)", "b (evaluations)", "final policy (2 episodes, ±1 std)",
-                      "random policy (0 ± 1)"}
+    assert labels == {
+        "a (evaluations)",
+        "b (evaluations)",
+        "final policy (2 episodes, ±1 std)",
+        "random policy (0 ± 1)",
+    }
     with pytest.raises(ValueError, match="policy"):
         A.plot_policy_evaluation(curves, final.drop(columns="policy"))
 
 
 def test_final_window_counts_evaluations_at_their_boundaries():
     """A seed whose evaluations came late past their boundaries gets as many in its window as the others."""
+
     def run(name, steps):
         meta = {c: math.nan for c in A.RUN_COLUMNS}
-        meta.update(run=name, kind="baseline", target="hopper", tasks="hopper", eval_every=10_000, seed=0,
-                    steps=30_000, profile="cpu")
+        meta.update(
+            run=name,
+            kind="baseline",
+            target="hopper",
+            tasks="hopper",
+            eval_every=10_000,
+            seed=0,
+            steps=30_000,
+            profile="cpu",
+        )
         return pd.DataFrame([{**meta, "task": "hopper", "step": s, "return": float(s)} for s in steps])
 
     evals = pd.concat([run("late", [0, 10_500, 20_010, 30_400]), run("exact", [0, 10_000, 20_000, 30_000])])
     final = A.final_performance(evals, window=20_000).set_index("run")["final"]
-    assert final["late"] == (20_010 + 30_400) / 2   # boundaries 20k and 30k, not 10.5k as well
+    assert final["late"] == (20_010 + 30_400) / 2  # boundaries 20k and 30k, not 10.5k as well
     assert final["exact"] == (20_000 + 30_000) / 2
 
 
@@ -142,11 +183,19 @@ def test_doubtful_paper_stds_are_the_final_cells_that_repeat_the_overall_std():
     doubtful = ref[ref["std_doubt"] != ""]
     assert len(doubtful[doubtful["sources"] == "2"]) == 7
     for _, row in doubtful.iterrows():
-        twin = ref[(ref["table"] == row["table"].replace("final_", "overall_")) & (ref["target"] == row["target"])
-                   & (ref["sources"] == row["sources"])]
+        twin = ref[
+            (ref["table"] == row["table"].replace("final_", "overall_"))
+            & (ref["target"] == row["target"])
+            & (ref["sources"] == row["sources"])
+        ]
         assert row["table"].startswith("final_") and twin["std"].item() == row["std"]
-    assert ref.loc[(ref["table"] == "final_omega0.0") & (ref["target"] == "invertedpendulum")
-                   & (ref["sources"] == "2"), "std_doubt"].item() == "repeats the overall table's std"
+    assert (
+        ref.loc[
+            (ref["table"] == "final_omega0.0") & (ref["target"] == "invertedpendulum") & (ref["sources"] == "2"),
+            "std_doubt",
+        ].item()
+        == "repeats the overall table's std"
+    )
 
 
 def test_plot_source_curves_one_panel_per_source_task(evals):

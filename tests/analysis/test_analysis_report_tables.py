@@ -1,4 +1,5 @@
 """The report's aggregates and scale note on hand-made run folders: a baseline below zero, several episodes."""
+
 import pandas as pd
 import pytest
 
@@ -17,11 +18,27 @@ def evals(tmp_path):
     transfer finals -60, -50, -40; hopper: a baseline at 0, which no score can be relative to."""
     for seed, offset in enumerate((-20, 0, 20)):
         write_run(tmp_path, f"baseline_ip_s{seed}", "baseline", ["invertedpendulum"], seed, [-100 + offset] * 5)
-        write_run(tmp_path, f"transfer_ip_s{seed}", "transfer", ["invertedpendulum"], seed, [-50 + offset / 2] * 5,
-                  omega=0.2, source_tasks=SOURCES)
+        write_run(
+            tmp_path,
+            f"transfer_ip_s{seed}",
+            "transfer",
+            ["invertedpendulum"],
+            seed,
+            [-50 + offset / 2] * 5,
+            omega=0.2,
+            source_tasks=SOURCES,
+        )
         write_run(tmp_path, f"baseline_hopper_s{seed}", "baseline", ["hopper"], seed, [0] * 5)
-        write_run(tmp_path, f"transfer_hopper_s{seed}", "transfer", ["hopper"], seed, [10] * 5, omega=0.2,
-                  source_tasks=SOURCES)
+        write_run(
+            tmp_path,
+            f"transfer_hopper_s{seed}",
+            "transfer",
+            ["hopper"],
+            seed,
+            [10] * 5,
+            omega=0.2,
+            source_tasks=SOURCES,
+        )
     return A.load_evals(tmp_path)
 
 
@@ -71,8 +88,9 @@ def test_the_finding_is_the_transfer_metrics_and_the_paired_comparisons_as_markd
     lines = A.finding_table(metrics).splitlines()
     assert lines[0].split(" | ")[:2] == ["| condition", "seeds"] and len(lines) == 2 + len(metrics)
     assert all(line.count("|") == lines[0].count("|") for line in lines)
-    transfer, baseline = (next(line for line in lines if line.startswith(f"| {kind} |")).split(" | ")
-                          for kind in ("ω 0.2", "baseline"))
+    transfer, baseline = (
+        next(line for line in lines if line.startswith(f"| {kind} |")).split(" | ") for kind in ("ω 0.2", "baseline")
+    )
     assert transfer[4] == "-50 [-75, -25]"  # finals -60, -50, -40: -50 ± t(2) 10 / sqrt(3)
     # only the seed at -40 reaches -45, at its first evaluation (10k); the others count their budget, 50k; its
     # t interval (± 57,000) cut to [0, the budget]
@@ -87,6 +105,7 @@ def test_the_finding_is_the_transfer_metrics_and_the_paired_comparisons_as_markd
     several = A.finding_table(pd.concat([metrics, metrics.assign(target="hopper")])).splitlines()
     assert several[0].startswith("| target | condition")  # two targets: each row names its own
     from ftlkit.__main__ import main
+
     assert main(["finding", "--root", str(tmp_path)]) == 0
     out = capsys.readouterr()
     assert out.out == A.finding_table(metrics) + "\n\n" + A.comparison_finding(comparisons) + "\n" and not out.err
@@ -94,6 +113,7 @@ def test_the_finding_is_the_transfer_metrics_and_the_paired_comparisons_as_markd
 
 def test_finding_and_power_refuse_a_folder_that_is_not_a_study_or_has_one_seed(evals, tmp_path, capsys):
     from ftlkit.__main__ import main
+
     empty = tmp_path / "empty"
     empty.mkdir()
     for command in (["finding"], ["power", "--simulations", "20"]):
@@ -114,17 +134,28 @@ def test_finding_and_power_refuse_a_folder_that_is_not_a_study_or_has_one_seed(e
 def test_conditions_that_share_no_seed_are_compared_unpaired_and_say_so(tmp_path, capsys):
     for seed in range(3):
         write_run(tmp_path, f"baseline_s{seed}", "baseline", ["hopper"], seed, [10 * seed] * 5)
-        write_run(tmp_path, f"transfer_s{seed + 3}", "transfer", ["hopper"], seed + 3, [100 + seed] * 5, omega=0.2,
-                  source_tasks=SOURCES)
+        write_run(
+            tmp_path,
+            f"transfer_s{seed + 3}",
+            "transfer",
+            ["hopper"],
+            seed + 3,
+            [100 + seed] * 5,
+            omega=0.2,
+            source_tasks=SOURCES,
+        )
     _, comparisons = _render_tables(A.load_evals(tmp_path), tmp_path)
     assert set(comparisons["test"]) == {"unpaired permutation"}
     assert comparisons["p"].tolist() == [2 / 20] * 3  # every transfer run above every baseline run: 2 / C(6, 3)
     from ftlkit.__main__ import main
+
     assert main(["finding", "--root", str(tmp_path)]) == 0
     out = capsys.readouterr()
     assert "| ω 0.2 | baseline | unpaired | 3-5 against 0-2 | 0.10 |" in out.out
-    assert out.err == ("note: transfer ω=0.2 (2 tasks) against baseline (hopper) shares no seed (3 4 5 against "
-                       "0 1 2): compared unpaired (unpaired permutation test)\n")
+    assert out.err == (
+        "note: transfer ω=0.2 (2 tasks) against baseline (hopper) shares no seed (3 4 5 against "
+        "0 1 2): compared unpaired (unpaired permutation test)\n"
+    )
     assert main(["power", "--root", str(tmp_path), "--simulations", "50"]) == 0
     out = capsys.readouterr()
     assert "unpaired" in out.err and "| hopper | transfer ω=0.2 (2 tasks) | baseline | final | 3 |" in out.out

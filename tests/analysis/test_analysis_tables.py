@@ -1,4 +1,5 @@
 """The paper's tables from run folders (ftlkit.analysis), on hand-made run folders."""
+
 import math
 
 import pytest
@@ -64,8 +65,9 @@ def test_pooled_std_function(evals):
 
 
 def test_two_conditions_in_one_cell_are_refused(root):
-    write_run(root, "transfer/other/hopper/s0", "transfer", ["hopper"], 0, SHAPE, omega=0.2,
-              source_tasks=["ant", "walker2d"])
+    write_run(
+        root, "transfer/other/hopper/s0", "transfer", ["hopper"], 0, SHAPE, omega=0.2, source_tasks=["ant", "walker2d"]
+    )
     with pytest.raises(ValueError, match="several conditions"):
         paper_table(A.load_evals(root), omega=0.2)
 
@@ -73,8 +75,18 @@ def test_two_conditions_in_one_cell_are_refused(root):
 def test_other_plans_are_their_own_conditions(root):
     sources = ["halfcheetah", "walker2d"]
     write_run(root, "full/hopper/s0", "transfer", ["hopper"], 0, SHAPE, source_tasks=sources, plan="full")
-    write_run(root, "dyn/hopper/s0", "transfer", ["hopper"], 0, SHAPE, omega=0.2, source_tasks=sources,
-              plan="dynamics", omega_dynamics=0.5)
+    write_run(
+        root,
+        "dyn/hopper/s0",
+        "transfer",
+        ["hopper"],
+        0,
+        SHAPE,
+        omega=0.2,
+        source_tasks=sources,
+        plan="dynamics",
+        omega_dynamics=0.5,
+    )
     evals = A.load_evals(root)
     groups = set(A.learning_curves(evals)["group"])
     assert {"transfer full (2 tasks)", "transfer dynamics ω=0.2 ω_dyn=0.5 (2 tasks)"} <= groups
