@@ -10,7 +10,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 from ftlkit import cpu
 from ftlkit.config import make_config
-from ftlkit.investigations import bench
+from ftlkit.investigations import bench, dispatch
 from ftlkit.model.dreamer import METRICS, Dreamer
 from ftlkit.training.prefetch import Prefetcher
 from ftlkit.training.replay import Replay
@@ -40,7 +40,7 @@ def batch_arrays(agent, seed=0):
 def test_the_counter_sees_host_syncs():
     x = torch.randn(6, 3)
     mask = x[:, 0] > 0
-    with bench.DispatchCounter() as counter:
+    with dispatch.DispatchCounter() as counter:
         x[mask]  # a data-dependent shape
         x.sum().item()  # a value read back
         x.tolist()
@@ -54,7 +54,7 @@ def test_an_update_makes_no_host_sync(precision):
     agent = build(precision)
     batch = agent.to_batch(batch_arrays(agent))
     agent.update(batch)  # the optimisers' state is created in the first step
-    with bench.DispatchCounter() as counter:
+    with dispatch.DispatchCounter() as counter:
         metrics = agent.update(batch)
     assert counter.syncs == []
     assert metrics.shape == (len(METRICS),) and metrics.dtype == torch.float32
@@ -94,7 +94,7 @@ def test_bf16_decisions_cast_no_weights_and_read_back_once():
     obs = np.zeros((2, 64, 64, 3), np.uint8)
     policy.act(obs, np.ones(2, bool))
     weights = [p for m in (policy.net.encoder, policy.net.rssm, policy.net.actor) for p in m.parameters()]
-    with ParameterCasts(weights) as casts, bench.DispatchCounter() as counter:
+    with ParameterCasts(weights) as casts, dispatch.DispatchCounter() as counter:
         action = policy.act(obs, np.ones(2, bool))
     assert casts.casts == 0
     assert counter.syncs == ["Tensor.numpy"]  # the one readback

@@ -18,17 +18,15 @@ import pandas as pd
 import pytest
 import torch
 import yaml
+from test_eval_rows import baseline
 
 from ftlkit import study
 from ftlkit.__main__ import main
-from ftlkit.analysis import load_evals
-from ftlkit.analysis.load import check_schedule, read_eval_csv
 from ftlkit.errors import EXIT_CODES, NON_FINITE_EXIT_CODE, ConfigError, CorruptFileError, NonFiniteError, RunWarning
 from ftlkit.study import publish
 from ftlkit.training import run_dir, video
 from ftlkit.training.experiment import train_run
 from ftlkit.training.run_dir import CHECKPOINT_KEYS, RunDir, safe_load
-from ftlkit.training.run_files import check_manifest, has_manifest, is_complete, read_params
 
 from test_reliability import SMALL, SMALL_CLI, Crash, crashed_run, folder_state, reference  # noqa: F401
 
@@ -72,63 +70,6 @@ def published(smoke_source, tmp_path, monkeypatch):
     """The smoke source published into tmp_path/results/source (no videos: quick)."""
     monkeypatch.setattr(video, "PUBLISH_SEEDS", ())
     return publish.publish_run(smoke_source, tmp_path / "results" / "source")
-
-
-# ---------------------------------------------------------------- 1. data loss
-
-
-def test_publish_into_the_study_itself_inside_it_or_above_it_is_refused_untouched(smoke_source, tmp_path, capsys):
-    study_dir = tmp_path / "study"
-    shutil.copytree(smoke_source, study_dir / "source")
-    before = folder_state(study_dir)
-    for to, where in (
-        (study_dir, "is the study folder itself"),
-        (study_dir / "pub", f"lies inside the study folder {study_dir}"),
-        (tmp_path, f"holds the study folder {study_dir}"),
-    ):
-        assert main(["publish", "--study", str(study_dir), "--to", str(to)]) == BAD_INPUT
-        assert capsys.readouterr().err == (
-            f"error: to: the results folder {to} {where}; publish into a folder "
-            f"apart from the study, e.g. results/<profile>\n"
-        )
-        assert folder_state(study_dir) == before  # every checkpoint and episode still there
-    assert main(["evaluate", "--run", str(study_dir / "source"), "--episodes", "1"]) == 0
-
-
-def test_publish_over_another_studys_run_folder_is_refused_untouched(smoke_source, tmp_path, capsys):
-    study_dir, other = tmp_path / "study", tmp_path / "other"
-    for folder in (study_dir, other):
-        shutil.copytree(smoke_source, folder / "source")
-    before = folder_state(other)
-    assert main(["publish", "--study", str(study_dir), "--to", str(other)]) == BAD_INPUT
-    assert capsys.readouterr().err == (
-        f"error: to: {other / 'source'} holds a run folder of a study (checkpoint.pt, "
-        f"episodes), not a published run; publish into a results folder apart from "
-        f"the study\n"
-    )
-    assert folder_state(other, leave_out={"study.lock"}) == before
-
-
-def test_publish_removes_only_files_that_an_earlier_manifest_lists(published, smoke_source):
-    old_gif = published / "videos" / "old.gif"
-    old_gif.parent.mkdir(exist_ok=True)
-    old_gif.write_bytes(b"GIF89a")
-    publish.write_manifest(published)  # an earlier publish that wrote old.gif
-    (published / "notes.txt").write_text("mine")  # a file that no publish wrote
-    publish.publish_run(smoke_source, published)
-    assert not old_gif.exists() and (published / "notes.txt").read_text() == "mine"
-    files = json.loads((published / "manifest.json").read_text())["files"]
-    assert "notes.txt" not in files and {"params.yaml", "eval.csv", "weights.pt", "done"} <= set(files)
-    assert publish.is_published(published)
-
-
-def test_a_study_whose_results_folder_is_its_own_says_what_is_wrong(tmp_path, capsys):
-    root = tmp_path / "study"
-    for results, where in ((root, "is the study folder itself"), (root / "results", "lies inside the study folder")):
-        assert main(["study", "--profile", "smoke", "--out", str(root), "--results", str(results)]) == BAD_INPUT
-        err = capsys.readouterr().err
-        assert err.startswith(f"error: results: the results folder {results} {where}") and err.count("\n") == 1, err
-    assert not root.exists()
 
 
 # ---------------------------------------------------------------- 2. published runs read only when they verify
@@ -327,119 +268,6 @@ def test_evaluate_on_a_non_finite_checkpoint_is_one_line_exit_4(smoke_source, tm
         rf"\({re.escape(name)} \(1 of \d+ values\)\): not a good checkpoint\n",
         err,
     ), err
-
-
-# ---------------------------------------------------------------- 4. eval.csv rows: duplicates, order, schedule
-
-
-def baseline(tmp_path, eval_every=100, steps=300, episodes=2, at=(0, 100, 200, 300)):
-    """A complete baseline folder whose eval.csv follows its params' schedule (eval_episodes per step)."""
-    folder = tmp_path / "baseline"
-    folder.mkdir()
-    params = {
-        "kind": "baseline",
-        "tasks": ["hopper"],
-        "seed": 0,
-        "steps": steps,
-        "eval_every": eval_every,
-        "eval_episodes": episodes,
-    }
-    (folder / "params.yaml").write_text(yaml.safe_dump(params))
-    rows = [
-        {"step": s, "task": "hopper", "episode": k, "return": 10.0 + s + k, "length": 50} for s in at for k in range(2)
-    ]
-    pd.DataFrame(rows).to_csv(folder / "eval.csv", index=False)
-    (folder / "done").touch()
-    return folder
-
-
-def test_a_duplicated_evaluation_row_is_refused_naming_the_file_and_line(tmp_path):
-    folder = baseline(tmp_path)
-    assert load_evals(tmp_path)["return"].tolist() == [10.5, 110.5, 210.5, 310.5]
-    eval_csv = folder / "eval.csv"
-    eval_csv.write_text(eval_csv.read_text() + "300,hopper,1,9999,50\n")
-    with pytest.raises(
-        CorruptFileError,
-        match=rf"^{eval_csv}, line 10: step 300, task hopper, episode 1 repeats "
-        rf"line 9: a duplicated evaluation row$",
-    ):
-        load_evals(tmp_path)
-
-
-def test_evaluation_steps_going_backwards_are_refused(tmp_path):
-    eval_csv = baseline(tmp_path) / "eval.csv"
-    lines = eval_csv.read_text().splitlines(keepends=True)
-    eval_csv.write_text("".join(lines[:5] + lines[7:9] + lines[5:7]))  # 0, 100, 300, 200
-    with pytest.raises(
-        CorruptFileError,
-        match=rf"^{eval_csv}, line 8: step 200 of hopper after its step 300: the "
-        rf"evaluation steps go backwards$",
-    ):
-        load_evals(tmp_path)
-
-
-@pytest.mark.parametrize(
-    "folder, message",
-    [
-        (
-            dict(eval_every=200),
-            r"evaluations at steps 0 and 100, in one interval of its params.yaml's eval_every \(200\)",
-        ),
-        (
-            dict(steps=200),
-            "an evaluation at step 300 after the one at 200, which reached the budget of its params.yaml "
-            r"\(steps 200\)",
-        ),
-        (
-            dict(steps=400),
-            r"the run is complete but its last evaluation is at step 300, before the budget of its "
-            r"params.yaml \(steps 400\)",
-        ),
-        (dict(episodes=3), r"step 0: 2 evaluation episode\(s\) of hopper, where its params.yaml asks 3"),
-    ],
-)
-def test_evaluations_off_the_params_schedule_are_refused(tmp_path, folder, message):
-    eval_csv = baseline(tmp_path, **folder) / "eval.csv"
-    with pytest.raises(CorruptFileError, match=rf"^{eval_csv}: {message}"):
-        load_evals(tmp_path)
-
-
-def test_the_report_and_finding_refuse_a_duplicated_row_of_a_published_study(tmp_path, capsys):
-    results = tmp_path / "cpu"
-    shutil.copytree(study.REPO / "results" / "cpu", results, ignore=shutil.ignore_patterns("*.lock", "*.gif"))
-    for folder in (p.parent for p in results.rglob("manifest.json")):
-        publish.write_manifest(folder)  # the videos left out of the copy
-    run = results / "baseline_invertedpendulum_s0"
-    lines = (run / "eval.csv").read_text().splitlines(keepends=True)
-    (run / "eval.csv").write_text("".join(lines + [lines[-1].replace(lines[-1].split(",")[3], "9999")]))
-    publish.write_manifest(run)  # sealed so: only the row is wrong
-    line = (
-        f"error: {run / 'eval.csv'}, line {len(lines) + 1}: step {lines[-1].split(',')[0]}, task "
-        f"{lines[-1].split(',')[1]}, episode {lines[-1].split(',')[2]} repeats line {len(lines)}: a duplicated "
-        f"evaluation row\n"
-    )
-    assert main(["finding", "--root", str(results)]) == CORRUPT
-    assert capsys.readouterr().err == line
-    assert main(["report", "--profile", "cpu", "--root", str(results)]) == CORRUPT
-    assert capsys.readouterr().err == line
-
-
-def test_every_published_study_verifies():
-    """Every run of results/ matches its manifest and its eval.csv passes the loader's checks. A study whose
-    lock names a holder is being published now: only its runs with a manifest (published whole) are read,
-    and nothing is written there."""
-    studies = sorted(p for p in (study.REPO / "results").iterdir() if p.is_dir())
-    for results in studies:
-        lock = results / "study.lock"
-        writing = lock.exists() and lock.read_text().strip() != ""
-        folders = [p.parent for p in results.rglob("params.yaml")]
-        assert writing or all(has_manifest(f) for f in folders), results
-        for folder in (f for f in folders if has_manifest(f)):
-            check_manifest(folder)
-            episodes = read_eval_csv(folder / "eval.csv")
-            check_schedule(episodes, read_params(folder), folder / "eval.csv", is_complete(folder))
-    for name in ("cpu", "cpu-halfcheetah", "evidence", "plateau"):  # the finished studies, every run published
-        assert list((study.REPO / "results" / name).rglob("manifest.json")), name
 
 
 # ---------------------------------------------------------------- 5, 6, 8: one line, the documented exit code
