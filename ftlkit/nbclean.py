@@ -13,7 +13,13 @@ running the filter: a notebook saved in place with its outputs shows as modified
 though the filter strips it back to the committed text. `refresh` (JupyterLab: `post_save`; after
 `papermill X.ipynb X.ipynb`: `python3 ftlkit/nbclean.py --refresh notebooks/X.ipynb`) records the
 saved file's size and time in git's index where its cleaned text is the indexed one, and leaves a
-notebook whose code changed as modified.
+notebook whose code changed as modified. `--check NOTEBOOK...` (pre-commit's hook) fails on a notebook
+whose staged text is not clean: one added in a checkout without the filter.
+
+Why not nbstripout: it strips by a list of keys to remove, this filter keeps a list of keys to keep. So
+papermill's empty `"tags": []` on every cell (and any other tool's metadata nbstripout does not list)
+survive nbstripout, and a notebook executed in place by papermill does not clean back to its committed
+text; nor has nbstripout the index refresh or JupyterLab's post-save hook (docs/development.md).
 """
 
 from __future__ import annotations
@@ -79,6 +85,14 @@ def refresh(path: str | Path) -> bool:
     return True
 
 
+def staged_clean(path: str | Path) -> bool:
+    """Whether the notebook's staged text (git's index) is what the filter makes of it."""
+    path = Path(path).resolve()
+    shown = ["git", "-C", str(path.parent), "show", f":./{path.name}"]
+    text = subprocess.run(shown, capture_output=True, check=True).stdout.decode("utf-8")
+    return dumps(clean(json.loads(text))) == text
+
+
 def post_save(model: dict, os_path: str, contents_manager=None, **kwargs) -> None:
     """JupyterLab's post-save hook: refresh a saved notebook (refresh)."""
     if model.get("type") == "notebook":
@@ -89,6 +103,14 @@ def main(argv: list[str]) -> None:
     if argv == ["--install"]:
         install(Path(__file__).resolve().parent.parent)
         return
+    if argv[:1] == ["--check"]:
+        dirty = [path for path in argv[1:] if not staged_clean(path)]
+        for path in dirty:
+            print(
+                f"{path}: staged with outputs or run metadata; install the filter (python3 ftlkit/nbclean.py "
+                f"--install) and add it again"
+            )
+        sys.exit(1 if dirty else 0)
     if argv[:1] == ["--refresh"]:
         for path in argv[1:]:
             print(f"{path}: {'unchanged for git' if refresh(path) else 'left as git sees it'}")

@@ -134,3 +134,18 @@ def test_install_gives_the_venvs_jupyterlab_the_hook(tmp_path):
     config = json.loads((tmp_path / nbclean.LAB_CONFIG).read_text())
     manager = FileContentsManager(post_save_hook=config["FileContentsManager"]["post_save_hook"])
     assert manager.post_save_hook is nbclean.post_save
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="no git")
+def test_the_check_refuses_a_notebook_staged_without_the_filter(clone):
+    """pre-commit's hook (nbclean --check): a clean staged notebook passes; one added with its outputs, the filter
+    bypassed (a checkout that never ran --install), fails, naming it."""
+    git = git_in(clone)
+    name = f"notebooks/{NOTEBOOKS[1].name}"
+    check = [sys.executable, "ftlkit/nbclean.py", "--check", name]
+    assert subprocess.run(check, cwd=clone, capture_output=True).returncode == 0
+    (clone / name).write_text(executed(NOTEBOOKS[1]), encoding="utf-8")
+    blob = git("hash-object", "-w", "--no-filters", name).strip()
+    git("update-index", "--cacheinfo", f"100644,{blob},{name}")
+    result = subprocess.run(check, cwd=clone, capture_output=True, text=True)
+    assert result.returncode == 1 and f"{name}: staged with outputs" in result.stdout
