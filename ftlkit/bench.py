@@ -445,7 +445,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.isa and cpu.isa_limit() != args.isa:
         # The libraries read their limits as they load: the benchmark runs again in a process that has them.
         command = [sys.executable, "-m", "ftlkit.bench", *(sys.argv[1:] if argv is None else argv)]
-        sys.exit(subprocess.run(command, env={**os.environ, **cpu.ISA_LIMITS[args.isa]}).returncode)
+        sys.exit(cpu.run_limited(args.isa, command))
     try:
         if args.ops:
             result = ops_run(args.profile, args.tasks.split(","), parse_set(args.set))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import ctypes
 import os
 import platform
+import subprocess
 
 import torch
 
@@ -50,6 +51,12 @@ def has_fast_bf16() -> bool:
 def isa_limit() -> str | None:
     """The ISA_LIMITS entry this process runs under, None where it runs on the CPU as it is."""
     return next((name for name, env in ISA_LIMITS.items() if all(os.environ.get(k) == v for k, v in env.items())), None)
+
+
+def run_limited(isa: str, command: list[str]) -> int:
+    """command (a Python process) run anew under ISA_LIMITS[isa], since each library reads its limit as it
+    loads (`bench --isa`, `reproduce --isa`); its exit status."""
+    return subprocess.run(command, env={**os.environ, **ISA_LIMITS[isa]}).returncode
 
 
 def keep_freed_memory() -> bool:

@@ -5,6 +5,8 @@ the cpu-halfcheetah profile wherever sheeprl has the knob, evaluated on ftlkit's
     .venv-peer/bin/python scripts/peer.py train --seed 0        # 5e4 environment steps, then evaluate
     .venv-peer/bin/python scripts/peer.py evaluate --seed 0     # evaluate again from the run's checkpoints
     .venv/bin/python scripts/peer.py settings                   # rewrite results/parity/settings.md
+    .venv/bin/python scripts/peer.py compare                    # results/parity/compare.csv, compare.png
+    bash scripts/peer_runs.sh                                   # seeds 0, 1, 2 one after the other, then compare
 
 train runs sheeprl's own command line, `python -m sheeprl exp=dreamer_v1 env=gym ...`, with the overrides of
 `settings(cfg)` (each beside the profile's key in results/parity/settings.md), its logs and a checkpoint every
@@ -15,6 +17,14 @@ run of that seed (eval_episodes episodes every eval_every steps, the policy's mo
 s draws the player's latent samples from torch seeded with s. It writes results/parity/<run>/: eval.csv,
 command.txt (train's command line), config.yaml (sheeprl's resolved configuration) and sessions.csv
 (ftlkit's provenance columns: machine, threads, code, the training's wall time).
+
+--isa avx2 runs train or evaluate as the published ftlkit studies trained: torch's kernels, oneDNN and MKL
+limited to AVX2 (ftlkit.cpu.ISA_LIMITS, in a new process, as they are read when the libraries load; train's
+command.txt then names them). compare sets the peer runs' evaluations beside the published ftlkit
+baselines' (results/cpu-halfcheetah): each run's final and AUC as ftlkit's report computes them
+(ftlkit.analysis, the final window of the study's report), the peer-minus-ftlkit differences with Welch's t
+interval and the exact permutation test (unpaired: WHY_UNPAIRED), and the seeds whose final clears the
+learning check's threshold; it refuses (exit 2) a peer run that is missing or has fewer evaluations.
 
 --params and --set (ftlkit's profile and overrides) shrink a check: `--params smoke` trains a few hundred
 steps. The task is halfcheetah: its episodes never end early, so the environment steps are exactly
@@ -32,12 +42,16 @@ import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from ftlkit.config import ACTOR_LAYERS, REWARD_LAYERS, VALUE_LAYERS, Config, make_config, parse_set  # noqa: E402
 from ftlkit.registry import TASKS  # noqa: E402
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 PROFILE = "cpu-halfcheetah"
 TASK = "halfcheetah"
@@ -201,9 +215,13 @@ def train(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
     """sheeprl's training run (its logs and checkpoints in `logs`), then evaluate; the run's published folder."""
     if logs.exists():
         raise SystemExit(f"error: {logs} holds a run already; evaluate it, or remove it to train again")
+    from ftlkit import cpu
+
     command = ["python", "-m", "sheeprl", *overrides(cfg, seed, logs)]
+    limit = cpu.isa_limit()  # written before the command, as a shell sets them
+    limits = [f"{key}={value}" for key, value in cpu.ISA_LIMITS[limit].items()] if limit else []
     results.mkdir(parents=True, exist_ok=True)
-    (results / "command.txt").write_text(" ".join(command) + "\n")
+    (results / "command.txt").write_text(" ".join([*limits, *command]) + "\n")
     started, t0 = datetime.now(timezone.utc).isoformat(timespec="seconds"), time.perf_counter()
     subprocess.run([sys.executable, *command[1:]], cwd=REPO, check=True,
                    env={**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"})
@@ -335,6 +353,168 @@ def evaluate(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
     return results / "eval.csv"
 
 
+# ---------------------------------------------------------------- the comparison with ftlkit's baselines
+
+BASELINES = Path("results/cpu-halfcheetah")  # the published study whose halfcheetah baselines the peer is set beside
+SEEDS = (0, 1, 2)  # the peer's runs
+COMPARE_CSV, COMPARE_FIGURE = "compare.csv", "compare.png"
+PEER, FTLKIT = f"sheeprl {SHEEPRL_VERSION}", "ftlkit"  # compare.csv's libraries
+METRIC_NAMES = {"final": "final (the mean evaluation return of the last {window:,.0f} environment steps)",
+                "auc": "AUC (the trapezoid area under the evaluation curve over its span, in return units)"}
+WHY_UNPAIRED = ("unpaired: a peer seed shares only its evaluation resets with ftlkit's seed of the same number; "
+                "each library draws its own initialisation, action noise, replay batches and training resets, so "
+                "the {n} peer runs and the {m} baselines are two independent samples. The interval is Welch's t "
+                "interval of the difference of the means (the two libraries' spreads need not be equal); the test "
+                "is the exact permutation test over all {splits} splits of the {total} runs (no normality "
+                "assumed; its least two-sided p is {floor:.3f}).")
+
+
+def report_window() -> float:
+    """The final window of the baselines' study report (params/grid.yaml's report.final_window)."""
+    from ftlkit.study import GRID, load_grid
+
+    return float(load_grid(GRID, PROFILE)["report"]["final_window"])
+
+
+def baseline_evals(root: Path) -> pd.DataFrame:
+    """The study's from-scratch baselines of the task: one row per (run, step), the mean of its episodes."""
+    from ftlkit.analysis import load_evals
+    from ftlkit.errors import ConfigError
+
+    evals = load_evals(root)
+    evals = evals[(evals["kind"] == "baseline") & (evals["target"] == TASK)]
+    if evals["run"].nunique() < 2:
+        raise ConfigError(f"baselines: {root} holds {evals['run'].nunique()} complete {TASK} baseline(s); "
+                          "the comparison needs at least 2")
+    return evals
+
+
+def peer_evals(root: Path, seeds: list[int], baselines: pd.DataFrame) -> pd.DataFrame:
+    """Each peer run's eval.csv in the baselines' columns, each step the mean of its episodes; refused (ConfigError)
+    where a run is missing or its evaluations are not the baselines' (fewer: the run is not complete)."""
+    import pandas as pd
+
+    from ftlkit.analysis.load import read_eval_csv
+    from ftlkit.analysis.metrics import boundary_steps
+    from ftlkit.errors import ConfigError
+
+    schedule = baselines.groupby(boundary_steps(baselines))["episodes"].max()  # the baselines' evaluations
+    template = baselines.drop_duplicates("run").iloc[0]
+    frames = []
+    for seed in seeds:
+        path = root / run_name(seed) / "eval.csv"
+        if not path.is_file():
+            raise ConfigError(f"peers: {path} is missing; train the run first: .venv-peer/bin/python scripts/peer.py "
+                              f"train --seed {seed}")
+        episodes = read_eval_csv(path)
+        per_step = episodes.groupby(["task", "step"], as_index=False).agg(
+            **{"return": ("return", "mean"), "length": ("length", "mean"), "episodes": ("episode", "size")})
+        run = {**template.to_dict(), "run": str(root / run_name(seed)), "kind": "peer", "seed": seed,
+               "profile": PEER, "source": None}
+        per_step = per_step.assign(**{k: v for k, v in run.items() if k not in per_step})
+        found = per_step.groupby(boundary_steps(per_step))["episodes"].max()
+        if not found.equals(schedule):
+            what = "not complete" if len(found) < len(schedule) else "not on the baselines' schedule"
+            raise ConfigError(f"peers: {path}: {len(found)} evaluations (steps {_steps(found)}), where the ftlkit "
+                              f"baselines have {len(schedule)} (steps {_steps(schedule)}) of "
+                              f"{schedule.iloc[0]} episodes each: the run is {what}; evaluate it again "
+                              f"(.venv-peer/bin/python scripts/peer.py evaluate --seed {seed}) or train it anew")
+        frames.append(per_step)
+    return pd.concat(frames, ignore_index=True)[list(baselines.columns)]
+
+
+def _steps(per_step: pd.Series) -> str:
+    steps = per_step.index
+    return f"{steps[0]:g} to {steps[-1]:g}" if len(steps) > 1 else f"{steps[0]:g}"
+
+
+def per_run(evals: pd.DataFrame, window: float, threshold: float) -> pd.DataFrame:
+    """compare.csv: per run its library, seed, evaluations, final (ftlkit's report's, in its window), AUC, and
+    whether its final clears the learning threshold."""
+    from ftlkit.analysis import area_under_curve, final_performance
+
+    keys = ["run", "task"]
+    metrics = final_performance(evals, window).merge(area_under_curve(evals)[keys + ["auc"]], on=keys)
+    counts = evals.groupby("run")["step"].agg(evaluations="size", last_step="max")
+    table = metrics.merge(counts, left_on="run", right_index=True)
+    return table.assign(library=[PEER if kind == "peer" else FTLKIT for kind in table["kind"]],
+                        run=[Path(run).name for run in table["run"]], learned=table["final"] >= threshold)[
+        ["library", "run", "seed", "task", "evaluations", "last_step", "final", "auc", "learned"]]
+
+
+def differences(table: pd.DataFrame, window: float, threshold: float) -> list[str]:
+    """The peer-minus-ftlkit difference of each metric with its Welch t interval and exact permutation p, the
+    seeds that clear the threshold, and why the comparison is unpaired."""
+    import math
+
+    from ftlkit.analysis import CI, permutation_floor, permutation_p, welch_interval
+    from ftlkit.analysis.tables import format_number
+
+    peer, ftlkit = (table[table["library"] == side] for side in (PEER, FTLKIT))
+    n, m = len(peer), len(ftlkit)
+    fmt = lambda value: format_number(value, 0, commas=False)  # noqa: E731
+    lines = [f"{TASK} from pixels, {int(table['last_step'].max()):,} environment steps: {PEER}'s Dreamer v1 "
+             f"(seeds {' '.join(map(str, peer['seed']))}) against ftlkit's baselines (seeds "
+             f"{' '.join(map(str, ftlkit['seed']))}); peer - ftlkit:"]
+    for metric, name in METRIC_NAMES.items():
+        x, y = peer[metric].to_numpy(float), ftlkit[metric].to_numpy(float)
+        low, high = welch_interval(x, y)
+        lines.append(f"  {name.format(window=window)}: peer {fmt(x.mean())} ± {fmt(x.std(ddof=1))}, ftlkit "
+                     f"{fmt(y.mean())} ± {fmt(y.std(ddof=1))} (mean ± sd); difference {fmt(x.mean() - y.mean())}, "
+                     f"{CI:.0%} Welch t interval [{fmt(low)}, {fmt(high)}], exact permutation p "
+                     f"{float(permutation_p(x, y)):.3f}")
+    lines.append(f"  learning threshold {fmt(threshold)} (docs/evidence.md) cleared by the final: ftlkit "
+                 f"{int(ftlkit['learned'].sum())} of {m} seeds, peer {int(peer['learned'].sum())} of {n}")
+    lines.append("  " + WHY_UNPAIRED.format(n=n, m=m, splits=math.comb(n + m, n), total=n + m,
+                                           floor=permutation_floor(n, m)))
+    return lines
+
+
+def plot_compare(evals: pd.DataFrame, threshold: float):
+    """The peer's curves beside ftlkit's baselines: each seed's thin line, each library's mean bold, the threshold."""
+    import matplotlib.pyplot as plt
+
+    from ftlkit.analysis.plots import CURVES_WIDTH, PANEL_HEIGHT, TASK_TITLES, steps_axis
+
+    fig, ax = plt.subplots(figsize=(CURVES_WIDTH / 2, PANEL_HEIGHT))
+    for kind, label, color in (("baseline", FTLKIT, "tab:green"), ("peer", PEER, "tab:purple")):
+        runs = evals[evals["kind"] == kind]
+        for _, curve in runs.groupby("run"):
+            ax.plot(curve["step"], curve["return"], color=color, linewidth=1, alpha=0.6)
+        mean = runs.groupby("step")["return"].mean()
+        ax.plot(mean.index, mean.to_numpy(), "o-", color=color, linewidth=2.2, markersize=3,
+                label=f"{label}: mean of {runs['run'].nunique()} seeds (thin: each seed)")
+    ax.axhline(threshold, color="grey", linestyle="--", linewidth=1, label=f"learning threshold ({threshold:.0f})")
+    ax.set_title(f"{TASK_TITLES[TASK]} from pixels: Dreamer v1 of {PEER} and of ftlkit")
+    ax.set_xlabel("environment steps")
+    steps_axis(ax.xaxis)
+    ax.set_ylabel("evaluation return (mean of each evaluation's episodes)")
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    return fig
+
+
+def compare(peers: Path, seeds: list[int], baselines: Path, out: Path, window: float | None = None,
+            threshold: float | None = None) -> list[str]:
+    """out/compare.csv and out/compare.png from the peer runs peers/<run> and the baselines below `baselines`;
+    the comparison's lines. window: the final window (default the baselines' report's); threshold: the learning
+    threshold (default the published learning check's, ftlkit.evidence)."""
+    import pandas as pd
+
+    from ftlkit.analysis import FIGURE_DPI
+    from ftlkit.evidence import published_threshold
+
+    window = report_window() if window is None else window
+    threshold = published_threshold(TASK) if threshold is None else threshold
+    ftlkit = baseline_evals(baselines)
+    evals = pd.concat([ftlkit, peer_evals(peers, seeds, ftlkit)], ignore_index=True)
+    table = per_run(evals, window, threshold)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / COMPARE_CSV, index=False)
+    plot_compare(evals, threshold).savefig(out / COMPARE_FIGURE, dpi=FIGURE_DPI)
+    return differences(table, window, threshold)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -346,12 +526,28 @@ def main(argv: list[str] | None = None) -> None:
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a profile key")
         p.add_argument("--results", type=Path, default=None, help="published folder (default results/parity/<run>)")
         p.add_argument("--logs", type=Path, default=None, help="sheeprl's folder (default outputs/parity/<run>/sheeprl)")
+        p.add_argument("--isa", choices=("avx2",), default=None,
+                       help="run as the published ftlkit studies trained: torch's kernels, oneDNN and MKL limited to "
+                            "AVX2 (ftlkit.cpu.ISA_LIMITS)")
     sub.add_parser("settings", help=f"rewrite {SETTINGS_FILE}")
+    p = sub.add_parser("compare", help=f"{COMPARE_CSV} and {COMPARE_FIGURE}: the peer runs beside ftlkit's baselines")
+    p.add_argument("--peers", type=Path, default=RESULTS, help=f"the peer runs' folder (default {RESULTS})")
+    p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS), help="the peer runs' seeds (default 0 1 2)")
+    p.add_argument("--baselines", type=Path, default=BASELINES, help=f"the baselines' study (default {BASELINES})")
+    p.add_argument("--out", type=Path, default=RESULTS, help=f"where the table and figure go (default {RESULTS})")
     args = parser.parse_args(argv)
     if args.command == "settings":
         (REPO / SETTINGS_FILE).write_text(render_settings(make_config(PROFILE, {"tasks": [TASK]})))
         print(SETTINGS_FILE)
         return
+    if args.command == "compare":
+        sys.exit(compare_command(args))
+    if args.isa:
+        from ftlkit import cpu
+
+        if cpu.isa_limit() != args.isa:
+            sys.exit(cpu.run_limited(args.isa, [sys.executable, str(Path(__file__).resolve()),
+                                                *(sys.argv[1:] if argv is None else argv)]))
     cfg = profile_config(args.params, args.set, args.seed, args.steps)
     results = args.results or RESULTS / run_name(args.seed)
     logs = args.logs or OUTPUTS / run_name(args.seed) / "sheeprl"
@@ -361,6 +557,19 @@ def main(argv: list[str] | None = None) -> None:
     else:
         evaluate(cfg, args.seed, logs, results)
     print(results / "eval.csv")
+
+
+def compare_command(args: argparse.Namespace) -> int:
+    """compare's exit status: 0, or bad input (a missing or incomplete run) as one line with ftlkit's exit code."""
+    from ftlkit.__main__ import EXIT_CODES
+
+    try:
+        lines = compare(args.peers, args.seeds, args.baselines, args.out)
+    except tuple(EXIT_CODES) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return next(code for kind, code in EXIT_CODES.items() if isinstance(err, kind))
+    print("\n".join([*lines, str(args.out / COMPARE_CSV), str(args.out / COMPARE_FIGURE)]))
+    return 0
 
 
 if __name__ == "__main__":
