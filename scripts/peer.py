@@ -218,7 +218,7 @@ def train(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
     from ftlkit import cpu
 
     command = ["python", "-m", "sheeprl", *overrides(cfg, seed, logs)]
-    limit = cpu.isa_limit()  # written before the command, as a shell sets them
+    limit = cpu.isa_limit()  # its variables go before the command, as a shell sets them
     limits = [f"{key}={value}" for key, value in cpu.ISA_LIMITS[limit].items()] if limit else []
     results.mkdir(parents=True, exist_ok=True)
     (results / "command.txt").write_text(" ".join([*limits, *command]) + "\n")
@@ -531,10 +531,12 @@ def main(argv: list[str] | None = None) -> None:
                             "AVX2 (ftlkit.cpu.ISA_LIMITS)")
     sub.add_parser("settings", help=f"rewrite {SETTINGS_FILE}")
     p = sub.add_parser("compare", help=f"{COMPARE_CSV} and {COMPARE_FIGURE}: the peer runs beside ftlkit's baselines")
-    p.add_argument("--peers", type=Path, default=RESULTS, help=f"the peer runs' folder (default {RESULTS})")
+    p.add_argument("--peers", type=Path, default=REPO / RESULTS, help=f"the peer runs' folder (default {RESULTS})")
     p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS), help="the peer runs' seeds (default 0 1 2)")
-    p.add_argument("--baselines", type=Path, default=BASELINES, help=f"the baselines' study (default {BASELINES})")
-    p.add_argument("--out", type=Path, default=RESULTS, help=f"where the table and figure go (default {RESULTS})")
+    p.add_argument("--baselines", type=Path, default=REPO / BASELINES,
+                   help=f"the baselines' study (default {BASELINES})")
+    p.add_argument("--out", type=Path, default=REPO / RESULTS,
+                   help=f"where the table and figure go (default {RESULTS})")
     args = parser.parse_args(argv)
     if args.command == "settings":
         (REPO / SETTINGS_FILE).write_text(render_settings(make_config(PROFILE, {"tasks": [TASK]})))
