@@ -37,15 +37,25 @@ def configure(threads: int, keep_memory: bool, device: torch.device = torch.devi
     return {"threads": torch.get_num_threads(), "malloc_keep": kept}
 
 
+def cpu_flags() -> str:
+    """/proc/cpuinfo, whose flags name the CPU's instruction sets ('' where there is none)."""
+    try:
+        return open("/proc/cpuinfo").read()
+    except OSError:
+        return ""
+
+
 def has_fast_bf16() -> bool:
     """True where the CPU has AMX or AVX-512-BF16 and oneDNN is not capped below them, so bf16
     matmuls are fast (elsewhere oneDNN emulates them at a few GFLOP/s)."""
-    try:
-        flags = open("/proc/cpuinfo").read()
-    except OSError:
-        return False
+    flags = cpu_flags()
     capped = os.environ.get("ONEDNN_MAX_CPU_ISA", "ALL").upper() in ONEDNN_WITHOUT_BF16
     return (" amx_bf16" in flags or " avx512_bf16" in flags) and not capped
+
+
+def has_avx512() -> bool:
+    """True where the CPU has AVX-512, whose float32 kernels differ from AVX2's in the last bits."""
+    return " avx512f" in cpu_flags()
 
 
 def isa_limit() -> str | None:

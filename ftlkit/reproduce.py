@@ -1,4 +1,4 @@
-"""`python -m ftlkit reproduce RUN [--until STEPS] [--out DIR]`: a run trained again from its own
+"""`python -m ftlkit reproduce RUN [--until STEPS] [--out DIR] [--isa avx2]`: a run trained again from its own
 params.yaml (a published run's or a local one), and its new eval.csv compared with the old one row
 by row: IDENTICAL (exit 0), or the first row that differs (exit 1).
 
@@ -8,12 +8,15 @@ the run (a multiple of eval_every: its evaluations are the old run's first ones)
 takes the precision the run's sessions.csv records. Before it starts, it warns where this machine
 differs from what sessions.csv records (the code's commit, the CPU, torch); after it, where the
 precision does. Identical rows are expected only on the same
-code, torch, CPU kernels and precision (docs/runs.md).
+code, torch, CPU kernels and precision (docs/runs.md). `--isa avx2` reruns under the AVX2 limits the
+published studies trained with (ftlkit.cpu.ISA_LIMITS, in a new process, as `bench --isa` does); on an
+AVX-512 CPU without them, a run whose sessions recorded float32 on the CPU gets a warning that says so.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import sys
 import warnings
 from pathlib import Path
 
@@ -28,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--until", type=int, default=None, metavar="STEPS",
                    help="rerun the first STEPS environment steps only (default: the whole budget)")
     p.add_argument("--out", default=None, help="the new run folder (default outputs/reproduce/<run>)")
+    p.add_argument("--isa", default=None, metavar="avx2",
+                   help="rerun with torch's kernels, oneDNN and MKL limited to this instruction set, as the "
+                        "published studies trained (avx2; ftlkit.cpu.ISA_LIMITS)")
 
 
 def check_run(run: Path, until: int | None) -> dict:
@@ -65,6 +71,37 @@ def differences(recorded: list[dict[str, str]], here: dict[str, str], columns) -
     return out
 
 
+def isa_note(recorded: list[dict[str, str]], limit: str | None, avx512: bool) -> str | None:
+    """Where this CPU has AVX-512 and runs without ISA limits (limit: cpu.isa_limit()) and the run's sessions
+    recorded float32 on the CPU: that the published studies trained so on AVX2 kernels, and how to rerun so."""
+    from ftlkit.cpu import ISA_LIMITS
+
+    on_cpu_float32 = bool(recorded) and all((row.get("device"), row.get("precision")) == ("cpu", "float32")
+                                            for row in recorded)
+    if limit is not None or not avx512 or not on_cpu_float32:
+        return None
+    variables = " ".join(f"{key}={value}" for key, value in ISA_LIMITS["avx2"].items())
+    return ("the run's sessions recorded float32 on the CPU, and this CPU has AVX-512: where the run trained on "
+            "AVX2 kernels, as the published studies did (docs/runs.md), this CPU's kernels differ in the last bits; "
+            f"rerun with --isa avx2 (or export {variables}) for the AVX2 kernels")
+
+
+def limited_rerun(args: argparse.Namespace) -> int | None:
+    """With --isa, where this process is not already limited to it: reproduce run anew under the limits (the
+    libraries read them as they load), its exit status; else None."""
+    from ftlkit import cpu
+
+    if args.isa is None:
+        return None
+    if args.isa not in cpu.ISA_LIMITS:
+        raise ConfigError(f"isa: must be one of {', '.join(sorted(cpu.ISA_LIMITS))}; got {args.isa!r}")
+    if cpu.isa_limit() == args.isa:
+        return None
+    options = [*(["--until", str(args.until)] if args.until is not None else []),
+               *(["--out", str(args.out)] if args.out is not None else []), "--isa", args.isa]
+    return cpu.run_limited(args.isa, [sys.executable, "-m", "ftlkit", "reproduce", str(args.run), *options])
+
+
 def compare_evals(old: Path, new: Path) -> tuple[bool, str]:
     """Whether each row of the new eval.csv is the old one's row (the old may go on past it), and the
     verdict: IDENTICAL, or the first row that differs in both versions."""
@@ -79,7 +116,7 @@ def compare_evals(old: Path, new: Path) -> tuple[bool, str]:
 def command(args: argparse.Namespace) -> int:
     import torch
 
-    from ftlkit import memory, transfer
+    from ftlkit import cpu, memory, transfer
     from ftlkit.provenance import code_version, cpu_model
     from ftlkit.train import train
 
@@ -88,10 +125,16 @@ def command(args: argparse.Namespace) -> int:
     out = Path(args.out or Path("outputs") / "reproduce" / run.resolve().name)
     if out.resolve() == run.resolve():
         raise ConfigError(f"out: {out} is the run itself; give another folder")
+    status = limited_rerun(args)
+    if status is not None:
+        return status
     recorded = sessions(run)
     here = {"code": code_version(), "cpu": cpu_model(), "torch": torch.__version__}
     for line in differences(recorded, here, PROVENANCE):
         warnings.warn(f"{line}: identical numbers are not expected", RunWarning)
+    note = isa_note(recorded, cpu.isa_limit(), cpu.has_avx512())
+    if note:
+        warnings.warn(note, RunWarning)
     values = {**recorded_precision(params, recorded), **({} if args.until is None else {"steps": args.until})}
     source_weights = source_tasks = None
     if params["kind"] == "transfer":
