@@ -7,6 +7,7 @@ synthetic run folders whose table values are known by hand.
 import ast
 import inspect
 import os
+import subprocess
 import sys
 
 import nbformat
@@ -182,6 +183,20 @@ def test_a_bad_parameter_fails_the_notebook_with_one_line_naming_it(source, tmp_
     (line,) = failure.value.traceback  # one line, no traceback: as the command line reports it
     assert line.startswith("error: ")
     assert not out.exists()  # refused before anything was written
+
+
+def test_papermills_command_line_prints_its_own_frames_then_the_one_line(tmp_path):
+    """The design card's command with a bad omega, from notebooks/ (docs/notebooks.md): the kernel's error is the
+    one line; papermill's command line raises it through its own frames (click's, papermill's, never ftlkit's),
+    so its traceback stands above that line, which ends the output."""
+    result = subprocess.run([sys.executable, "-m", "papermill", "--no-progress-bar", "02_transfer.ipynb",
+                             str(tmp_path / "out.ipynb"), "-p", "omega", "abc"], cwd=FOLDER, capture_output=True,
+                            text=True, timeout=300)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 1 and lines[-1] == "error: omega: expected a number; got 'abc'"
+    frames = [line for line in lines if line.startswith('  File "')]
+    assert frames and not [f for f in frames if f.split('"')[1].startswith(str(study.REPO / "ftlkit"))]
+    assert "papermill.exceptions.PapermillExecutionError" in result.stderr
 
 
 # ---------------------------------------------------------------- report and ablation on known data
