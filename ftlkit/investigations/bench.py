@@ -18,10 +18,8 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import resource
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -396,7 +394,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.isa and cpu.isa_limit() != args.isa:
         # The libraries read their limits as they load: the benchmark runs again in a process that has them.
         command = [sys.executable, "-m", "ftlkit.investigations.bench", *(sys.argv[1:] if argv is None else argv)]
-        sys.exit(subprocess.run(command, env={**os.environ, **cpu.ISA_LIMITS[args.isa]}).returncode)
+        sys.exit(cpu.run_limited(args.isa, command))
     try:
         if args.ops:
             result = ops_run(args.profile, args.tasks.split(","), parse_set(args.set))
