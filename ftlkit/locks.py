@@ -15,12 +15,14 @@ from ftlkit.files import write_fault
 
 
 @contextlib.contextmanager
-def exclusive_lock(path: Path, what: str, option: str | None = None) -> Iterator[None]:
+def exclusive_lock(path: Path, what: str, option: str | None = None, remove: bool = False) -> Iterator[None]:
     """Hold an exclusive OS lock on the file `path` (created if need be) for the block; `what` names
     the thing it guards in the refusal. The kernel releases the lock when its process dies, even by
     SIGKILL, so no stale lock is ever left. The file names the holder: PID, host and start time.
     With `option` (the command's option that gave the folder), a folder that cannot be written is
-    one line of bad input (ftlkit.files.write_fault) instead of an OSError."""
+    one line of bad input (ftlkit.files.write_fault) instead of an OSError. With `remove`, the file
+    goes when the block ends (removed while still held: a process that opens it then makes a new one,
+    and one that opened it before is refused, as the lock is never waited for)."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         f = open(path, "a+")
@@ -44,4 +46,6 @@ def exclusive_lock(path: Path, what: str, option: str | None = None) -> Iterator
         try:
             yield
         finally:
+            if remove:
+                path.unlink(missing_ok=True)
             f.truncate(0)  # an empty lock file: no holder

@@ -109,7 +109,7 @@ def test_a_second_study_on_the_same_folders_is_refused_at_the_start(tmp_path, sm
                 rf"process \(PID {os.getpid()}",
             ):
                 study.run_study(runs, root, results=results)
-    assert executed == [] and sorted(p.name for p in root.iterdir()) == ["study.lock"]
+    assert executed == [] and list(root.iterdir()) == []  # nothing written; its lock file gone as it gave up
     grid = tmp_path / "grid.yaml"
     grid.write_text(yaml.safe_dump(smoke_section()))
     with exclusive_lock(root / "study.lock", "test"):

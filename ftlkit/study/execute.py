@@ -97,11 +97,8 @@ def execute_run(run: RunSpec, root: Path, retries: int = 1) -> bool:
     file is removed once the attempts end: the run folder's own lock guards its files."""
     lock = root / f"{run.executed}.lock"
     try:
-        with exclusive_lock(lock, f"{run.name}: its notebook {root / run.executed}"):
-            try:
-                return _attempts(run, root, retries)
-            finally:
-                lock.unlink(missing_ok=True)  # still held: a process that opens it now makes a new one
+        with exclusive_lock(lock, f"{run.name}: its notebook {root / run.executed}", remove=True):
+            return _attempts(run, root, retries)
     except RunLockedError as err:
         tqdm.write(str(err))
         return False

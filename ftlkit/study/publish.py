@@ -266,14 +266,15 @@ def publish_study(study_dir: str | Path, results: str | Path) -> list[str]:
 @contextlib.contextmanager
 def results_lock(results: Path, option: str) -> Iterator[None]:
     """Hold the results folder's lock: one study, publish or report writes it at a time (RunLockedError);
-    a folder that cannot be written is one line naming `option`, the command's option that gave it."""
+    a folder that cannot be written is one line naming `option`, the command's option that gave it.
+    The lock file goes when the block ends."""
     from ftlkit.locks import exclusive_lock
 
     try:
         results.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise write_fault(option, results, err, "nothing was written, rerun") from err
-    with exclusive_lock(results / STUDY_LOCK_FILE, f"the results folder {results}", option):
+    with exclusive_lock(results / STUDY_LOCK_FILE, f"the results folder {results}", option, remove=True):
         yield
 
 

@@ -85,16 +85,15 @@ def run_study(
     if backend == "local":
         check_parallel_memory([run for run in order if not is_up_to_date(run, root, by_name)], max_parallel or 1)
     with contextlib.ExitStack() as locks:
-        locks.enter_context(exclusive_lock(root / run_files.STUDY_LOCK_FILE, f"the study folder {root}", "out"))
+        locks.enter_context(
+            exclusive_lock(root / run_files.STUDY_LOCK_FILE, f"the study folder {root}", "out", remove=True)
+        )
         if results is not None:
             locks.enter_context(publish.results_lock(results, "results"))
         for run in order:
             if run.kind != "report":
                 _check_existing(run, by_name, root, results, rerun_changed)
-        status = _run_all(order, by_name, root, max_parallel, retries, backend, address, results)
-        for folder in [root] + ([results] if results is not None else []):  # a clean exit leaves no lock file
-            (folder / run_files.STUDY_LOCK_FILE).unlink(missing_ok=True)  # removed while still held
-        return status
+        return _run_all(order, by_name, root, max_parallel, retries, backend, address, results)
 
 
 def _run_all(
