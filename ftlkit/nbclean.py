@@ -10,8 +10,8 @@ it outside the venv. Executed copies belong in outputs/ or under a name that .gi
 
 git trusts a file whose size differs from the size recorded at `git add` to be modified, without
 running the filter: a notebook saved in place with its outputs shows as modified in `git status`
-though the filter strips it back to the committed text. `refresh` (JupyterLab: `post_save`; after
-`papermill X.ipynb X.ipynb`: `python3 ftlkit/nbclean.py --refresh notebooks/X.ipynb`) records the
+though the filter strips it back to the committed text. `refresh` (JupyterLab: `post_save`; papermill onto a
+notebook itself: ftlkit's papermill plugin; by hand: `python3 ftlkit/nbclean.py --refresh X.ipynb`) records the
 saved file's size and time in git's index where its cleaned text is the indexed one, and leaves a
 notebook whose code changed as modified. `--check NOTEBOOK...` (pre-commit's hook) fails on a notebook
 whose staged text is not clean: one added in a checkout without the filter.

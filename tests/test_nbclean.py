@@ -96,7 +96,7 @@ def test_a_notebook_saved_in_place_leaves_git_status_clean(clone):
     nbclean.post_save({"type": "notebook"}, str(saved))  # what JupyterLab calls after saving
     assert git("status", "--porcelain") == "" and "2 MB of output" in saved.read_text()  # outputs kept on disk
     papermill.execute_notebook(str(saved), str(saved), parameters={"omega": 0.5}, prepare_only=True)
-    assert nbclean.INJECTED in saved.read_text()  # papermill onto the notebook itself
+    assert nbclean.INJECTED in saved.read_text()  # papermill onto the notebook itself, not executed
     subprocess.run(
         ["python3", "ftlkit/nbclean.py", "--refresh", f"notebooks/{saved.name}"],
         cwd=clone,
@@ -149,3 +149,34 @@ def test_the_check_refuses_a_notebook_staged_without_the_filter(clone):
     git("update-index", "--cacheinfo", f"100644,{blob},{name}")
     result = subprocess.run(check, cwd=clone, capture_output=True, text=True)
     assert result.returncode == 1 and f"{name}: staged with outputs" in result.stdout
+
+
+TINY = nbformat.v4.new_notebook(
+    cells=[
+        nbformat.v4.new_code_cell("omega = 0.2", metadata={"tags": ["parameters"]}),
+        nbformat.v4.new_code_cell("print('omega is', omega)"),
+    ],
+    metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}},
+)
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="no git")
+def test_papermill_onto_the_notebook_itself_leaves_git_status_clean(clone):
+    """papermill's command line executing a tracked notebook onto itself (ftlkit's papermill plugin refreshes
+    git's index after the engine's last write): outputs on disk, nothing modified in git status."""
+    git = git_in(clone)
+    name = "notebooks/09_tiny.ipynb"
+    (clone / name).write_text(nbclean.dumps(nbclean.clean(json.loads(nbformat.writes(TINY)))), encoding="utf-8")
+    git("add", name)
+    git("-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false", "commit", "-q", "-m", "tiny")
+    papermill_cli = str(Path(sys.executable).parent / "papermill")
+    subprocess.run(
+        [papermill_cli, "--no-progress-bar", "09_tiny.ipynb", "09_tiny.ipynb", "-p", "omega", "0.5"],
+        cwd=clone / "notebooks",
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    text = (clone / name).read_text()
+    assert "omega is 0.5" in text and nbclean.INJECTED in text  # executed, saved in place
+    assert git("status", "--porcelain") == ""

@@ -10,6 +10,7 @@ import inspect
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import nbformat
 import numpy as np
@@ -279,15 +280,12 @@ def test_a_bad_parameter_fails_the_notebook_with_one_line_naming_it(source, tmp_
     assert not out.exists()  # refused before anything was written
 
 
-def test_papermills_command_line_prints_its_own_frames_then_the_one_line(tmp_path):
-    """The design card's command with a bad omega, from notebooks/ (docs/notebooks.md): the kernel's error is the
-    one line; papermill's command line raises it through its own frames (click's, papermill's, never ftlkit's),
-    so its traceback stands above that line, which ends the output."""
+def test_papermills_command_line_ends_in_the_one_line_alone(tmp_path):
+    """The design card's command with a bad omega, from notebooks/ (docs/notebooks.md), through ftlkit's papermill
+    plugin: the one line, no traceback of papermill's or ftlkit's, no kernel warning about TCP, exit status 1."""
     result = subprocess.run(
         [
-            sys.executable,
-            "-m",
-            "papermill",
+            str(Path(sys.executable).parent / "papermill"),
             "--no-progress-bar",
             "02_transfer.ipynb",
             str(tmp_path / "out.ipynb"),
@@ -301,10 +299,17 @@ def test_papermills_command_line_prints_its_own_frames_then_the_one_line(tmp_pat
         timeout=300,
     )
     lines = result.stderr.strip().splitlines()
-    assert result.returncode == 1 and lines[-1] == "error: omega: expected a number; got 'abc'"
-    frames = [line for line in lines if line.startswith('  File "')]
-    assert frames and not [f for f in frames if f.split('"')[1].startswith(str(study.REPO / "ftlkit"))]
-    assert "papermill.exceptions.PapermillExecutionError" in result.stderr
+    assert result.returncode == 1 and lines[-1] == "error: omega: expected a number; got 'abc'", result.stderr
+    assert "Traceback" not in result.stderr and "PapermillExecutionError" not in result.stderr
+    assert "without encryption" not in result.stderr  # the kernel on Unix sockets
+
+
+def test_the_plugin_keeps_a_crash_a_traceback():
+    """Only the kernel's one `error:` line is shortened; any other failure of a cell is papermill's as before."""
+    fault = papermill.PapermillExecutionError(0, 1, "", "ConfigError", "omega: bad", ["error: omega: bad"])
+    crash = papermill.PapermillExecutionError(0, 1, "", "KeyError", "'x'", ["Traceback ...", "KeyError: 'x'"])
+    assert papermill_engine.is_one_line_fault(fault) and not papermill_engine.is_one_line_fault(crash)
+    assert not papermill_engine.is_one_line_fault(KeyError("x"))
 
 
 # ---------------------------------------------------------------- report and ablation on known data
