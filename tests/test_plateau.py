@@ -7,6 +7,7 @@ import pytest
 from ftlkit.__main__ import main
 from ftlkit.errors import ConfigError
 from ftlkit.investigations import plateau
+from ftlkit.investigations.jobs import train_command
 from ftlkit.investigations.plateau import Stage
 
 from conftest import write_final_eval
@@ -24,7 +25,8 @@ def test_the_collapse_stage_is_the_full_factorial_seed_by_seed():
 
 
 def test_a_run_is_the_cpu_profile_on_the_pendulum_with_the_cell_s_factors():
-    command = plateau.train_command({"init": "torch", "adam_eps": 1e-4, "train_steps": 100}, 3, 6000)
+    cell = {"init": "torch", "adam_eps": 1e-4, "train_steps": 100}
+    command = train_command(plateau.PROFILE, plateau.TASK, 3, {**cell, "steps": 6000})
     text = " ".join(command)
     assert "train --params cpu --tasks invertedpendulum --seed 3 --no-progress" in text and command[-1] == "--out"
     for item in ("init=torch", "adam_eps=0.0001", "train_steps=100", "steps=6000", "threads=1"):

@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from ftlkit.errors import ConfigError
-from ftlkit.investigations.jobs import Job, run_jobs, status_line
+from ftlkit.investigations.jobs import Job, run_jobs, status_line, train_command
 from ftlkit.paths import project_path
 from ftlkit.training.run_files import EVAL_FILE, FINAL_EVAL_FILE, SESSIONS_FILE, TRAIN_FILE, RunStatus
 
@@ -38,33 +38,10 @@ def run_name(task: str, seed: int) -> str:
 
 def jobs(seeds: list[int], steps: int | None = None) -> list[Job]:
     """Per task and seed: train the baseline (one thread), then its final evaluation (final.csv)."""
-    extra = () if steps is None else ("--set", f"steps={steps}")
+    sets = {} if steps is None else {"steps": steps}
+    final = (sys.executable, "-m", "ftlkit.investigations.evidence", "final")
     return [
-        Job(
-            run_name(task, seed),
-            (
-                (
-                    sys.executable,
-                    "-m",
-                    "ftlkit",
-                    "train",
-                    "--params",
-                    PROFILE,
-                    "--tasks",
-                    task,
-                    "--seed",
-                    str(seed),
-                    "--no-progress",
-                    "--set",
-                    "threads=1",
-                    *extra,
-                    "--out",
-                ),
-                (sys.executable, "-m", "ftlkit.investigations.evidence", "final"),
-            ),
-        )
-        for seed in seeds
-        for task in TASKS
+        Job(run_name(task, seed), (train_command(PROFILE, task, seed, sets), final)) for seed in seeds for task in TASKS
     ]
 
 

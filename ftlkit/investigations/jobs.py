@@ -10,7 +10,9 @@ results folder under the same name. A job already published there is skipped.
 
 from __future__ import annotations
 
+import itertools
 import subprocess
+import sys
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -24,6 +26,27 @@ from ftlkit.training.run_files import LOG_FILE, RunStatus, tally
 class Job:
     name: str  # the run folder's name, in the output and the results folder
     commands: tuple[tuple[str, ...], ...]  # run in turn; each gets the folder as its last argument
+
+
+def train_command(profile: str, task: str, seed: int, sets: dict) -> tuple[str, ...]:
+    """`python -m ftlkit train` of one from-scratch run on one thread, its folder to follow (run_jobs adds it):
+    the profile, the task, the seed and each config key of `sets` as `--set KEY=VALUE`."""
+    keys = {**sets, "threads": 1}
+    return (
+        sys.executable,
+        "-m",
+        "ftlkit",
+        "train",
+        "--params",
+        profile,
+        "--tasks",
+        task,
+        "--seed",
+        str(seed),
+        "--no-progress",
+        *itertools.chain.from_iterable(("--set", f"{k}={v}") for k, v in keys.items()),
+        "--out",
+    )
 
 
 def run_jobs(

@@ -17,13 +17,12 @@ results/plateau/<stage>/<run> as each completes; a run published there is not ru
 from __future__ import annotations
 
 import itertools
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 from ftlkit.errors import ConfigError
 from ftlkit.investigations import evidence
-from ftlkit.investigations.jobs import Job, run_jobs, status_line
+from ftlkit.investigations.jobs import Job, run_jobs, status_line, train_command
 from ftlkit.paths import project_path
 from ftlkit.training.run_files import EVAL_FILE, TRAIN_FILE, RunStatus, is_complete
 
@@ -84,33 +83,16 @@ def planned_runs(stage_name: str) -> list[tuple[str, dict, int]]:
     return [(run_name(dict(cell), seed), dict(cell), seed) for seed in s.seeds for cell in s.cells]
 
 
-def train_command(cell: dict, seed: int, steps: int) -> tuple[str, ...]:
-    """The command line of one run, its folder to follow: the cpu profile, one thread, the cell's factors."""
-    sets = {**cell, "steps": steps, "threads": 1}
-    return (
-        sys.executable,
-        "-m",
-        "ftlkit",
-        "train",
-        "--params",
-        PROFILE,
-        "--tasks",
-        TASK,
-        "--seed",
-        str(seed),
-        "--no-progress",
-        *itertools.chain.from_iterable(("--set", f"{k}={v}") for k, v in sets.items()),
-        "--out",
-    )
-
-
 def run_stage(
     stage_name: str, workers: int = 2, out: str | Path = OUT, results: str | Path = RESULTS, on_published=None
 ) -> dict[str, RunStatus]:
     """Train every run of the stage not yet published, `workers` at a time, publishing each as it
     completes (on_published(path) then). Returns each run's status (ftlkit.investigations.jobs.run_jobs)."""
     steps = stage(stage_name).steps
-    jobs = [Job(name, (train_command(cell, seed, steps),)) for name, cell, seed in planned_runs(stage_name)]
+    jobs = [
+        Job(name, (train_command(PROFILE, TASK, seed, {**cell, "steps": steps}),))
+        for name, cell, seed in planned_runs(stage_name)
+    ]
     return run_jobs(jobs, project_path(out) / stage_name, project_path(results) / stage_name, workers, on_published)
 
 
