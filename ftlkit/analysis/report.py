@@ -282,7 +282,7 @@ def comparison_finding(comparisons: pd.DataFrame) -> str:
                     keep=(),
                     decimals=0,
                 )["d"].iloc[0],
-                f"{format_p(c['p'])} ({format_p(c['p_holm'])})",
+                "" if pd.isna(c["p"]) else f"{format_p(c['p'])} ({format_p(c['p_holm'])})",  # one pair: no test
             ]
         rows.append(row)
     return _markdown(head, rows)

@@ -102,6 +102,8 @@ def test_the_finding_is_the_transfer_metrics_and_the_paired_comparisons_as_markd
     # Holm's family of AUC and final holds 2 comparisons
     assert compared.split(" | ")[:4] == ["| ω 0.2", "baseline", "0-2", "0.25"]  # all paired: no test column
     assert compared.split(" | ")[-2:] == ["50 [25, 75]", "0.25 (0.50) |"]
+    (untested,) = A.comparison_finding(comparisons.assign(p=float("nan"))).splitlines()[2:]
+    assert untested.endswith("] |  |")  # no p to give (one pair): an empty cell, not " ()"
     several = A.finding_table(pd.concat([metrics, metrics.assign(target="hopper")])).splitlines()
     assert several[0].startswith("| target | condition")  # two targets: each row names its own
     from ftlkit.__main__ import main
