@@ -692,6 +692,85 @@ def compare(
     return differences(table, window, threshold)
 
 
+# ---------------------------------------------------------------- update time, back to back
+
+UPDATE_TIME_FILE = RESULTS / "update_time.csv"
+FTLKIT_TIMING = """
+import json, sys
+from ftlkit.config import make_config
+from ftlkit.investigations.bench import update_timing
+cfg = make_config(sys.argv[1], {"tasks": [sys.argv[2]], "threads": 1, "parallel": False})
+print(json.dumps(update_timing(cfg, repeats=int(sys.argv[3]))["update_s_all"]))
+"""
+
+
+def ftlkit_update_times(repeats: int) -> list[float]:
+    """ftlkit's update at the profile's sizes, one thread (ftlkit.investigations.bench.update_timing), in ftlkit's
+    own environment .venv: the seconds of each timed update after the warm-up."""
+    import json
+
+    out = subprocess.run(
+        [str(REPO / ".venv" / "bin" / "python"), "-c", FTLKIT_TIMING, PROFILE, TASK, str(repeats)],
+        cwd=REPO,
+        check=True,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def peer_update_time(cfg: Config, updates: int) -> tuple[float, int]:
+    """sheeprl's update time: a training run of the prefill and `updates` updates (seed 0, logs in a temporary
+    folder), its TensorBoard events' Time/train_time summed over the run against its updates (sheeprl's
+    Time/sps_train is updates over train_time at each log)."""
+    import math
+    import tempfile
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    blocks = math.ceil(updates / cfg.train_steps)
+    steps = cfg.prefill + blocks * cfg.train_every
+    run_cfg = profile_config(cfg.profile, [f"eval_every={steps}"], 0, steps)  # one log, at the end
+    with tempfile.TemporaryDirectory(prefix="peer-update-time-") as folder:
+        logs = Path(folder) / "parity" / "sheeprl"
+        command = [sys.executable, "-m", "sheeprl", *overrides(run_cfg, 0, logs)]
+        env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+        subprocess.run(command, cwd=REPO, check=True, env=env, capture_output=True)
+        events = EventAccumulator(str(logs / LOG_VERSION))
+        events.Reload()
+        (rate,) = [e.value for e in events.Scalars("Time/sps_train")]
+    return 1 / rate, blocks * cfg.train_steps
+
+
+def update_time(cfg: Config, updates: int, repeats: int) -> list[str]:
+    """ftlkit's update, then sheeprl's, then ftlkit's again, on this machine one after the other; the ratio of
+    sheeprl's seconds per update to ftlkit's (the two ftlkit medians' mean); results/parity/update_time.csv."""
+    import statistics
+
+    from ftlkit import cpu
+    from ftlkit.training.provenance import cpu_model
+
+    before = ftlkit_update_times(repeats)
+    peer_s, peer_n = peer_update_time(cfg, updates)
+    after = ftlkit_update_times(repeats)
+    ftlkit_s = (statistics.median(before) + statistics.median(after)) / 2
+    machine = f"{cpu_model()}, 1 thread, float32, isa {cpu.isa_limit() or 'native'}"
+    rows = [
+        ("ftlkit (before)", statistics.median(before), len(before)),
+        (f"sheeprl {SHEEPRL_VERSION}", peer_s, peer_n),
+        ("ftlkit (after)", statistics.median(after), len(after)),
+    ]
+    with open(REPO / UPDATE_TIME_FILE, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["library", "seconds_per_update", "updates", "profile", "machine"])
+        writer.writerows([(name, round(sec, 4), n, PROFILE, machine) for name, sec, n in rows])
+    return [
+        *(f"{name}: {sec:.3f} s an update ({n} updates)" for name, sec, n in rows),
+        f"sheeprl / ftlkit: {peer_s / ftlkit_s:.2f} ({machine})",
+    ]
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -712,6 +791,10 @@ def main(argv: list[str] | None = None) -> None:
             help="run as the published ftlkit studies trained: torch's kernels, oneDNN and MKL limited to "
             "AVX2 (ftlkit.cpu.ISA_LIMITS)",
         )
+    p = sub.add_parser("update-time", help=f"{UPDATE_TIME_FILE}: ftlkit's and sheeprl's update, back to back")
+    p.add_argument("--updates", type=int, default=100, help="sheeprl's timed updates after its prefill (default 100)")
+    p.add_argument("--repeats", type=int, default=20, help="ftlkit's timed updates, each time (default 20)")
+    p.add_argument("--isa", choices=("avx2",), default=None, help="as train's --isa")
     sub.add_parser("settings", help=f"rewrite {SETTINGS_FILE}")
     p = sub.add_parser("compare", help=f"{COMPARE_CSV} and {COMPARE_FIGURE}: the peer runs beside ftlkit's baselines")
     p.add_argument("--peers", type=Path, default=REPO / RESULTS, help=f"the peer runs' folder (default {RESULTS})")
@@ -738,6 +821,10 @@ def main(argv: list[str] | None = None) -> None:
                     args.isa, [sys.executable, str(Path(__file__).resolve()), *(sys.argv[1:] if argv is None else argv)]
                 )
             )
+    if args.command == "update-time":
+        print("\n".join(update_time(profile_config(PROFILE, [], 0, None), args.updates, args.repeats)))
+        print(UPDATE_TIME_FILE)
+        return
     cfg = profile_config(args.params, args.set, args.seed, args.steps)
     results = args.results or RESULTS / run_name(args.seed)
     logs = args.logs or OUTPUTS / run_name(args.seed) / "sheeprl"
