@@ -697,9 +697,11 @@ def compare(
 UPDATE_TIME_FILE = RESULTS / "update_time.csv"
 FTLKIT_TIMING = """
 import json, sys
+from ftlkit import cpu
 from ftlkit.config import make_config
 from ftlkit.investigations.bench import update_timing
 cfg = make_config(sys.argv[1], {"tasks": [sys.argv[2]], "threads": 1, "parallel": False})
+cpu.configure(cfg.threads, cfg.malloc_keep)  # as a training process sets itself
 print(json.dumps(update_timing(cfg, repeats=int(sys.argv[3]))["update_s_all"]))
 """
 
