@@ -304,6 +304,18 @@ def test_papermills_command_line_ends_in_the_one_line_alone(tmp_path):
     assert "without encryption" not in result.stderr  # the kernel on Unix sockets
 
 
+def test_papermill_loads_the_plugin_and_makes_its_engine_the_default():
+    """pyproject.toml's entry point names the engine (a rename must move it too: papermill fails at its start
+    on an entry point whose module is gone, docs/studies.md), and papermill's default is that engine."""
+    from importlib.metadata import entry_points
+
+    from papermill.engines import papermill_engines
+
+    (entry,) = [e for e in entry_points(group="papermill.engine") if e.value.startswith("ftlkit.")]
+    assert entry.load() is papermill_engine.UnixSocketEngine and entry.name == papermill_engine.ENGINE
+    assert papermill_engines.get_engine(None) is papermill_engine.UnixSocketEngine
+
+
 def test_the_plugin_keeps_a_crash_a_traceback():
     """Only the kernel's one `error:` line is shortened; any other failure of a cell is papermill's as before."""
     fault = papermill.PapermillExecutionError(0, 1, "", "ConfigError", "omega: bad", ["error: omega: bad"])
