@@ -121,7 +121,7 @@ def test_report_videos_link_gifs_and_name_runs_without_checkpoints(smoke_source,
     runs.loc[len(runs)] = {**row, "run": str(bare), "omega": 0.0}  # a second omega, published without videos
     page = transfer.parent
     sections = dict(video.report_videos(runs, omega=0.2, page=page))
-    assert list(sections) == ["walker2d", "source hopper+invertedpendulum"]
+    assert list(sections) == ["walker2d", "source hopper+invertedpendulum, seed 0"]
     walker = sections["walker2d"]
     assert walker.count("<img ") == 3
     assert walker.count("no video, baseline kept neither it nor its checkpoint.pt") == 4
@@ -136,7 +136,7 @@ def test_report_videos_link_gifs_and_name_runs_without_checkpoints(smoke_source,
         "transfer ω=0.2: open loop at the end",
     ]
     assert 'src="transfer/videos/openloop_walker2d_step0.gif"' in walker  # relative to the page's folder
-    source = sections["source hopper+invertedpendulum"]
+    source = sections["source hopper+invertedpendulum, seed 0"]
     assert (
         source.count("<img ") == 4
         and f'src="{os.path.relpath(smoke_source, page)}/videos/episode_hopper.gif"' in source

@@ -404,5 +404,5 @@ def report_videos(runs, omega: float, page: str | Path, width: int = 384) -> lis
                 _video(source.run, openloop_path(source.run, task), f"{task}: open loop ({name})", page),
             )
         ]
-        sections.append((f"source {source.tasks}", "".join(figures)))
+        sections.append((f"source {source.tasks}, seed {source.seed}", "".join(figures)))  # one heading each
     return sections
