@@ -354,6 +354,15 @@ def test_max_parallel_below_one_is_refused(n, capsys):
     assert capsys.readouterr().err == f"error: max_parallel: must be at least 1; got {n}\n"
 
 
+def _cmdline(process) -> str:
+    import psutil
+
+    try:
+        return " ".join(process.cmdline())
+    except psutil.Error:  # ended meanwhile
+        return ""
+
+
 @pytest.mark.slow
 def test_sigterm_stops_a_study_saying_what_is_done_and_how_to_resume(tmp_path):
     import psutil
@@ -365,10 +374,12 @@ def test_sigterm_stops_a_study_saying_what_is_done_and_how_to_resume(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.time() + 300
-    while not list(root.glob("*/log.txt")) and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.1)  # the first run's papermill has started
-    children = psutil.Process(proc.pid).children(recursive=True)
+    deadline, children = time.time() + 300, []
+    while proc.poll() is None and time.time() < deadline:  # until the first run's papermill and kernel run
+        children = psutil.Process(proc.pid).children(recursive=True)
+        if any("ipykernel_launcher" in _cmdline(c) for c in children):
+            break
+        time.sleep(0.1)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == -signal.SIGTERM

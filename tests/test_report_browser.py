@@ -20,6 +20,7 @@ import nbformat
 import papermill
 import pytest
 from matplotlib.image import imread
+from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 from playwright.sync_api import sync_playwright
 
 from ftlkit import study
@@ -227,9 +228,16 @@ def test_jupyterlab_shows_the_reports_videos_and_widget_bars(chromium, lab_folde
             page.screenshot(path=lab_folder / "lab_report.png")
             page.goto(f"{url}/lab/tree/{folder}/bar.ipynb?reset&token={token}")  # reset: the report's tab closed
             cell = page.locator(".jp-NotebookPanel:visible .jp-Cell .cm-content").first
-            cell.click(timeout=180_000)
-            page.keyboard.press("Shift+Enter")  # queued until the kernel is ready
-            page.wait_for_selector(".jp-OutputArea-output .widget-hprogress", timeout=180_000)
+            for attempt in range(3):  # on a loaded machine a key pressed before the editor listens is lost
+                cell.click(timeout=180_000)
+                page.keyboard.press("Shift+Enter")  # queued until the kernel is ready
+                try:
+                    page.wait_for_selector(".jp-OutputArea-output .widget-hprogress", timeout=120_000)
+                    break
+                except PlaywrightTimeoutError:
+                    page.screenshot(path=tmp_path / f"lab_bar_attempt{attempt}.png")
+                    if attempt == 2:
+                        raise
             page.screenshot(path=lab_folder / "lab_bar.png")
         finally:
             browser.close()
