@@ -345,6 +345,9 @@ def train(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
     limits = [f"{key}={value}" for key, value in cpu.ISA_LIMITS[limit].items()] if limit else []
     results.mkdir(parents=True, exist_ok=True)
     (results / "command.txt").write_text(" ".join([*limits, *command]) + "\n")
+    from ftlkit.training.provenance import code_version
+
+    code = code_version()  # the checkout at the start: it may move on while the run trains
     started, t0 = datetime.now(UTC).isoformat(timespec="seconds"), time.perf_counter()
     subprocess.run(
         [sys.executable, *command[1:]],
@@ -352,16 +355,16 @@ def train(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
         check=True,
         env={**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"},
     )
-    write_session(results, started, cfg.steps, time.perf_counter() - t0)
+    write_session(results, started, cfg.steps, time.perf_counter() - t0, code)
     evaluate(cfg, seed, logs, results)
     return results
 
 
-def write_session(results: Path, started: str, steps: int, wall_s: float) -> None:
+def write_session(results: Path, started: str, steps: int, wall_s: float, code: str) -> None:
     """sessions.csv with ftlkit's provenance columns: the training process's machine and wall time."""
     import torch
 
-    from ftlkit.training.provenance import SESSION_COLUMNS, code_version, cpu_model
+    from ftlkit.training.provenance import SESSION_COLUMNS, cpu_model
 
     row = {
         "started": started,
@@ -372,7 +375,7 @@ def write_session(results: Path, started: str, steps: int, wall_s: float) -> Non
         "device": "cpu",
         "precision": "float32",
         "torch": torch.__version__,
-        "code": f"{code_version()} sheeprl {SHEEPRL_VERSION}",
+        "code": f"{code} sheeprl {SHEEPRL_VERSION}",
         "start_step": 0,
         "end_step": steps,
         "wall_s": round(wall_s, 1),
