@@ -18,6 +18,7 @@ from ftlkit.errors import (
     RunLockedError,
     RunWarning,
     notebook_error,
+    one_line,
 )
 from ftlkit.investigations import evidence, jumpstart, plateau
 from ftlkit.study import GRID, reproduce
@@ -202,7 +203,7 @@ def _fault(err: Exception, code: int, out: str | None) -> int:
             traceback.print_exception(err, file=f)
         print(f"error: {err} (traceback in {log})", file=sys.stderr)
     else:
-        print(f"error: {err}", file=sys.stderr)
+        print(one_line(err), file=sys.stderr)
     return code
 
 

@@ -42,6 +42,11 @@ EXIT_CODES: dict[type[Exception], int] = {ConfigError: 2, RunLockedError: 3, Dis
 NON_FINITE_EXIT_CODE = 4  # NonFiniteError: a loss or gradient norm became NaN or infinite
 
 
+def one_line(fault: object) -> str:
+    """The one line a fault is reported as, on the command line and as a notebook cell's whole error."""
+    return f"error: {fault}"
+
+
 def notebook_error(path: Path) -> tuple[str, str] | None:
     """The exception an executed notebook (papermill's output) stopped on, as its (type name, message);
     None where it holds no error output or cannot be read."""

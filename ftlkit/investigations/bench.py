@@ -32,7 +32,7 @@ import torch
 
 from ftlkit import cpu
 from ftlkit.config import Config, agent_shapes, make_config
-from ftlkit.errors import ConfigError
+from ftlkit.errors import ConfigError, one_line
 from ftlkit.investigations.dispatch import dispatch_counts, zero_obs
 from ftlkit.investigations.malloc import page_faults
 from ftlkit.model.dreamer import resolve_device
@@ -403,7 +403,7 @@ def main(argv: list[str] | None = None) -> None:
                 args.profile, args.tasks.split(","), args.decisions, args.repeats, parse_set(args.set), args.real_run
             )
     except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(one_line(err), file=sys.stderr)
         sys.exit(2)
     if args.ops:
         from ftlkit.investigations import opsprofile

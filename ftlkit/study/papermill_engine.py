@@ -29,6 +29,7 @@ from papermill.exceptions import PapermillExecutionError
 from traitlets.config import Config
 
 from ftlkit import nbclean
+from ftlkit.errors import one_line
 
 ENGINE = "unix-sockets"
 
@@ -54,7 +55,7 @@ class UnixSocketEngine(NBClientEngine):
 
 def is_one_line_fault(error: BaseException) -> bool:
     """Whether papermill raised a notebook's ftlkit fault: its cell's error output is the one `error:` line."""
-    return isinstance(error, PapermillExecutionError) and error.traceback == [f"error: {error.evalue}"]
+    return isinstance(error, PapermillExecutionError) and error.traceback == [one_line(error.evalue)]
 
 
 def _excepthook(etype, value, tb, _default=sys.excepthook) -> None:

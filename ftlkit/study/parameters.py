@@ -8,7 +8,7 @@ from types import SimpleNamespace
 from typing import Any
 
 from ftlkit.config import PROFILE_SUFFIXES, coerce
-from ftlkit.errors import ConfigError
+from ftlkit.errors import ConfigError, one_line
 from ftlkit.paths import project_path, repo_relative
 from ftlkit.training.run_files import PARAMS_FILE
 from ftlkit.transfer.plans import DEFAULT_PLAN
@@ -79,7 +79,7 @@ def one_line_faults() -> None:
 
 def _one_line(shell, etype, value, tb, tb_offset=None) -> list[str]:
     """IPython's custom exception handler: the error output is one line, `error: <message>`."""
-    lines = [f"error: {value}"]
+    lines = [one_line(value)]
     shell._showtraceback(etype, value, lines)
     return lines
 
