@@ -340,7 +340,7 @@ def train(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
         raise SystemExit(f"error: {logs} holds a run already; evaluate it, or remove it to train again")
     from ftlkit import cpu
 
-    command = ["python", "-m", "sheeprl", *overrides(cfg, seed, logs)]
+    command = sheeprl_command(cfg, seed, logs)
     limit = cpu.isa_limit()  # its variables go before the command, as a shell sets them
     limits = [f"{key}={value}" for key, value in cpu.ISA_LIMITS[limit].items()] if limit else []
     results.mkdir(parents=True, exist_ok=True)
@@ -349,15 +349,21 @@ def train(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
 
     code = code_version()  # the checkout at the start: it may move on while the run trains
     started, t0 = datetime.now(UTC).isoformat(timespec="seconds"), time.perf_counter()
-    subprocess.run(
-        [sys.executable, *command[1:]],
-        cwd=REPO,
-        check=True,
-        env={**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"},
-    )
+    run_sheeprl(command)
     write_session(results, started, cfg.steps, time.perf_counter() - t0, code)
     evaluate(cfg, seed, logs, results)
     return results
+
+
+def sheeprl_command(cfg: Config, seed: int, logs: Path) -> list[str]:
+    """sheeprl's command line of the run, as command.txt records it."""
+    return ["python", "-m", "sheeprl", *overrides(cfg, seed, logs)]
+
+
+def run_sheeprl(command: list[str], **kwargs) -> None:
+    """sheeprl's command line run by this interpreter (.venv-peer's), one thread, ftlkit's ids importable."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    subprocess.run([sys.executable, *command[1:]], cwd=REPO, check=True, env=env, **kwargs)
 
 
 def write_session(results: Path, started: str, steps: int, wall_s: float, code: str) -> None:
@@ -726,9 +732,9 @@ def ftlkit_update_times(repeats: int) -> list[float]:
 
 
 def peer_update_time(cfg: Config, updates: int) -> tuple[float, int]:
-    """sheeprl's update time: a training run of the prefill and `updates` updates (seed 0, logs in a temporary
-    folder), its TensorBoard events' Time/train_time summed over the run against its updates (sheeprl's
-    Time/sps_train is updates over train_time at each log)."""
+    """sheeprl's seconds an update and the updates timed: a training run of the prefill and `updates` updates
+    (seed 0, logs in a temporary folder) that logs once, at its end, so its one Time/sps_train is all its
+    updates over its Time/train_time."""
     import math
     import tempfile
 
@@ -739,9 +745,7 @@ def peer_update_time(cfg: Config, updates: int) -> tuple[float, int]:
     run_cfg = profile_config(cfg.profile, [f"eval_every={steps}"], 0, steps)  # one log, at the end
     with tempfile.TemporaryDirectory(prefix="peer-update-time-") as folder:
         logs = Path(folder) / "parity" / "sheeprl"
-        command = [sys.executable, "-m", "sheeprl", *overrides(run_cfg, 0, logs)]
-        env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-        subprocess.run(command, cwd=REPO, check=True, env=env, capture_output=True)
+        run_sheeprl(sheeprl_command(run_cfg, 0, logs), capture_output=True)
         events = EventAccumulator(str(logs / LOG_VERSION))
         events.Reload()
         (rate,) = [e.value for e in events.Scalars("Time/sps_train")]
@@ -843,12 +847,12 @@ def main(argv: list[str] | None = None) -> None:
 
 def compare_command(args: argparse.Namespace) -> int:
     """compare's exit status: 0, or bad input (a missing or incomplete run) as one line with ftlkit's exit code."""
-    from ftlkit.errors import EXIT_CODES
+    from ftlkit.errors import EXIT_CODES, one_line
 
     try:
         lines = compare(args.peers, args.seeds, args.baselines, args.out)
     except tuple(EXIT_CODES) as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(one_line(err), file=sys.stderr)
         return next(code for kind, code in EXIT_CODES.items() if isinstance(err, kind))
     print("\n".join([*lines, str(args.out / COMPARE_CSV), str(args.out / COMPARE_FIGURE)]))
     return 0
