@@ -504,7 +504,7 @@ def evaluate(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
 
 BASELINES = Path("results/cpu-halfcheetah")  # the published study whose halfcheetah baselines the peer is set beside
 SEEDS = (0, 1, 2)  # the peer's runs
-COMPARE_CSV, COMPARE_FIGURE = "compare.csv", "compare.png"
+COMPARE_CSV, COMPARE_FIGURE, COMPARE_TEXT = "compare.csv", "compare.png", "compare.txt"
 PEER, FTLKIT = f"sheeprl {SHEEPRL_VERSION}", "ftlkit"  # compare.csv's libraries
 METRIC_NAMES = {
     "final": "final (the mean evaluation return of the last {window:,.0f} environment steps)",
@@ -682,9 +682,10 @@ def compare(
     window: float | None = None,
     threshold: float | None = None,
 ) -> list[str]:
-    """out/compare.csv and out/compare.png from the peer runs peers/<run> and the baselines below `baselines`;
-    the comparison's lines. window: the final window (default the baselines' report's); threshold: the learning
-    threshold (default the published learning check's, ftlkit.investigations.evidence)."""
+    """out/compare.csv, out/compare.png and out/compare.txt (the comparison's lines, returned too) from the peer
+    runs peers/<run> and the baselines below `baselines`. window: the final window (default the baselines'
+    report's); threshold: the learning threshold (default the published learning check's,
+    ftlkit.investigations.evidence)."""
     import pandas as pd
 
     from ftlkit.analysis import FIGURE_DPI
@@ -698,7 +699,9 @@ def compare(
     out.mkdir(parents=True, exist_ok=True)
     table.to_csv(out / COMPARE_CSV, index=False)
     plot_compare(evals, threshold).savefig(out / COMPARE_FIGURE, dpi=FIGURE_DPI)
-    return differences(table, window, threshold)
+    lines = differences(table, window, threshold)
+    (out / COMPARE_TEXT).write_text("\n".join(lines) + "\n")
+    return lines
 
 
 # ---------------------------------------------------------------- update time, back to back
@@ -805,7 +808,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--repeats", type=int, default=20, help="ftlkit's timed updates, each time (default 20)")
     p.add_argument("--isa", choices=("avx2",), default=None, help="as train's --isa")
     sub.add_parser("settings", help=f"rewrite {SETTINGS_FILE}")
-    p = sub.add_parser("compare", help=f"{COMPARE_CSV} and {COMPARE_FIGURE}: the peer runs beside ftlkit's baselines")
+    p = sub.add_parser(
+        "compare", help=f"{COMPARE_CSV}, {COMPARE_FIGURE}, {COMPARE_TEXT}: the peer runs beside ftlkit's baselines"
+    )
     p.add_argument("--peers", type=Path, default=REPO / RESULTS, help=f"the peer runs' folder (default {RESULTS})")
     p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS), help="the peer runs' seeds (default 0 1 2)")
     p.add_argument(
@@ -854,7 +859,7 @@ def compare_command(args: argparse.Namespace) -> int:
     except tuple(EXIT_CODES) as err:
         print(one_line(err), file=sys.stderr)
         return next(code for kind, code in EXIT_CODES.items() if isinstance(err, kind))
-    print("\n".join([*lines, str(args.out / COMPARE_CSV), str(args.out / COMPARE_FIGURE)]))
+    print("\n".join([*lines, *(str(args.out / name) for name in (COMPARE_CSV, COMPARE_FIGURE, COMPARE_TEXT))]))
     return 0
 
 

@@ -72,6 +72,7 @@ def test_compare_writes_each_runs_final_and_auc_and_the_unpaired_differences(stu
     assert "over all 56 splits of the 8 runs" in text and "Welch's t interval" in text
     figure = Image.open(study / "out" / peer.COMPARE_FIGURE)
     assert [round(d) for d in figure.info["dpi"]] == [150, 150]
+    assert (study / "out" / peer.COMPARE_TEXT).read_text() == text + "\n"
 
 
 @pytest.mark.parametrize(
@@ -129,3 +130,12 @@ def test_the_published_baselines_final_and_auc_are_the_reports(tmp_path):
     assert (ftlkit["final"].mean(), ftlkit["auc"].mean()) == pytest.approx((report["final"], report["auc"]))
     assert table[table["library"] != "ftlkit"]["final"].tolist() == ftlkit["final"].tolist()[:3]
     assert "learning threshold -267 (docs/evidence.md) cleared by the final: ftlkit 3 of 5 seeds" in result.stdout
+
+
+def test_the_published_comparison_recomputes_from_the_published_runs(tmp_path):
+    """results/parity's compare.csv and compare.txt are what `compare` makes today from the published peer runs and
+    the published baselines (the figure aside: its bytes depend on matplotlib's version)."""
+    published = REPO / peer.RESULTS
+    lines = peer.compare(published, list(peer.SEEDS), REPO / peer.BASELINES, tmp_path)
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / peer.COMPARE_CSV), pd.read_csv(published / peer.COMPARE_CSV))
+    assert (published / peer.COMPARE_TEXT).read_text() == "\n".join(lines) + "\n"
