@@ -201,7 +201,7 @@ def _fault(err: Exception, code: int, out: str | None) -> int:
     if log is not None and not isinstance(err, (ConfigError, RunLockedError)):
         with open(log, "a") as f:
             traceback.print_exception(err, file=f)
-        print(f"error: {err} (traceback in {log})", file=sys.stderr)
+        print(one_line(f"{err} (traceback in {log})"), file=sys.stderr)
     else:
         print(one_line(err), file=sys.stderr)
     return code
@@ -283,7 +283,7 @@ def _report_fault(executed: Path, log: Path) -> int:
         cause = "" if error is None else f" ({error[0]}: {error[1]})"
         print(f"report failed{cause}: see {log}", file=sys.stderr)
         return 1
-    print(f"error: {error[1]} (the report's log: {log})", file=sys.stderr)
+    print(one_line(f"{error[1]} (the report's log: {log})"), file=sys.stderr)
     return codes[error[0]]
 
 

@@ -50,6 +50,7 @@ sys.path.insert(0, str(REPO))
 
 from ftlkit.config import ACTOR_LAYERS, REWARD_LAYERS, VALUE_LAYERS, Config, make_config, parse_set  # noqa: E402
 from ftlkit.envs.registry import TASKS  # noqa: E402
+from ftlkit.errors import one_line  # noqa: E402
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -337,7 +338,7 @@ def profile_config(params: str, sets: list[str], seed: int, steps: int | None) -
 def train(cfg: Config, seed: int, logs: Path, results: Path) -> Path:
     """sheeprl's training run (its logs and checkpoints in `logs`), then evaluate; the run's published folder."""
     if logs.exists():
-        raise SystemExit(f"error: {logs} holds a run already; evaluate it, or remove it to train again")
+        raise SystemExit(one_line(f"{logs} holds a run already; evaluate it, or remove it to train again"))
     from ftlkit import cpu
 
     command = sheeprl_command(cfg, seed, logs)
@@ -449,7 +450,7 @@ def checkpoints(logs: Path, cfg: Config) -> dict[int, Path]:
     wanted = list(range(cfg.eval_every, cfg.steps + 1, cfg.eval_every))
     missing = [s for s in wanted if s not in found]
     if missing:
-        raise SystemExit(f"error: {logs}: no checkpoint at environment steps {missing}; the run is not complete")
+        raise SystemExit(one_line(f"{logs}: no checkpoint at environment steps {missing}; the run is not complete"))
     return {s: found[s] for s in wanted}
 
 
@@ -852,7 +853,7 @@ def main(argv: list[str] | None = None) -> None:
 
 def compare_command(args: argparse.Namespace) -> int:
     """compare's exit status: 0, or bad input (a missing or incomplete run) as one line with ftlkit's exit code."""
-    from ftlkit.errors import EXIT_CODES, one_line
+    from ftlkit.errors import EXIT_CODES
 
     try:
         lines = compare(args.peers, args.seeds, args.baselines, args.out)
