@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--grid", default=str(GRID), help="the grid YAML (default params/grid.yaml)")
     p = sub.add_parser(
         "finding",
-        help="print a rendered report's transfer metrics and paired comparisons as Markdown tables (a README's)",
+        help="print a rendered report's transfer metrics and paired comparisons as Markdown tables (docs/findings.md)",
     )
     p.add_argument("--root", required=True, help="the study or results folder of the report, e.g. results/cpu")
     p = sub.add_parser("power", help="the seeds each comparison needs: the power of the finding's test, simulated")

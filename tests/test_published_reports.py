@@ -16,6 +16,8 @@ from ftlkit.paths import REPO
 from conftest import assert_same_picture
 
 REPORTED = sorted(p.parent for p in (REPO / "results").glob("*/report.ipynb"))
+# The study the README's Results lead with, its paired table in full.
+README_STUDY = "cpu-walker2d"
 # The report notebook's own defaults: a rendered report's metadata holds only the parameters it was given.
 DEFAULTS = {
     name: ast.literal_eval(p["default"])
@@ -62,9 +64,12 @@ def test_a_published_report_holds_the_figures_of_todays_analysis(study):
 
 
 @pytest.mark.parametrize("study", REPORTED, ids=[p.name for p in REPORTED])
-def test_the_readme_states_the_published_finding(study):
-    """Paste the output of `python -m ftlkit finding --root results/<study>` when this fails: its paired comparisons
-    into README.md, its table of conditions into docs/findings.md."""
+def test_the_docs_state_the_published_finding(study):
+    """Paste the output of `python -m ftlkit finding --root results/<study>` when this fails: both its tables into
+    docs/findings.md, and the lead study's paired comparisons into README.md's Results too."""
     metrics, comparisons, _ = analysis.read_finding(study)
-    assert analysis.comparison_finding(comparisons) in (REPO / "README.md").read_text()
-    assert analysis.finding_table(metrics) in (REPO / "docs" / "findings.md").read_text()
+    findings = (REPO / "docs" / "findings.md").read_text()
+    assert analysis.comparison_finding(comparisons) in findings
+    assert analysis.finding_table(metrics) in findings
+    if study.name == README_STUDY:
+        assert analysis.comparison_finding(comparisons) in (REPO / "README.md").read_text()

@@ -59,8 +59,8 @@ report         the study report (notebooks/04_report.ipynb)
     scale_note(runs)                           the report's first line: profiles, budgets and seeds
     table_title(name)                          a report table's heading, from its name
     format_intervals(table, metrics)           'value [low, high]' strings for display
-    finding_table(metrics)                     transfer metrics as a Markdown table (a README's finding)
-    comparison_finding(comparisons)            the paired comparisons as a Markdown table (the README's)
+    finding_table(metrics)                     transfer metrics as a Markdown table (docs/findings.md's)
+    comparison_finding(comparisons)            the paired comparisons as a Markdown table (docs/findings.md's)
     read_finding(root)                         a rendered report's two tables, checked
     style_table(table, decimals)               a table for display (rounded, blanks for NaN, no index)
 
