@@ -17,6 +17,7 @@ from ftlkit.errors import (
     NonFiniteError,
     RunLockedError,
     RunWarning,
+    exit_code,
     notebook_error,
     one_line,
 )
@@ -142,12 +143,12 @@ def main(argv: list[str] | None = None) -> int:
         try:
             return study_command.command(args)
         except tuple(EXIT_CODES) as err:
-            return _fault(err, _exit_code(err), None)
+            return _fault(err, exit_code(err), None)
     if args.command == "reproduce":
         try:
             return reproduce.command(args)
         except tuple(EXIT_CODES) as err:
-            return _fault(err, _exit_code(err), None)
+            return _fault(err, exit_code(err), None)
     if args.command in ("publish", "manifest", "report"):
         return _publish_or_report(args)
     if args.command in ("plateau", "evidence", "jumpstart", "finding", "power", "balance"):
@@ -160,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
                 return _balance(args.run, args.csv, args.losses)
             return {"plateau": plateau, "evidence": evidence, "jumpstart": jumpstart}[args.command].command(args)
         except tuple(EXIT_CODES) as err:
-            return _fault(err, _exit_code(err), None)
+            return _fault(err, exit_code(err), None)
 
     from ftlkit.training import experiment  # after parsing: --help stays fast
 
@@ -186,12 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     except NonFiniteError as err:
         return _fault(err, NON_FINITE_EXIT_CODE, getattr(args, "out", None))
     except tuple(EXIT_CODES) as err:
-        return _fault(err, _exit_code(err), getattr(args, "out", None))
+        return _fault(err, exit_code(err), getattr(args, "out", None))
     return 0
-
-
-def _exit_code(err: Exception) -> int:
-    return next(c for kind, c in EXIT_CODES.items() if isinstance(err, kind))
 
 
 def _fault(err: Exception, code: int, out: str | None) -> int:
@@ -268,7 +265,7 @@ def _publish_or_report(args: argparse.Namespace) -> int:
                 raise ConfigError(f"root: no complete run folders below {root}")
             ok = study.execute_run(run, root)
     except tuple(EXIT_CODES) as err:
-        return _fault(err, _exit_code(err), None)
+        return _fault(err, exit_code(err), None)
     if not ok:
         return _report_fault(root / run.executed, root / run.log)
     print(f"report: {root / 'report.html'}")

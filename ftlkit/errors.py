@@ -42,6 +42,11 @@ EXIT_CODES: dict[type[Exception], int] = {ConfigError: 2, RunLockedError: 3, Dis
 NON_FINITE_EXIT_CODE = 4  # NonFiniteError: a loss or gradient norm became NaN or infinite
 
 
+def exit_code(fault: Exception) -> int:
+    """The exit code of a fault of EXIT_CODES (its own type's or the nearest base's)."""
+    return next(code for kind, code in EXIT_CODES.items() if isinstance(fault, kind))
+
+
 def one_line(fault: object) -> str:
     """The one line a fault is reported as, on the command line and as a notebook cell's whole error."""
     return f"error: {fault}"

@@ -50,7 +50,7 @@ sys.path.insert(0, str(REPO))
 
 from ftlkit.config import ACTOR_LAYERS, REWARD_LAYERS, VALUE_LAYERS, Config, make_config, parse_set  # noqa: E402
 from ftlkit.envs.registry import TASKS  # noqa: E402
-from ftlkit.errors import one_line  # noqa: E402
+from ftlkit.errors import EXIT_CODES, exit_code, one_line  # noqa: E402
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -853,13 +853,11 @@ def main(argv: list[str] | None = None) -> None:
 
 def compare_command(args: argparse.Namespace) -> int:
     """compare's exit status: 0, or bad input (a missing or incomplete run) as one line with ftlkit's exit code."""
-    from ftlkit.errors import EXIT_CODES
-
     try:
         lines = compare(args.peers, args.seeds, args.baselines, args.out)
     except tuple(EXIT_CODES) as err:
         print(one_line(err), file=sys.stderr)
-        return next(code for kind, code in EXIT_CODES.items() if isinstance(err, kind))
+        return exit_code(err)
     print("\n".join([*lines, *(str(args.out / name) for name in (COMPARE_CSV, COMPARE_FIGURE, COMPARE_TEXT))]))
     return 0
 

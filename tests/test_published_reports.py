@@ -68,8 +68,9 @@ def test_the_docs_state_the_published_finding(study):
     """Paste the output of `python -m ftlkit finding --root results/<study>` when this fails: both its tables into
     docs/findings.md, and the lead study's paired comparisons into README.md's Results too."""
     metrics, comparisons, _ = analysis.read_finding(study)
+    paired = analysis.comparison_finding(comparisons)
     findings = (REPO / "docs" / "findings.md").read_text()
-    assert analysis.comparison_finding(comparisons) in findings
+    assert paired in findings
     assert analysis.finding_table(metrics) in findings
     if study.name == README_STUDY:
-        assert analysis.comparison_finding(comparisons) in (REPO / "README.md").read_text()
+        assert paired in (REPO / "README.md").read_text()
